@@ -1,0 +1,44 @@
+"""Small rotation helpers shared by the measurement, MPC and WBC code (pure jnp, one env)."""
+
+import jax.numpy as jnp
+
+
+def rot_z(yaw: jnp.ndarray) -> jnp.ndarray:
+  """Rotation matrix about world z by `yaw` (rad)."""
+  c, s = jnp.cos(yaw), jnp.sin(yaw)
+  z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
+  return jnp.stack([jnp.stack([c, -s, z]), jnp.stack([s, c, z]), jnp.stack([z, z, o])])
+
+
+def wrap_angle(a: jnp.ndarray) -> jnp.ndarray:
+  """Wrap an angle to [-pi, pi)."""
+  return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def euler_zyx(mat: jnp.ndarray) -> jnp.ndarray:
+  """(roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll) (intrinsic z-y'-x'')."""
+  yaw = jnp.arctan2(mat[1, 0], mat[0, 0])
+  pitch = jnp.arcsin(jnp.clip(-mat[2, 0], -1.0, 1.0))
+  roll = jnp.arctan2(mat[2, 1], mat[2, 2])
+  return jnp.stack([roll, pitch, yaw])
+
+
+def heading(mat: jnp.ndarray) -> jnp.ndarray:
+  """Yaw of the horizontal projection of a frame's x axis."""
+  return jnp.arctan2(mat[1, 0], mat[0, 0])
+
+
+def rot_log(mat: jnp.ndarray) -> jnp.ndarray:
+  """Rotation vector (axis * angle) of a rotation matrix; safe near 0 and below pi."""
+  cos = jnp.clip((jnp.trace(mat) - 1.0) * 0.5, -1.0, 1.0)
+  angle = jnp.arccos(cos)
+  w = jnp.stack([mat[2, 1] - mat[1, 2], mat[0, 2] - mat[2, 0], mat[1, 0] - mat[0, 1]])
+  sin = jnp.sin(angle)
+  small = sin < 1e-6
+  scale = jnp.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * jnp.where(small, 1.0, sin)))
+  return scale * w
+
+
+def skew(v: jnp.ndarray) -> jnp.ndarray:
+  """Cross-product matrix [v]x."""
+  return jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
