@@ -1,0 +1,295 @@
+"""Whole-body controller: weighted task-space inverse dynamics QP (IHWBC-style) for ONE env.
+
+Decision variables x = [nu_dd (31); F_L (6); F_R (6)]: reduced accelerations (the rolling-knee
+coupling q_jp = q_jd eliminated, qvel = T nu) and one wrench per sole in the sole's own axes,
+ordered (tau_x, tau_y, tau_z, f_x, f_y, f_z). The problem has the same size in every contact
+state: a swing foot only gets F_z^max = 0, which forces its whole wrench to zero.
+
+  min  1/2 sum_t w_t |J_t nu_dd - a_t|^2 + 1/2 lambda nu_dd' M_r nu_dd + 1/2 F' Lambda F
+  s.t. [M_r nu_dd + h_r - J_c' F]_{0:6} = 0                  (floating base, exact)
+       0 <= cone rows(F_i) , f_z,i <= F_z^max,i               (Caron's wrench cone, 17 rows a foot)
+       tau_min <= [M_r nu_dd + h_r - J_c' F]_{6:} <= tau_max  (motor limits)
+
+Torques: tau = [M_r nu_dd + h_r - J_c' F]_{6:}; reduced coordinates 6..30 are exactly the 25
+motors in actuator order (checked in make()). Forces are scaled (x holds F / force_scale) so that
+a float32 ADMM sees numbers of similar size. Solved by the exact-equality ADMM of qp.py, warm-started
+from the previous tick; a non-finite or badly converged result falls back to the previous torque.
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from mjx_draco import geometry, qp, robot
+
+
+@dataclasses.dataclass(frozen=True)
+class WbcConfig:
+  """Task weights, gains and QP settings (defaults: the authors' DRACO 3 simulation values)."""
+
+  w_com_xy: float = 1000.0  # used only where refs.com_xy_on = 1 (standing); 0 in ALIP walking
+  kp_com_xy: float = 200.0
+  kd_com_xy: float = 10.0
+  w_com_z: float = 9000.0
+  kp_com_z: float = 1000.0
+  kd_com_z: float = 50.0
+  w_torso: float = 7000.0
+  kp_torso: tuple = (250.0, 250.0, 200.0)
+  kd_torso: tuple = (31.0, 31.0, 20.0)
+  w_stance_pos: float = 9000.0
+  w_stance_ori: float = 7000.0
+  w_swing_pos: float = 8000.0
+  w_swing_ori: float = 6000.0
+  kp_foot_pos: tuple = (500.0, 500.0, 500.0)
+  kd_foot_pos: tuple = (25.0, 25.0, 100.0)
+  kp_foot_ori: float = 400.0
+  kd_foot_ori: float = 40.0
+  w_upper: float = 500.0
+  kp_upper: tuple = (100.0, 100.0, 100.0, 50.0, 40.0, 40.0, 100.0, 100.0, 100.0, 100.0, 50.0, 40.0, 40.0)
+  kd_upper: tuple = (15.0, 15.0, 15.0, 7.0, 5.0, 5.0, 20.0, 15.0, 15.0, 15.0, 5.0, 4.0, 4.0)
+  w_leg_posture: float = 0.0  # optional weak leg joint posture task (null-space drift)
+  lambda_qdd: float = 5e-6
+  lambda_torque: float = 1e-3  # wrench regularisation on (tau_x, tau_y, tau_z), SI units
+  lambda_force: float = 1e-4  # on (f_x, f_y, f_z)
+  mu: float = 0.4
+  foot_half_length: float = 0.08
+  foot_half_width: float = 0.04
+  torque_limits: bool = True
+  swing_base_free: bool = True  # zero the floating-base columns of the swing-foot Jacobians
+  force_scale: float = 100.0
+  cost_scale: float = 1e-3
+  iters: int = 50
+  rho: float = 5e-2
+  alpha: float = 1.6
+  sigma: float = 1e-6
+  max_residual: float = 1.0  # fallback if the scaled primal residual exceeds this
+
+
+class WbcRefs(NamedTuple):
+  """Task references for one tick (world frame)."""
+
+  com_z: jnp.ndarray  # () desired CoM height (world)
+  torso_R: jnp.ndarray  # (3, 3)
+  torso_w: jnp.ndarray  # (3,) desired angular velocity
+  foot_pos: jnp.ndarray  # (2, 3) [left, right]
+  foot_vel: jnp.ndarray  # (2, 3)
+  foot_acc: jnp.ndarray  # (2, 3)
+  foot_R: jnp.ndarray  # (2, 3, 3)
+  foot_w: jnp.ndarray  # (2, 3)
+  swing: jnp.ndarray  # (2,) 1.0 where the foot swings (swing weights), 0.0 in stance
+  fz_max: jnp.ndarray  # (2,) normal-force upper bound per foot (0 for a swing foot)
+  upper_q: jnp.ndarray  # (13,) upper-body posture
+  com_xy: jnp.ndarray  # (2,) desired CoM xy (used when com_xy_on)
+  com_xy_on: jnp.ndarray  # () 1.0 to track com_xy (balance), 0.0 to leave it free (ALIP walking)
+
+
+class WbcOut(NamedTuple):
+  """Solver output and diagnostics."""
+
+  tau: jnp.ndarray  # (25,) motor torques
+  forces: jnp.ndarray  # (2, 6) sole wrenches (local axes; tau then f)
+  qdd: jnp.ndarray  # (nv,) commanded accelerations (full coordinates)
+  warm: tuple  # (x, z, y) for the next tick
+  fallback: jnp.ndarray  # () bool, the previous torque was used
+  prim_res: jnp.ndarray
+  dual_res: jnp.ndarray
+
+
+def cone_matrix(mu: float, X: float, Y: float) -> np.ndarray:
+  """(17, 6) rows U with U w >= 0 for a rectangular sole wrench w = (tau, f) (Caron et al. 2015).
+
+  Row 0 is f_z itself (its upper bound is F_z^max); the rest are friction pyramid (4), CoP (4)
+  and yaw-torque (8) rows.
+  """
+  rows = [[0, 0, 0, 0, 0, 1]]
+  for s in (1, -1):
+    rows.append([0, 0, 0, s, 0, mu])
+    rows.append([0, 0, 0, 0, s, mu])
+  for s in (1, -1):
+    rows.append([s, 0, 0, 0, 0, Y])
+    rows.append([0, s, 0, 0, 0, X])
+  # tau_z + mu (X+Y) f_z - |Y f_x - mu tau_x| - |X f_y - mu tau_y| >= 0 and the mirrored one.
+  for sz in (1, -1):
+    for a in (1, -1):
+      for b in (1, -1):
+        rows.append([a * sz * mu, b * sz * mu, sz, -a * Y, -b * X, mu * (X + Y)])
+  return np.array(rows, dtype=float)
+
+
+class Wbc:
+  """Constants of the WBC (NumPy, built once) and its per-tick solve."""
+
+  def __init__(self, m, idx: robot.Index, cfg: WbcConfig = WbcConfig()):
+    self.cfg, self.idx = cfg, idx
+    self.T = jnp.asarray(idx.reduced_T, jnp.float32)
+    self.nr = idx.reduced_T.shape[1]
+    if not np.array_equal(idx.act_reduced, np.arange(6, self.nr)):
+      raise ValueError("WBC expects the motors to drive reduced coordinates 6..nr-1 in order")
+    self.n = self.nr + 12
+    U = cone_matrix(cfg.mu, cfg.foot_half_length, cfg.foot_half_width)
+    self.cone = jnp.asarray(U, jnp.float32)
+    self.n_cone = U.shape[0]
+    self.foot_body = idx.foot_body
+    self.torso_body = idx.torso_body
+    # Reduced index of each upper-body and leg dof.
+    keep = list(idx.reduced_keep)
+    self.upper_r = np.array([keep.index(v) for v in idx.upper_dof])
+    legs = [v for v in idx.leg_dof.ravel() if v in keep]
+    self.leg_r = np.array([keep.index(v) for v in legs])
+    self.leg_qadr = np.array([idx.qadr[n] for n in _dof_names(idx, legs)])
+    self.tau_lo = jnp.asarray(idx.ctrl_lo, jnp.float32)
+    self.tau_hi = jnp.asarray(idx.ctrl_hi, jnp.float32)
+    self.wrench_scale = jnp.asarray(np.where(np.arange(6) < 3, cfg.force_scale / 10.0, cfg.force_scale), jnp.float32)
+
+  # --------------------------------------------------------------------------- kinematics
+
+  def _com_jac(self, mx: mjx.Model, d: mjx.Data) -> jnp.ndarray:
+    """(3, nv) whole-body CoM Jacobian from cdof: each dof moves the CoM of its subtree."""
+    body = np.asarray(mx.dof_bodyid)
+    root = np.asarray(mx.body_rootid)[body]
+    sub_com = d.subtree_com[body]
+    ang, lin = d.cdof[:, :3], d.cdof[:, 3:]
+    v = lin + jnp.cross(ang, sub_com - d.subtree_com[root])
+    w = jnp.asarray(mx.body_subtreemass)[body] / mx.body_mass.sum()
+    return (w[:, None] * v).T
+
+  def _site_jac(self, mx, d, body, point):
+    jp, jr = mjx.jac(mx, d, point, body)
+    return jp.T, jr.T
+
+  # --------------------------------------------------------------------------- solve
+
+  def solve(self, mx: mjx.Model, d: mjx.Data, refs: WbcRefs, warm, tau_prev: jnp.ndarray,
+            q_leg_nominal: jnp.ndarray | None = None) -> WbcOut:
+    """One WBC tick: build the QP from the current state and solve it."""
+    cfg, idx, T = self.cfg, self.idx, self.T
+    M = mjx.full_m(mx, d)
+    h = d.qfrc_bias - d.qfrc_passive
+    Mr = T.T @ M @ T
+    hr = T.T @ h
+    qd = d.qvel
+    nur = qd[idx.reduced_keep]
+
+    tasks_J, tasks_a, tasks_w = [], [], []
+
+    def add(J, a, w):
+      tasks_J.append(J @ T)
+      tasks_a.append(a)
+      tasks_w.append(jnp.broadcast_to(jnp.asarray(w, jnp.float32), a.shape))
+
+    # CoM: height always; xy only while balancing.
+    Jc = self._com_jac(mx, d)
+    c = robot.com(mx, d)
+    cz = c[2]
+    vc = Jc @ qd
+    vz = vc[2]
+    add(Jc[:2], cfg.kp_com_xy * (refs.com_xy - c[:2]) - cfg.kd_com_xy * vc[:2], refs.com_xy_on * cfg.w_com_xy)
+    add(Jc[2:3], jnp.atleast_1d(cfg.kp_com_z * (refs.com_z - cz) - cfg.kd_com_z * vz), cfg.w_com_z)
+
+    # Torso orientation (gains in the yaw frame of the torso).
+    R = d.site_xmat[idx.torso_site].reshape(3, 3)
+    _, Jr_t = self._site_jac(mx, d, self.torso_body, d.site_xpos[idx.torso_site])
+    w_t = Jr_t @ qd
+    Ry = geometry.rot_z(geometry.heading(R))
+    e = Ry.T @ geometry.rot_log(refs.torso_R @ R.T)
+    ew = Ry.T @ (refs.torso_w - w_t)
+    a_t = Ry @ (jnp.asarray(cfg.kp_torso) * e + jnp.asarray(cfg.kd_torso) * ew)
+    add(Jr_t, a_t, cfg.w_torso)
+
+    # Feet.
+    Jcs = []
+    for i in range(2):
+      p = d.site_xpos[idx.foot_site[i]]
+      Rf = d.site_xmat[idx.foot_site[i]].reshape(3, 3)
+      Jp, Jr = self._site_jac(mx, d, self.foot_body[i], p)
+      Jcs.append(jnp.concatenate([Rf.T @ Jr, Rf.T @ Jp], 0))  # wrench (tau, f) in sole axes
+      sw = refs.swing[i]
+      if cfg.swing_base_free:
+        mask = jnp.ones(Jp.shape[1]).at[:6].set(1.0 - sw)
+        Jp_t, Jr_t2 = Jp * mask, Jr * mask
+      else:
+        Jp_t, Jr_t2 = Jp, Jr
+      v = Jp @ qd
+      w = Jr @ qd
+      a_p = refs.foot_acc[i] + jnp.asarray(cfg.kp_foot_pos) * (refs.foot_pos[i] - p) \
+          + jnp.asarray(cfg.kd_foot_pos) * (refs.foot_vel[i] - v)
+      a_r = cfg.kp_foot_ori * geometry.rot_log(refs.foot_R[i] @ Rf.T) + cfg.kd_foot_ori * (refs.foot_w[i] - w)
+      add(Jp_t, a_p, sw * cfg.w_swing_pos + (1 - sw) * cfg.w_stance_pos)
+      add(Jr_t2, a_r, sw * cfg.w_swing_ori + (1 - sw) * cfg.w_stance_ori)
+
+    # Upper body posture (joint space: rows of the identity in reduced coordinates).
+    q_up = d.qpos[idx.upper_qadr]
+    a_up = jnp.asarray(cfg.kp_upper) * (refs.upper_q - q_up) - jnp.asarray(cfg.kd_upper) * nur[self.upper_r]
+    Sel = jnp.zeros((13, self.nr)).at[jnp.arange(13), self.upper_r].set(1.0)
+    tasks_J.append(Sel)
+    tasks_a.append(a_up)
+    tasks_w.append(jnp.full(13, cfg.w_upper))
+    if cfg.w_leg_posture > 0 and q_leg_nominal is not None:
+      nl = self.leg_r.size
+      SelL = jnp.zeros((nl, self.nr)).at[jnp.arange(nl), self.leg_r].set(1.0)
+      tasks_J.append(SelL)
+      tasks_a.append(40.0 * (q_leg_nominal - d.qpos[self.leg_qadr]) - 5.0 * nur[self.leg_r])
+      tasks_w.append(jnp.full(nl, cfg.w_leg_posture))
+
+    Jt = jnp.concatenate(tasks_J, 0)
+    at = jnp.concatenate(tasks_a, 0)
+    wt = jnp.concatenate(tasks_w, 0) * cfg.cost_scale
+
+    # QP in scaled variables x = [nu_dd; F / s].
+    s = jnp.tile(self.wrench_scale, 2)
+    Jcr = jnp.concatenate(Jcs, 0) @ T  # (12, nr)
+    JcrS = Jcr * s[:, None]  # generalized force = JcrS' x_F
+    Pq = Jt.T @ (wt[:, None] * Jt) + cfg.lambda_qdd * cfg.cost_scale * Mr
+    lam = jnp.tile(jnp.array([cfg.lambda_torque] * 3 + [cfg.lambda_force] * 3), 2) * cfg.cost_scale * s**2
+    P = jnp.zeros((self.n, self.n)).at[:self.nr, :self.nr].set(Pq)
+    P = P.at[self.nr:, self.nr:].set(jnp.diag(lam))
+    qv = jnp.concatenate([-Jt.T @ (wt * at), jnp.zeros(12)])
+
+    # Equality: floating-base rows of M_r nu_dd - J_c' F = -h_r.
+    A = jnp.concatenate([Mr, -JcrS.T], 1)  # (nr, n): rows give tau - h_r
+    E, e = A[:6], -hr[:6]
+    # Inequalities: cone per foot, optional torque rows.
+    cone = self.cone * self.wrench_scale[None, :]
+    G = jnp.zeros((2 * self.n_cone, self.n))
+    G = G.at[:self.n_cone, self.nr:self.nr + 6].set(cone)
+    G = G.at[self.n_cone:, self.nr + 6:].set(cone)
+    big = qp.INF
+    lo = jnp.zeros(2 * self.n_cone)
+    hi = jnp.full(2 * self.n_cone, big)
+    hi = hi.at[0].set(refs.fz_max[0]).at[self.n_cone].set(refs.fz_max[1])
+    if cfg.torque_limits:
+      G = jnp.concatenate([G, A[6:]], 0)
+      lo = jnp.concatenate([lo, self.tau_lo - hr[6:]])
+      hi = jnp.concatenate([hi, self.tau_hi - hr[6:]])
+    # Row scaling so that every inequality row has unit norm (ADMM conditioning).
+    rn = jnp.linalg.norm(G, axis=1) + 1e-9
+    G, lo, hi = G / rn[:, None], lo / rn, jnp.where(hi >= big, big, hi / rn)
+    en = jnp.linalg.norm(E, axis=1) + 1e-9
+    E, e = E / en[:, None], e / en
+
+    sol = qp.solve(P, qv, G, lo, hi, E=E, e=e, iters=cfg.iters, rho=cfg.rho, alpha=cfg.alpha,
+                   sigma=cfg.sigma, warm=warm)
+    x = sol.x
+    tau = (A[6:] @ x) + hr[6:]
+    F = (x[self.nr:] * s).reshape(2, 6)
+    bad = ~jnp.isfinite(x).all() | ~jnp.isfinite(tau).all() | (sol.prim_res > cfg.max_residual)
+    tau = jnp.where(bad, tau_prev, jnp.clip(tau, self.tau_lo, self.tau_hi))
+    xs = jnp.where(bad, 0.0, x)
+    new_warm = (xs, jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y))
+    qdd = T @ x[:self.nr]
+    return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res)
+
+  def init_warm(self):
+    """Zero warm start of the right size."""
+    m_rows = 2 * self.n_cone + (self.nr - 6 if self.cfg.torque_limits else 0)
+    z = jnp.zeros(m_rows)
+    return (jnp.zeros(self.n), z, z)
+
+
+def _dof_names(idx: robot.Index, dofs):
+  inv = {v: k for k, v in idx.vadr.items()}
+  return [inv[v] for v in dofs]
