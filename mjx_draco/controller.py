@@ -72,6 +72,7 @@ class CtrlState(NamedTuple):
   n_fallback: jnp.ndarray  # () int, WBC fallbacks so far
   n_mpc_bad: jnp.ndarray  # () int, non-finite MPC solutions so far
   com_xy0: jnp.ndarray  # (2,) CoM xy held during the initial balance
+  slope: jnp.ndarray  # (2,) known ground slope (k_x, k_y): z = k_x x + k_y y + const
 
 
 class TickInfo(NamedTuple):
@@ -98,7 +99,7 @@ class Controller:
 
   # ------------------------------------------------------------------------- state
 
-  def init(self, mx: mjx.Model, d: mjx.Data, stance0=1.0) -> CtrlState:
+  def init(self, mx: mjx.Model, d: mjx.Data, stance0=1.0, slope=(0.0, 0.0)) -> CtrlState:
     """Controller state for a robot standing at `d` (feet on the floor)."""
     fp, fR = robot.foot_poses(self.idx, d)
     fyaw = jax.vmap(geometry.heading)(fR)
@@ -113,7 +114,7 @@ class Controller:
         yaw0=yaw0, yaw_mpc=yaw0, sw=sw, target=fp[sw_i], target_yaw=fyaw[sw_i], mpc_u=jnp.zeros(2),
         action=jnp.zeros(3), wbc_warm=self.wbc.init_warm(), tau=jnp.zeros(self.idx.nu),
         n_fallback=jnp.array(0, jnp.int32), n_mpc_bad=jnp.array(0, jnp.int32),
-        com_xy0=robot.com(mx, d)[:2])
+        com_xy0=robot.com(mx, d)[:2], slope=jnp.asarray(slope, jnp.float32))
 
   # ------------------------------------------------------------------------- helpers
 
@@ -140,7 +141,7 @@ class Controller:
     ly = alip.ly_from_speed(self.ap, cmd.vx)
     lx = alip.lx_offset_from_speed(self.ap, cmd.vy)
     out = self.mpc.solve(x4, self.remaining_time(s), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
-                         p_st=p_st, psi0=s.yaw0)
+                         k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=s.yaw0)
     res = jnp.zeros(3) if residual is None else jnp.clip(residual, -1.0, 1.0) * jnp.asarray(cfg.residual_scale)
     u = out.u_fp + res[:2]
     u = alip.clip_to_foot_box(u, s.stance, cfg.mpc_cfg.u_x_max, cfg.mpc_cfg.u_y_min, cfg.mpc_cfg.u_y_max)
@@ -154,7 +155,7 @@ class Controller:
     in_st = R_st.T @ (world - p_st)
     in_st = in_st.at[1].set(jnp.where(s.stance * in_st[1] < cfg.mpc_cfg.u_y_min, s.stance * cfg.mpc_cfg.u_y_min, in_st[1]))
     world = p_st + R_st @ in_st
-    target = world.at[2].set(s.foot_pos[ist, 2])
+    target = world.at[2].set(p_st[2] + s.slope @ (world[:2] - p_st[:2]))
     ok = jnp.isfinite(target).all() & jnp.isfinite(yaw_t)
     target = jnp.where(ok, target, s.target)
     yaw_t = jnp.where(ok, yaw_t, s.target_yaw)
@@ -217,8 +218,9 @@ class Controller:
 
     # References.
     ref = swing.evaluate(s.sw, s.t_step, cfg.swing_cfg)
-    st_pos, st_R = s.foot_pos, jax.vmap(geometry.rot_z)(s.foot_yaw)
-    swing_R = geometry.rot_z(ref.yaw)
+    R_plane = plane_rotation(s.slope)
+    st_pos, st_R = s.foot_pos, jax.vmap(lambda y: R_plane @ geometry.rot_z(y))(s.foot_yaw)
+    swing_R = R_plane @ geometry.rot_z(ref.yaw)
     swing_mask = jnp.where(in_ds, 0.0, 1.0)
     is_sw = (jnp.arange(2) == isw) & ~in_ds
     foot_pos_ref = jnp.where(is_sw[:, None], ref.pos[None], st_pos)
@@ -247,3 +249,15 @@ class Controller:
         ticks=jnp.where(advance & ~switch, s.ticks + 1, s.ticks), wbc_warm=out.warm, tau=out.tau,
         n_fallback=s.n_fallback + out.fallback.astype(jnp.int32))
     return s, out.tau, TickInfo(switch, out.fallback, out.prim_res, out.forces)
+
+
+def plane_rotation(slope: jnp.ndarray) -> jnp.ndarray:
+  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (identity when flat)."""
+  n = jnp.array([-slope[0], -slope[1], 1.0])
+  n = n / jnp.linalg.norm(n)
+  axis = jnp.array([-n[1], n[0], 0.0])  # z x n
+  s = jnp.linalg.norm(axis)
+  c = n[2]
+  k = axis / jnp.where(s > 1e-9, s, 1.0)
+  K = geometry.skew(k)
+  return jnp.eye(3) + s * K + (1 - c) * (K @ K)

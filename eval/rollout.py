@@ -1,0 +1,331 @@
+"""Run the ALIP-MPC + WBC controller on DRACO 3 in MJX for N envs and report what happened.
+
+  python -m eval.rollout --envs 4 --seconds 20 --vx 0.3 --out result.json --plot walk.png
+  python -m eval.rollout --profile forward-ramp --seconds 12 --push 35,1.0,90,4.0
+  python -m eval.rollout --vx 0.3 --seconds 6 --video walk.mp4
+
+Result JSON keys: fell, time_alive_s, mean_vx, mean_vy, mean_yaw_rate (per env, heading frame,
+measured from the first touchdown to the end or the fall), cmd_vx, cmd_vy, cmd_yaw_rate (time
+averages of the command over the same window), traces (per plan step, first --trace-envs envs),
+footsteps (touchdowns per env: t, x, y, yaw, side), qp_fallbacks, mpc_fallbacks, max_abs_tau,
+steps, wall_s.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from mjx_draco import controller, geometry, robot
+
+# Named command profiles: list of (t_start, vx, vy, yaw_rate), piecewise constant.
+PROFILES = {
+    "stand": [(0.0, 0.0, 0.0, 0.0)],
+    "in-place": [(0.0, 0.0, 0.0, 0.0)],
+    "forward": [(0.0, 0.3, 0.0, 0.0)],
+    "backward": [(0.0, -0.3, 0.0, 0.0)],
+    "left": [(0.0, 0.0, 0.2, 0.0)],
+    "right": [(0.0, 0.0, -0.2, 0.0)],
+    "turn": [(0.0, 0.0, 0.0, 0.5)],
+    "forward-ramp": [(0.0, 0.0, 0.0, 0.0), (2.0, 0.2, 0.0, 0.0), (4.0, 0.4, 0.0, 0.0), (6.0, 0.6, 0.0, 0.0),
+                     (8.0, 0.8, 0.0, 0.0)],
+    "lateral-ramp": [(0.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.2, 0.0), (4.0, 0.0, 0.4, 0.0), (6.0, 0.0, 0.6, 0.0),
+                     (8.0, 0.0, 0.8, 0.0)],
+    "turn-ramp": [(0.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.0, 0.4), (4.0, 0.0, 0.0, 0.8), (6.0, 0.0, 0.0, 1.27)],
+    "mixed": [(0.0, 0.0, 0.0, 0.0), (2.0, 0.3, 0.0, 0.0), (5.0, 0.3, 0.0, 0.4), (8.0, 0.0, 0.2, 0.0),
+              (11.0, -0.2, 0.0, 0.0)],
+}
+FALL_COM_Z = 0.45  # CoM this low above the floor (world z) counts as a fall
+FALL_TILT = 0.8  # rad of torso roll or pitch
+
+
+def parse_push(text: str | None):
+  """'force,duration,direction_deg,time' -> tuple, with a clear error."""
+  if not text:
+    return None
+  try:
+    f, dur, direction, t = (float(v) for v in text.split(","))
+  except ValueError:
+    raise SystemExit(f"--push expects 'force,duration,direction_deg,time' (e.g. 35,1.0,90,3.0), got '{text}'")
+  if dur <= 0:
+    raise SystemExit("--push duration must be > 0")
+  return f, dur, direction, t
+
+
+def command_schedule(args, n_plan: int, dt_plan: float) -> np.ndarray:
+  """(n_plan, 3) command (vx, vy, yaw_rate) per plan step."""
+  if args.profile:
+    if args.profile not in PROFILES:
+      raise SystemExit(f"unknown --profile '{args.profile}'; choose from {', '.join(sorted(PROFILES))}")
+    segs = PROFILES[args.profile]
+  else:
+    segs = [(0.0, args.vx, args.vy, args.yaw_rate)]
+  t = np.arange(n_plan) * dt_plan
+  cmd = np.zeros((n_plan, 3), np.float32)
+  for t0, vx, vy, wz in segs:
+    cmd[t >= t0] = (vx, vy, wz)
+  return cmd
+
+
+def build(args):
+  """Model, controller and the jitted batched rollout."""
+  m = robot.load_model()
+  idx = robot.make_index(m)
+  cfg = controller.ControllerConfig()
+  if args.slope:
+    m = tilt_floor(m, args.slope)
+  mx = robot.put_model(m)
+  ctrl = controller.Controller(m, idx, cfg)
+  ticks = cfg.plan_every
+  k_x = float(np.tan(np.deg2rad(args.slope))) if args.slope else 0.0
+  push = parse_push(args.push)
+  dt = float(m.opt.timestep)
+
+  def one_env(d, s, cmds, plan_t0):
+    def plan_step(carry, xs):
+      d, s, alive, tmax = carry
+      c, t_plan = xs
+      cmd = controller.Command(c[0], c[1], c[2])
+
+      def tick(carry, i):
+        d, s, alive, tmax = carry
+        s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
+        s, tau, info = ctrl.tick(mx, d, s, cmd)
+        t = t_plan + i * dt
+        xfrc = d.xfrc_applied
+        if push is not None:
+          f, dur, direction, t0 = push
+          on = (t >= t0) & (t < t0 + dur)
+          fvec = f * jnp.array([np.cos(np.deg2rad(direction)), np.sin(np.deg2rad(direction)), 0.0])
+          xfrc = xfrc.at[idx.torso_body, :3].set(jnp.where(on, fvec, 0.0))
+        d_new = mjx.step(mx, d.replace(ctrl=tau, xfrc_applied=xfrc))
+        rpy = robot.torso_euler(idx, d_new)
+        ok = robot.is_finite(d_new) & (robot.com(mx, d_new)[2] > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
+        alive_new = alive & ok
+        # A fallen env is frozen (its state stops changing) so its numbers stay finite.
+        d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), d_new, d)
+        tmax = jnp.maximum(tmax, jnp.where(alive, jnp.abs(tau).max(), 0.0))
+        fp = d.site_xpos[idx.foot_site]
+        fyaw = jax.vmap(geometry.heading)(d.site_xmat[idx.foot_site].reshape(2, 3, 3))
+        land = info.switched & alive
+        # The foot that just landed is the new stance foot.
+        side = jnp.where(s.stance > 0, 1, 0)
+        step_rec = jnp.concatenate([jnp.stack([t, land.astype(jnp.float32), side.astype(jnp.float32)]),
+                                    fp[side, :2], fyaw[side][None]])
+        return (d, s, alive_new, tmax), step_rec
+
+      (d, s, alive, tmax), steps = jax.lax.scan(tick, (d, s, alive, tmax), jnp.arange(ticks))
+      x4, extra, _ = ctrl.alip_state(mx, d, s)
+      rec = dict(
+          t=t_plan, com=robot.com(mx, d), com_vel=robot.com_vel(mx, d), rpy=robot.torso_euler(idx, d),
+          stance=s.stance, alip=jnp.concatenate([x4, extra]), feet=d.site_xpos[idx.foot_site],
+          target=s.target, cmd=c, alive=alive, t_r=ctrl.remaining_time(s))
+      if args.video:
+        rec["qpos"] = d.qpos
+      return (d, s, alive, tmax), (rec, steps)
+
+    xs = (cmds, plan_t0)
+    init = (d, s, jnp.array(True), jnp.zeros(()))
+    (d, s, alive, tmax), (rec, steps) = jax.lax.scan(plan_step, init, xs)
+    return dict(rec=rec, steps=steps, qp_fallbacks=s.n_fallback, mpc_fallbacks=s.n_mpc_bad,
+                max_abs_tau=tmax, n_steps=s.step_count)
+
+  run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, None, None)))
+  return m, idx, mx, ctrl, run, k_x
+
+
+def tilt_floor(m, deg: float):
+  """Tilt the floor about the world y axis through the origin (uphill towards +x)."""
+  import mujoco
+
+  gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+  a = np.deg2rad(deg)
+  m.geom_quat[gid] = [np.cos(-a / 2), 0.0, np.sin(-a / 2), 0.0]
+  return m
+
+
+def summarize(out, args, dt_plan: float) -> dict:
+  """Host-side metrics from the batched rollout output."""
+  rec = {k: np.asarray(v) for k, v in out["rec"].items()}
+  steps = np.asarray(out["steps"])  # (N, n_plan, ticks, 6)
+  n_env, n_plan = rec["alive"].shape
+  alive = rec["alive"]
+  fell = ~alive[:, -1]
+  t = rec["t"][0] + dt_plan
+  t_alive = np.where(fell, t[np.argmin(alive, axis=1)], t[-1])
+  res = dict(fell=fell.tolist(), time_alive_s=t_alive.round(4).tolist())
+  mvx, mvy, mwz, cvx, cvy, cwz, footsteps = [], [], [], [], [], [], []
+  for e in range(n_env):
+    st = steps[e].reshape(-1, steps.shape[-1])
+    lands = st[st[:, 1] > 0.5]
+    footsteps.append([[round(float(v), 4) for v in (r[0], r[3], r[4], r[5])] + ["right" if r[2] > 0.5 else "left"]
+                      for r in lands])
+    t_first = lands[0, 0] if len(lands) else t[-1]
+    win = (t >= t_first) & alive[e]
+    if win.sum() < 2:
+      mvx.append(float("nan")), mvy.append(float("nan")), mwz.append(float("nan"))
+      cvx.append(float("nan")), cvy.append(float("nan")), cwz.append(float("nan"))
+      continue
+    yaw = np.unwrap(rec["rpy"][e, :, 2])
+    v = rec["com_vel"][e]
+    c, s = np.cos(yaw), np.sin(yaw)
+    v_head = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], -1)
+    mvx.append(float(v_head[win, 0].mean()))
+    mvy.append(float(v_head[win, 1].mean()))
+    tw = t[win]
+    mwz.append(float((yaw[win][-1] - yaw[win][0]) / max(tw[-1] - tw[0], 1e-9)))
+    cmd = rec["cmd"][e][win]
+    cvx.append(float(cmd[:, 0].mean())), cvy.append(float(cmd[:, 1].mean())), cwz.append(float(cmd[:, 2].mean()))
+  r4 = lambda xs: [round(x, 4) for x in xs]  # noqa: E731
+  res.update(mean_vx=r4(mvx), mean_vy=r4(mvy), mean_yaw_rate=r4(mwz), cmd_vx=r4(cvx), cmd_vy=r4(cvy),
+             cmd_yaw_rate=r4(cwz), footsteps=footsteps,
+             qp_fallbacks=np.asarray(out["qp_fallbacks"]).tolist(),
+             mpc_fallbacks=np.asarray(out["mpc_fallbacks"]).tolist(),
+             max_abs_tau=np.asarray(out["max_abs_tau"]).round(2).tolist(),
+             steps=np.asarray(out["n_steps"]).tolist())
+  k = min(args.trace_envs, n_env)
+  res["traces"] = {key: (val[:k] if val.dtype == bool else np.round(val[:k], 5)).tolist()
+                   for key, val in rec.items() if key not in ("t", "qpos")}
+  res["traces"]["t"] = np.round(t, 5).tolist()
+  return res
+
+
+def plot(res: dict, path: str):
+  """Commanded vs measured velocity and footsteps of the traced envs."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  tr = res["traces"]
+  t = np.array(tr["t"])
+  vel = np.array(tr["com_vel"])
+  cmd = np.array(tr["cmd"])
+  rpy = np.array(tr["rpy"])
+  fig, ax = plt.subplots(2, 2, figsize=(12, 8))
+  for e in range(vel.shape[0]):
+    yaw = np.unwrap(rpy[e, :, 2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    vh = np.stack([c * vel[e, :, 0] + s * vel[e, :, 1], -s * vel[e, :, 0] + c * vel[e, :, 1]], -1)
+    ax[0, 0].plot(t, vh[:, 0], lw=0.8, label=f"env {e}")
+    ax[0, 1].plot(t, vh[:, 1], lw=0.8)
+    ax[1, 0].plot(t, np.gradient(yaw, t), lw=0.8)
+  for a, j, name in ((ax[0, 0], 0, "forward v [m/s]"), (ax[0, 1], 1, "lateral v [m/s]"), (ax[1, 0], 2, "yaw rate [rad/s]")):
+    a.plot(t, cmd[0, :, j], "k--", lw=1.5, label="command")
+    a.set_xlabel("t [s]")
+    a.set_ylabel(name)
+    a.grid(alpha=0.3)
+  ax[0, 0].legend(fontsize=7)
+  com = np.array(tr["com"])
+  for e, steps in enumerate(res["footsteps"][: vel.shape[0]]):
+    ax[1, 1].plot(com[e, :, 0], com[e, :, 1], lw=0.8, label=f"CoM env {e}")
+    for st in steps:
+      ax[1, 1].plot(st[1], st[2], "o" if st[4] == "left" else "s", ms=4, color="tab:blue" if st[4] == "left" else "tab:red")
+  ax[1, 1].set_aspect("equal", adjustable="datalim")
+  ax[1, 1].set_title("CoM path; footsteps (o left, s right)")
+  ax[1, 1].grid(alpha=0.3)
+  fig.suptitle(f"fell: {sum(res['fell'])}/{len(res['fell'])}   mean vx {np.nanmean(res['mean_vx']):.3f} m/s")
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def render_video(m, qpos: np.ndarray, path: str, fps: int = 30, dt_plan: float = 0.00875):
+  """Offscreen MuJoCo rendering of env 0 from its qpos trace."""
+  import mujoco
+  import imageio
+
+  stride = max(1, int(round(1.0 / (fps * dt_plan))))
+  d = mujoco.MjData(m)
+  r = mujoco.Renderer(m, 480, 640)
+  cam = mujoco.MjvCamera()
+  cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+  cam.trackbodyid = 1
+  cam.distance, cam.elevation, cam.azimuth = 2.2, -15.0, 120.0
+  frames = []
+  for q in qpos[::stride]:
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    r.update_scene(d, cam)
+    frames.append(r.render())
+  imageio.mimsave(path, frames, fps=fps)
+  return frames
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--envs", type=int, default=1)
+  p.add_argument("--seconds", type=float, default=10.0)
+  p.add_argument("--vx", type=float, default=0.0)
+  p.add_argument("--vy", type=float, default=0.0)
+  p.add_argument("--yaw-rate", type=float, default=0.0)
+  p.add_argument("--profile", default=None, help=f"named command profile: {', '.join(sorted(PROFILES))}")
+  p.add_argument("--push", default=None, help="force_N,duration_s,direction_deg,time_s (0 deg = +x, 90 = +y)")
+  p.add_argument("--slope", type=float, default=0.0, help="floor pitch in degrees (uphill towards +x)")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--stance", choices=["right", "left", "random"], default="random")
+  p.add_argument("--out", default=None)
+  p.add_argument("--plot", default=None)
+  p.add_argument("--video", default=None)
+  p.add_argument("--trace-envs", type=int, default=4)
+  args = p.parse_args(argv)
+  if args.envs < 1:
+    raise SystemExit("--envs must be >= 1")
+  if args.seconds <= 0:
+    raise SystemExit("--seconds must be > 0")
+
+  t0 = time.time()
+  m, idx, mx, ctrl, run, k_x = build(args)
+  dt_plan = ctrl.cfg.plan_every * ctrl.dt
+  n_plan = int(np.ceil(args.seconds / dt_plan))
+  cmds = jnp.asarray(command_schedule(args, n_plan, dt_plan))
+  plan_t0 = jnp.arange(n_plan, dtype=jnp.float32) * dt_plan
+  q0 = robot.nominal_qpos(m)
+  d0 = robot.make_data(m, mx, q0)
+  rng = np.random.default_rng(args.seed)
+  stance = {"right": np.ones(args.envs), "left": -np.ones(args.envs)}.get(
+      args.stance, rng.choice([-1.0, 1.0], size=args.envs))
+  ds = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (args.envs,) + x.shape), d0)
+  ss = jax.vmap(lambda st: ctrl.init(mx, d0, st, (k_x, 0.0)))(jnp.asarray(stance, jnp.float32))
+  print(f"compiling rollout for {args.envs} env(s), {args.seconds:.1f} s ({n_plan} plan steps) ...", flush=True)
+  lowered = run.lower(ds, ss, cmds, plan_t0)
+  compiled = lowered.compile()
+  t1 = time.time()
+  print(f"compiled in {t1 - t0:.1f} s; simulating ...", flush=True)
+  out = compiled(ds, ss, cmds, plan_t0)
+  jax.block_until_ready(out)
+  wall = time.time() - t1
+  res = summarize(out, args, dt_plan)
+  res["wall_s"] = round(wall, 3)
+  res["args"] = vars(args)
+  print(f"simulated {args.envs} x {args.seconds:.1f} s in {wall:.1f} s")
+  print(f"fell {sum(res['fell'])}/{args.envs}; mean vx {res['mean_vx']} vy {res['mean_vy']} "
+        f"yaw-rate {res['mean_yaw_rate']}; steps {res['steps']}; qp fallbacks {res['qp_fallbacks']}; "
+        f"max |tau| {res['max_abs_tau']}")
+  if args.out:
+    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "w") as f:
+      json.dump(res, f)
+    print(f"wrote {args.out}")
+  if args.plot:
+    plot(res, args.plot)
+    print(f"wrote {args.plot}")
+  if args.video:
+    qpos = np.asarray(out["rec"]["qpos"][0]) if "qpos" in out["rec"] else None
+    if qpos is None:
+      raise SystemExit("internal: qpos trace missing")
+    render_video(m, qpos, args.video, dt_plan=dt_plan)
+    print(f"wrote {args.video}")
+  return res
+
+
+if __name__ == "__main__":
+  sys.exit(0 if main() is not None else 1)
