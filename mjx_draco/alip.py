@@ -134,8 +134,8 @@ def desired_end_state(
 ) -> Array:
   """E_n^des = [x_c^des, sigma_n W/2, L_x^off - sigma_n L_x^main, L_y^des], (..., 4)."""
   sn = stance_sign(sigma0, n)
-  ly = jnp.broadcast_to(jnp.asarray(ly_des, sn.dtype), sn.shape)
-  lxo = jnp.broadcast_to(jnp.asarray(lx_offset, sn.dtype), sn.shape)
+  sn, ly, lxo = jnp.broadcast_arrays(sn, jnp.asarray(ly_des, sn.dtype),
+                                     jnp.asarray(lx_offset, sn.dtype))
   return jnp.stack(
       [xc_des(p, ly), sn * p.width / 2.0, lxo - sn * lx_main(p), ly], axis=-1
   )

@@ -1,0 +1,257 @@
+"""Fixed-iteration, box-projected ADMM (OSQP-style) for small dense QPs.
+
+Solves   min 1/2 x'Px + q'x   s.t.   l <= C x <= u   (and optionally E x = e)
+
+for ONE problem with a static iteration count (vmap at the edge). Features:
+over-relaxation alpha, per-row rho (vector), proximal sigma, soft rows
+(quadratic penalty 1/2 w dist^2(Cx, [l, u]) per row), an exact-equality variant
+(E x = e kept exactly in every x-update via a Schur complement), warm start
+(x, z, y) and primal/dual residuals. Jit-able and reverse-mode differentiable
+by unrolling.
+
+Infinite bounds: use +-INF (= 1e10), a large finite number, so that clips and
+products stay finite in float32; +-inf also works for hard rows.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+from jax.typing import ArrayLike
+
+Array = jax.Array
+
+INF = 1e10  # "infinite" bound, finite in float32
+
+
+class QPSolution(NamedTuple):
+  """ADMM result: primal x, split z = Cx, duals y (and nu for E x = e)."""
+
+  x: Array  # (n,)
+  z: Array  # (m,)
+  y: Array  # (m,)
+  prim_res: Array  # () ||Cx - z||_inf (and ||Ex - e||_inf)
+  dual_res: Array  # () ||Px + q + C'y + E'nu||_inf
+  nu: Array  # (p,) equality multipliers ((0,) without E)
+
+
+class Factor(NamedTuple):
+  """Factorisation of K = P + sigma I + C' diag(rho) C (+ Schur data for E)."""
+
+  P: Array  # (n, n)
+  C: Array  # (m, n)
+  rho: Array  # (m,)
+  sigma: Array  # ()
+  kinv: Array | None  # (n, n) explicit K^-1 (method "inv")
+  chol: Array | None  # (n, n) lower Cholesky of K (method "chol")
+  E: Array | None  # (p, n) equality rows
+  kinv_et: Array | None  # (n, p) K^-1 E'
+  s_chol: Array | None  # (p, p) lower Cholesky of E K^-1 E'
+
+
+def _k_solve(f: Factor, r: Array) -> Array:
+  """Apply K^-1 to r (n,) or (n, k)."""
+  if f.kinv is not None:
+    return f.kinv @ r
+  return jsl.cho_solve((f.chol, True), r)
+
+
+def factorize(
+    P: ArrayLike, C: ArrayLike, rho: ArrayLike, sigma: float = 1e-6,
+    E: ArrayLike | None = None, *, method: str = "chol",
+) -> Factor:
+  """Factorise K = P + sigma I + C' diag(rho) C (traceable; per-call WBC use)."""
+  P = jnp.asarray(P)
+  C = jnp.asarray(C, P.dtype)
+  n, m = P.shape[0], C.shape[0]
+  rho = jnp.broadcast_to(jnp.asarray(rho, P.dtype), (m,))
+  sigma = jnp.asarray(sigma, P.dtype)
+  K = P + sigma * jnp.eye(n, dtype=P.dtype) + C.T @ (rho[:, None] * C)
+  K = 0.5 * (K + K.T)
+  chol = jnp.linalg.cholesky(K)
+  kinv = None
+  if method == "inv":
+    kinv = jsl.cho_solve((chol, True), jnp.eye(n, dtype=P.dtype))
+    kinv = 0.5 * (kinv + kinv.T)
+  elif method != "chol":
+    raise ValueError(f"unknown factorize method {method!r} (use 'chol' or 'inv')")
+  f = Factor(P, C, rho, sigma, kinv, None if method == "inv" else chol,
+             None, None, None)
+  if E is not None:
+    E = jnp.asarray(E, P.dtype)
+    kinv_et = _k_solve(f, E.T)
+    S = E @ kinv_et
+    s_chol = jnp.linalg.cholesky(0.5 * (S + S.T))
+    f = f._replace(E=E, kinv_et=kinv_et, s_chol=s_chol)
+  return f
+
+
+def factorize_host(
+    P: np.ndarray, C: np.ndarray, rho: np.ndarray, sigma: float = 1e-6,
+    E: np.ndarray | None = None, *, dtype=jnp.float32,
+) -> Factor:
+  """Factorise constant data on the host in float64 and store K^-1 in dtype."""
+  P = np.asarray(P, np.float64)
+  C = np.asarray(C, np.float64)
+  n, m = P.shape[0], C.shape[0]
+  rho = np.broadcast_to(np.asarray(rho, np.float64), (m,))
+  K = P + sigma * np.eye(n) + C.T @ (rho[:, None] * C)
+  kinv = np.linalg.inv(0.5 * (K + K.T))
+  kinv = 0.5 * (kinv + kinv.T)
+  cast = lambda a: None if a is None else jnp.asarray(a, dtype)
+  kinv_et = s_chol = None
+  if E is not None:
+    E = np.asarray(E, np.float64)
+    kinv_et = kinv @ E.T
+    s_chol = np.linalg.cholesky(E @ kinv_et)
+  return Factor(cast(P), cast(C), cast(rho), cast(np.asarray(sigma)),
+                cast(kinv), None, cast(E), cast(kinv_et), cast(s_chol))
+
+
+def diag_rho(P: np.ndarray, C: np.ndarray, rho_bar: float = 1.0) -> np.ndarray:
+  """Row-wise rho_i = rho_bar / (C P^-1 C')_ii (host, float64)."""
+  P = np.asarray(P, np.float64)
+  C = np.asarray(C, np.float64)
+  d = np.einsum("ij,ji->i", C, np.linalg.solve(P, C.T))
+  return rho_bar / d
+
+
+def _soft_factor(soft_weight: Array | None, rho: Array) -> Array | None:
+  """Fraction w / (w + rho) of the distance removed by the soft-row prox."""
+  if soft_weight is None:
+    return None
+  w = jnp.broadcast_to(jnp.asarray(soft_weight, rho.dtype), rho.shape)
+  return jnp.where(jnp.isinf(w), 1.0, w / (w + rho))
+
+
+def solve_factored(
+    f: Factor, q: ArrayLike, l: ArrayLike, u: ArrayLike, *, iters: int = 50,
+    alpha: float = 1.6, soft_weight: ArrayLike | None = None,
+    e: ArrayLike | None = None, warm: QPSolution | tuple | None = None,
+) -> QPSolution:
+  """Run `iters` ADMM iterations on a prefactorised problem (only q, l, u vary).
+
+  soft_weight: per-row penalty w (m,) or scalar; rows with w = inf are hard.
+  e: right-hand side of E x = e (needs a Factor built with E).
+  warm: (x, z, y) or a QPSolution; zeros if None.
+  """
+  P, C, rho, sigma = f.P, f.C, f.rho, f.sigma
+  dt = P.dtype
+  n, m = P.shape[0], C.shape[0]
+  q = jnp.asarray(q, dt)
+  l = jnp.asarray(l, dt)
+  u = jnp.asarray(u, dt)
+  soft = _soft_factor(soft_weight, rho)
+  has_eq = f.E is not None
+  if has_eq:
+    if e is None:
+      raise ValueError("factor has equality rows E but no e was given")
+    e = jnp.asarray(e, dt)
+  if warm is None:
+    x0, z0, y0 = jnp.zeros(n, dt), jnp.zeros(m, dt), jnp.zeros(m, dt)
+  else:
+    x0, z0, y0 = (jnp.asarray(a, dt) for a in tuple(warm)[:3])
+  p_eq = f.E.shape[0] if has_eq else 0
+  nu0 = jnp.zeros(p_eq, dt)
+
+  def x_update(x, z, y):
+    r = sigma * x - q + C.T @ (rho * z - y)
+    xt = _k_solve(f, r)
+    nu = nu0
+    if has_eq:
+      nu = jsl.cho_solve((f.s_chol, True), f.E @ xt - e)
+      xt = xt - f.kinv_et @ nu
+    return xt, nu
+
+  def body(_, carry):
+    x, z, y, _nu = carry
+    xt, nu = x_update(x, z, y)
+    zt = C @ xt
+    x_new = alpha * xt + (1.0 - alpha) * x
+    zh = alpha * zt + (1.0 - alpha) * z
+    v = zh + y / rho
+    proj = jnp.clip(v, l, u)
+    z_new = proj if soft is None else v - soft * (v - proj)
+    y_new = y + rho * (zh - z_new)
+    return x_new, z_new, y_new, nu
+
+  x, z, y, nu = jax.lax.fori_loop(0, iters, body, (x0, z0, y0, nu0))
+  prim = jnp.max(jnp.abs(C @ x - z), initial=0.0)
+  grad = P @ x + q + C.T @ y
+  if has_eq:
+    prim = jnp.maximum(prim, jnp.max(jnp.abs(f.E @ x - e), initial=0.0))
+    grad = grad + f.E.T @ nu
+  dual = jnp.max(jnp.abs(grad), initial=0.0)
+  return QPSolution(x, z, y, prim, dual, nu)
+
+
+def solve(
+    P: ArrayLike, q: ArrayLike, C: ArrayLike, l: ArrayLike, u: ArrayLike, *,
+    iters: int = 50, rho: ArrayLike = 0.1, alpha: float = 1.6,
+    sigma: float = 1e-6, soft_weight: ArrayLike | None = None,
+    E: ArrayLike | None = None, e: ArrayLike | None = None,
+    warm: QPSolution | tuple | None = None, method: str = "chol",
+) -> QPSolution:
+  """Solve one QP by ADMM, factorising K inside (P, C may change every call)."""
+  f = factorize(P, C, rho, sigma, E, method=method)
+  return solve_factored(f, q, l, u, iters=iters, alpha=alpha,
+                        soft_weight=soft_weight, e=e, warm=warm)
+
+
+def objective(P: ArrayLike, q: ArrayLike, x: ArrayLike) -> Array:
+  """1/2 x'Px + q'x."""
+  x = jnp.asarray(x)
+  return 0.5 * x @ (jnp.asarray(P) @ x) + jnp.asarray(q) @ x
+
+
+def violation(C: ArrayLike, l: ArrayLike, u: ArrayLike, x: ArrayLike) -> Array:
+  """Per-row distance of Cx to [l, u] (m,)."""
+  cx = jnp.asarray(C) @ jnp.asarray(x)
+  return jnp.maximum(jnp.asarray(l) - cx, 0.0) + jnp.maximum(cx - jnp.asarray(u), 0.0)
+
+
+def reference_solve(
+    P: np.ndarray, q: np.ndarray, C: np.ndarray, l: np.ndarray, u: np.ndarray,
+    *, soft_weight: np.ndarray | float | None = None,
+    E: np.ndarray | None = None, e: np.ndarray | None = None,
+    eps: float = 1e-9,
+) -> tuple[np.ndarray, str]:
+  """Float64 reference by OSQP (eps 1e-9, polish); soft rows via slacks. Host only."""
+  import osqp  # pylint: disable=import-outside-toplevel
+  import scipy.sparse as sp  # pylint: disable=import-outside-toplevel
+
+  P = np.asarray(P, np.float64)
+  q = np.asarray(q, np.float64)
+  C = np.asarray(C, np.float64)
+  l = np.asarray(l, np.float64)
+  u = np.asarray(u, np.float64)
+  n, m = P.shape[0], C.shape[0]
+  w = np.full(m, np.inf) if soft_weight is None else np.broadcast_to(
+      np.asarray(soft_weight, np.float64), (m,))
+  soft = np.isfinite(w)
+  ns = int(soft.sum())
+  # 1/2 w dist^2(Cx, [l, u]) = min_s 1/2 w s^2  s.t.  l <= Cx - s <= u.
+  P2 = np.zeros((n + ns, n + ns))
+  P2[:n, :n] = P
+  P2[n:, n:] = np.diag(w[soft])
+  S = np.zeros((m, ns))
+  S[np.flatnonzero(soft), np.arange(ns)] = -1.0
+  A, lo, hi = np.concatenate([C, S], 1), l, u
+  if E is not None:
+    E = np.asarray(E, np.float64)
+    e = np.asarray(e, np.float64)
+    A = np.concatenate([A, np.pad(E, ((0, 0), (0, ns)))])
+    lo, hi = np.concatenate([lo, e]), np.concatenate([hi, e])
+  lo = np.where(lo <= -INF, -np.inf, lo)
+  hi = np.where(hi >= INF, np.inf, hi)
+  solver = osqp.OSQP()
+  solver.setup(sp.triu(sp.csc_matrix(P2), format="csc"),
+               np.concatenate([q, np.zeros(ns)]), sp.csc_matrix(A), lo, hi,
+               eps_abs=eps, eps_rel=eps, polishing=True, max_iter=1_000_000,
+               verbose=False)
+  res = solver.solve(raise_error=False)
+  return np.asarray(res.x[:n]), str(res.info.status)

@@ -1,0 +1,193 @@
+"""ADMM QP solver vs a float64 OSQP reference on random instances."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_draco import qp
+
+INF = qp.INF
+N_INST = 120
+ITERS = 2000  # generic random QPs with a fixed scalar rho need many iterations
+RHO = 3.0
+
+
+def _random_qps(rng, count, n=8, m=16, p_eq=0, soft=False):
+  """Random QPs with active constraints around a feasible point (optionally soft/infeasible)."""
+  out = []
+  for _ in range(count):
+    a = rng.normal(size=(n, n))
+    P = a.T @ a / n + 0.5 * np.eye(n)
+    q = rng.normal(size=n) * 5.0  # unconstrained optimum far outside: active rows
+    C = rng.normal(size=(m, n))
+    x0 = rng.normal(size=n) * 0.3
+    cx = C @ x0
+    l = cx - rng.uniform(0.05, 1.0, m)
+    u = cx + rng.uniform(0.05, 1.0, m)
+    r = rng.uniform(size=m)
+    l = np.where(r < 0.2, -INF, l)  # one-sided rows
+    u = np.where((r >= 0.2) & (r < 0.4), INF, u)
+    w = np.full(m, np.inf)
+    if soft:
+      # Rows 0..k-1 and k..2k-1 share C but have disjoint intervals: infeasible if hard.
+      k = m // 4
+      w[:2 * k] = rng.uniform(10.0, 100.0, 2 * k)
+      C[k:2 * k] = C[:k]
+      cx = C @ x0
+      l[:k], u[:k] = cx[:k] + 0.2, cx[:k] + 0.5
+      l[k:2 * k], u[k:2 * k] = cx[k:2 * k] - 0.5, cx[k:2 * k] - 0.2
+    E = rng.normal(size=(p_eq, n))
+    out.append((P, q, C, l, u, w, E, E @ x0))
+  return [np.array(v) for v in zip(*out)]
+
+
+def _reference(P, q, C, l, u, w=None, E=None, e=None):
+  """OSQP float64 solutions; asserts status == solved."""
+  xs = []
+  for i in range(P.shape[0]):
+    x, status = qp.reference_solve(
+        P[i], q[i], C[i], l[i], u[i],
+        soft_weight=None if w is None else w[i],
+        E=None if E is None else E[i], e=None if e is None else e[i])
+    assert status == "solved", status
+    xs.append(x)
+  return np.array(xs)
+
+
+def _soft_objective(P, q, C, l, u, w, x):
+  """1/2 x'Px + q'x + sum 1/2 w dist^2 over soft rows (float64)."""
+  cx = np.einsum("bij,bj->bi", C, x)
+  d = np.maximum(l - cx, 0) + np.maximum(cx - u, 0)
+  pen = 0.0 if w is None else 0.5 * np.sum(np.where(np.isinf(w), 0, w) * d**2, 1)
+  hard = np.ones_like(d, bool) if w is None else np.isinf(w)
+  obj = 0.5 * np.einsum("bi,bij,bj->b", x, P, x) + np.einsum("bi,bi->b", q, x)
+  return obj + pen, np.max(np.where(hard, d, 0.0), 1)
+
+
+def _check(name, data, ref, sol, w=None, x_tol=2e-3, p95_tol=1e-4):
+  """Compare x, objective and violation of ADMM vs reference and print stats."""
+  P, q, C, l, u = data
+  x = np.asarray(sol.x, np.float64)
+  err = np.abs(x - ref).max(1)
+  f_a, v_a = _soft_objective(P, q, C, l, u, w, x)
+  f_r, v_r = _soft_objective(P, q, C, l, u, w, ref)
+  gap = np.abs(f_a - f_r) / (1.0 + np.abs(f_r))
+  print(f"\n[{name}] n={len(x)}  |x-x_ref|_inf p95 {np.percentile(err, 95):.2e} "
+        f"max {err.max():.2e}  obj gap max {gap.max():.2e}  hard viol max "
+        f"{v_a.max():.2e} (ref {v_r.max():.2e})  prim {np.max(sol.prim_res):.1e} "
+        f"dual {np.max(sol.dual_res):.1e}")
+  assert np.all(np.isfinite(x))
+  assert np.percentile(err, 95) < p95_tol
+  assert err.max() < x_tol
+  assert gap.max() < 1e-3
+  assert v_a.max() < 1e-3
+
+
+@functools.cache
+def _batched_solver(iters, soft, eq, method="chol"):
+  """One compiled vmapped qp.solve per option combination."""
+  def one(P, q, C, l, u, w, E, e):
+    return qp.solve(P, q, C, l, u, iters=iters, rho=RHO,
+                    soft_weight=w if soft else None,
+                    E=E if eq else None, e=e if eq else None, method=method)
+  return jax.jit(jax.vmap(one))
+
+
+def _run(data, iters=ITERS, soft=False, eq=False, method="chol"):
+  f = _batched_solver(iters, soft, eq, method)
+  return f(*(jnp.asarray(a, jnp.float32) for a in data))
+
+
+@pytest.fixture(scope="module")
+def plain_set():
+  data = _random_qps(np.random.default_rng(0), N_INST)
+  return data, _reference(*data[:5])
+
+
+def test_feasible_active(plain_set):
+  data, ref = plain_set
+  P, q, C, l, u = data[:5]
+  cx = np.einsum("bij,bj->bi", C, ref)
+  active = (np.abs(cx - l) < 1e-6) | (np.abs(cx - u) < 1e-6)
+  assert active.any(1).mean() > 0.9  # almost every instance has active rows
+  _check("feasible", (P, q, C, l, u), ref, _run(data))
+
+
+def test_inverse_factor_matches_cholesky(plain_set):
+  data, _ = plain_set
+  a = _run(data, iters=200)
+  b = _run(data, iters=200, method="inv")
+  np.testing.assert_allclose(a.x, b.x, atol=2e-4)
+
+
+def test_infeasible_soft_rows():
+  data = _random_qps(np.random.default_rng(1), N_INST, soft=True)
+  P, q, C, l, u, w = data[:6]
+  hard_status = [qp.reference_solve(P[i], q[i], C[i], l[i], u[i])[1]
+                 for i in range(5)]
+  assert all("infeasible" in s for s in hard_status), hard_status
+  ref = _reference(P, q, C, l, u, w)
+  _check("infeasible+soft", (P, q, C, l, u), ref, _run(data, soft=True), w=w)
+
+
+def test_exact_equality():
+  data = _random_qps(np.random.default_rng(2), N_INST, p_eq=3)
+  P, q, C, l, u, _, E, e = data
+  ref = _reference(P, q, C, l, u, E=E, e=e)
+  sol = _run(data, eq=True)
+  _check("equality", (P, q, C, l, u), ref, sol)
+  eq_res = np.abs(np.einsum("bij,bj->bi", E, np.asarray(sol.x)) - e).max()
+  assert eq_res < 1e-4, eq_res
+  # nu is the equality multiplier: KKT stationarity holds.
+  assert np.max(sol.dual_res) < 1e-2
+
+
+def test_exact_equality_wbc_size():
+  """n=43 variables, 6 equality rows, 50 inequality rows (WBC-shaped)."""
+  data = _random_qps(np.random.default_rng(3), 100, n=43, m=50, p_eq=6)
+  P, q, C, l, u, _, E, e = data
+  ref = _reference(P, q, C, l, u, E=E, e=e)
+  _check("equality n=43", (P, q, C, l, u), ref, _run(data, iters=500, eq=True),
+         x_tol=5e-3, p95_tol=1e-3)
+
+
+def test_warm_start_and_residuals(plain_set):
+  data, ref = plain_set
+  d = [jnp.asarray(a[0], jnp.float32) for a in data]
+  P, q, C, l, u = d[:5]
+  s1 = qp.solve(P, q, C, l, u, iters=50, rho=RHO)
+  s2 = qp.solve(P, q, C, l, u, iters=50, rho=RHO, warm=s1)
+  s3 = qp.solve(P, q, C, l, u, iters=100, rho=RHO)
+  # Warm-starting 50 + 50 iterations equals 100 cold iterations (same ADMM state).
+  np.testing.assert_allclose(s2.x, s3.x, atol=1e-5)
+  assert float(s2.prim_res) <= float(s1.prim_res) + 1e-6
+  assert s1.x.shape == (8,) and s1.z.shape == (16,) and s1.y.shape == (16,)
+  assert s1.nu.shape == (0,)
+
+
+def test_batched_equals_unbatched(plain_set):
+  data, _ = plain_set
+  batched = _run(data, iters=300)
+  one = jax.jit(lambda *a: qp.solve(*a, iters=300, rho=RHO))
+  for i in range(3):
+    s = one(*(jnp.asarray(a[i], jnp.float32) for a in data[:5]))
+    np.testing.assert_allclose(s.x, batched.x[i], rtol=1e-5, atol=1e-6)
+
+
+def test_gradient_through_unrolled_loop(plain_set):
+  data, _ = plain_set
+  P, q, C, l, u = (jnp.asarray(a[0], jnp.float32) for a in data[:5])
+
+  def f(qv):
+    return jnp.sum(qp.solve(P, qv, C, l, u, iters=300, rho=RHO).x ** 2)
+
+  g = jax.grad(f)(q)
+  assert np.all(np.isfinite(g))
+  h = 1e-2
+  for j in range(3):
+    d = jnp.zeros_like(q).at[j].set(h)
+    fd = (f(q + d) - f(q - d)) / (2 * h)
+    assert abs(float(fd) - float(g[j])) < 2e-2 * (1 + abs(float(g[j]))), (fd, g[j])
