@@ -18,6 +18,11 @@ from jax.typing import ArrayLike
 Array = jax.Array
 
 
+def _mm(a: Array, b: Array) -> Array:
+  """Full-precision matrix product (no TF32 on GPUs)."""
+  return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
+
+
 @dataclasses.dataclass(frozen=True)
 class AlipParams:
   """ALIP model constants (DRACO 3 defaults, rpc `pnc.yaml`)."""
@@ -83,7 +88,7 @@ def expm_a(p: AlipParams, t: ArrayLike) -> Array:
 
 def flow(p: AlipParams, x: ArrayLike, t: ArrayLike) -> Array:
   """Propagate the ALIP state (4,) for time t without impact."""
-  return expm_a(p, t) @ jnp.asarray(x)
+  return _mm(expm_a(p, t), jnp.asarray(x))
 
 
 def impact(x: ArrayLike, u: ArrayLike) -> Array:
@@ -214,7 +219,7 @@ def turning_guard(
   p_st = jnp.asarray(p_st, target.dtype)
   sigma = jnp.asarray(sigma, target.dtype)
   r = rz(stance_yaw).astype(target.dtype)
-  rel = r.T @ (target - p_st)
+  rel = _mm(r.T, target - p_st)
   y_safe = sigma * jnp.maximum(sigma * rel[1], u_y_min)
-  guarded = p_st + r @ rel.at[1].set(y_safe)
+  guarded = p_st + _mm(r, rel.at[1].set(y_safe))
   return jnp.where(jnp.asarray(active), guarded, target)

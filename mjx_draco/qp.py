@@ -27,6 +27,15 @@ Array = jax.Array
 
 INF = 1e10  # "infinite" bound, finite in float32
 
+# Full float32 matmuls: on GPUs the default precision may use TF32 (~1e-3 relative),
+# which the ADMM fixed point cannot tolerate. Read at trace time.
+PRECISION = jax.lax.Precision.HIGHEST
+
+
+def _mm(a: Array, b: Array) -> Array:
+  """Matrix product at PRECISION."""
+  return jnp.matmul(a, b, precision=PRECISION)
+
 
 class QPSolution(NamedTuple):
   """ADMM result: primal x, split z = Cx, duals y (and nu for E x = e)."""
@@ -56,7 +65,7 @@ class Factor(NamedTuple):
 def _k_solve(f: Factor, r: Array) -> Array:
   """Apply K^-1 to r (n,) or (n, k)."""
   if f.kinv is not None:
-    return f.kinv @ r
+    return _mm(f.kinv, r)
   return jsl.cho_solve((f.chol, True), r)
 
 
@@ -70,7 +79,7 @@ def factorize(
   n, m = P.shape[0], C.shape[0]
   rho = jnp.broadcast_to(jnp.asarray(rho, P.dtype), (m,))
   sigma = jnp.asarray(sigma, P.dtype)
-  K = P + sigma * jnp.eye(n, dtype=P.dtype) + C.T @ (rho[:, None] * C)
+  K = P + sigma * jnp.eye(n, dtype=P.dtype) + _mm(C.T, rho[:, None] * C)
   K = 0.5 * (K + K.T)
   chol = jnp.linalg.cholesky(K)
   kinv = None
@@ -84,7 +93,7 @@ def factorize(
   if E is not None:
     E = jnp.asarray(E, P.dtype)
     kinv_et = _k_solve(f, E.T)
-    S = E @ kinv_et
+    S = _mm(E, kinv_et)
     s_chol = jnp.linalg.cholesky(0.5 * (S + S.T))
     f = f._replace(E=E, kinv_et=kinv_et, s_chol=s_chol)
   return f
@@ -159,18 +168,18 @@ def solve_factored(
   nu0 = jnp.zeros(p_eq, dt)
 
   def x_update(x, z, y):
-    r = sigma * x - q + C.T @ (rho * z - y)
+    r = sigma * x - q + _mm(C.T, rho * z - y)
     xt = _k_solve(f, r)
     nu = nu0
     if has_eq:
-      nu = jsl.cho_solve((f.s_chol, True), f.E @ xt - e)
-      xt = xt - f.kinv_et @ nu
+      nu = jsl.cho_solve((f.s_chol, True), _mm(f.E, xt) - e)
+      xt = xt - _mm(f.kinv_et, nu)
     return xt, nu
 
   def body(_, carry):
     x, z, y, _nu = carry
     xt, nu = x_update(x, z, y)
-    zt = C @ xt
+    zt = _mm(C, xt)
     x_new = alpha * xt + (1.0 - alpha) * x
     zh = alpha * zt + (1.0 - alpha) * z
     v = zh + y / rho
@@ -180,11 +189,11 @@ def solve_factored(
     return x_new, z_new, y_new, nu
 
   x, z, y, nu = jax.lax.fori_loop(0, iters, body, (x0, z0, y0, nu0))
-  prim = jnp.max(jnp.abs(C @ x - z), initial=0.0)
-  grad = P @ x + q + C.T @ y
+  prim = jnp.max(jnp.abs(_mm(C, x) - z), initial=0.0)
+  grad = _mm(P, x) + q + _mm(C.T, y)
   if has_eq:
-    prim = jnp.maximum(prim, jnp.max(jnp.abs(f.E @ x - e), initial=0.0))
-    grad = grad + f.E.T @ nu
+    prim = jnp.maximum(prim, jnp.max(jnp.abs(_mm(f.E, x) - e), initial=0.0))
+    grad = grad + _mm(f.E.T, nu)
   dual = jnp.max(jnp.abs(grad), initial=0.0)
   return QPSolution(x, z, y, prim, dual, nu)
 
@@ -205,12 +214,12 @@ def solve(
 def objective(P: ArrayLike, q: ArrayLike, x: ArrayLike) -> Array:
   """1/2 x'Px + q'x."""
   x = jnp.asarray(x)
-  return 0.5 * x @ (jnp.asarray(P) @ x) + jnp.asarray(q) @ x
+  return 0.5 * _mm(x, _mm(jnp.asarray(P), x)) + _mm(jnp.asarray(q), x)
 
 
 def violation(C: ArrayLike, l: ArrayLike, u: ArrayLike, x: ArrayLike) -> Array:
   """Per-row distance of Cx to [l, u] (m,)."""
-  cx = jnp.asarray(C) @ jnp.asarray(x)
+  cx = _mm(jnp.asarray(C), jnp.asarray(x))
   return jnp.maximum(jnp.asarray(l) - cx, 0.0) + jnp.maximum(cx - jnp.asarray(u), 0.0)
 
 

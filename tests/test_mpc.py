@@ -230,6 +230,17 @@ def test_fallback_and_warm_start(planner, feasible_set):
   assert np.all(np.isfinite(fb.p_target))
 
 
+def test_shift_warm(planner):
+  sol = qp.QPSolution(x=jnp.arange(8.0), z=jnp.arange(32.0), y=-jnp.arange(32.0),
+                      prim_res=jnp.zeros(()), dual_res=jnp.zeros(()), nu=jnp.zeros(0))
+  w = planner.shift_warm(sol)
+  np.testing.assert_array_equal(w.x, [2, 3, 4, 5, 6, 7, 6, 7])
+  n_st = CFG.n_state_rows
+  np.testing.assert_array_equal(w.z[:n_st], np.r_[6:24, 18:24])
+  np.testing.assert_array_equal(w.z[n_st:], [26, 27, 28, 29, 30, 31, 30, 31])
+  np.testing.assert_array_equal(w.y, -np.asarray(w.z))
+
+
 def test_gradient_wrt_alip_state(planner, feasible_set):
   inp, _, _ = feasible_set
   sub = {k: v[:6] for k, v in inp.items()}
