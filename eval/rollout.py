@@ -138,7 +138,7 @@ def build(args):
     return dict(rec=rec, steps=steps, qp_fallbacks=s.n_fallback, mpc_fallbacks=s.n_mpc_bad,
                 max_abs_tau=tmax, n_steps=s.step_count)
 
-  run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, None, None)))
+  run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, 0, None)))
   return m, idx, mx, ctrl, run, k_x
 
 
@@ -260,7 +260,8 @@ def render_video(m, qpos: np.ndarray, path: str, fps: int = 30, dt_plan: float =
   return frames
 
 
-def main(argv=None):
+def parse_args(argv=None):
+  """CLI arguments, validated."""
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--envs", type=int, default=1)
   p.add_argument("--seconds", type=float, default=10.0)
@@ -281,12 +282,21 @@ def main(argv=None):
     raise SystemExit("--envs must be >= 1")
   if args.seconds <= 0:
     raise SystemExit("--seconds must be > 0")
+  return args
 
+
+def rollout(args, cmds=None):
+  """Run the batched rollout; returns (result dict, raw output, MjModel)."""
   t0 = time.time()
   m, idx, mx, ctrl, run, k_x = build(args)
   dt_plan = ctrl.cfg.plan_every * ctrl.dt
   n_plan = int(np.ceil(args.seconds / dt_plan))
-  cmds = jnp.asarray(command_schedule(args, n_plan, dt_plan))
+  if cmds is None:
+    cmds = command_schedule(args, n_plan, dt_plan)
+  cmds = np.asarray(cmds, np.float32)
+  if cmds.shape[-2:] != (n_plan, 3):
+    raise ValueError(f"commands must be (n_plan={n_plan}, 3) or (envs, n_plan, 3), got {cmds.shape}")
+  cmds = jnp.asarray(np.broadcast_to(cmds, (args.envs, n_plan, 3)))
   plan_t0 = jnp.arange(n_plan, dtype=jnp.float32) * dt_plan
   q0 = robot.nominal_qpos(m)
   d0 = robot.make_data(m, mx, q0)
@@ -310,6 +320,13 @@ def main(argv=None):
   print(f"fell {sum(res['fell'])}/{args.envs}; mean vx {res['mean_vx']} vy {res['mean_vy']} "
         f"yaw-rate {res['mean_yaw_rate']}; steps {res['steps']}; qp fallbacks {res['qp_fallbacks']}; "
         f"max |tau| {res['max_abs_tau']}")
+  return res, out, m
+
+
+def main(argv=None):
+  args = parse_args(argv)
+  res, out, m = rollout(args)
+  dt_plan = 5 * float(m.opt.timestep)
   if args.out:
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as f:

@@ -82,6 +82,7 @@ class TickInfo(NamedTuple):
   fallback: jnp.ndarray
   prim_res: jnp.ndarray
   forces: jnp.ndarray
+  wbc: wbc.WbcOut
 
 
 class Controller:
@@ -248,7 +249,7 @@ class Controller:
         time=s.time + self.dt, t_step=jnp.where(advance & ~switch, s.t_step + self.dt, s.t_step),
         ticks=jnp.where(advance & ~switch, s.ticks + 1, s.ticks), wbc_warm=out.warm, tau=out.tau,
         n_fallback=s.n_fallback + out.fallback.astype(jnp.int32))
-    return s, out.tau, TickInfo(switch, out.fallback, out.prim_res, out.forces)
+    return s, out.tau, TickInfo(switch, out.fallback, out.prim_res, out.forces, out)
 
 
 def plane_rotation(slope: jnp.ndarray) -> jnp.ndarray:

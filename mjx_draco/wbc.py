@@ -66,6 +66,8 @@ class WbcConfig:
   rho: float = 5e-2
   alpha: float = 1.6
   sigma: float = 1e-6
+  rho_eq_factor: float = 1e3  # rho multiplier of rows with lo == hi (OSQP's rule)
+  swing_wrench_penalty: float = 1e2  # extra quadratic weight on a swing foot's (scaled) wrench
   max_residual: float = 1.0  # fallback if the scaled primal residual exceeds this
 
 
@@ -97,6 +99,23 @@ class WbcOut(NamedTuple):
   fallback: jnp.ndarray  # () bool, the previous torque was used
   prim_res: jnp.ndarray
   dual_res: jnp.ndarray
+  problem: "WbcQP"  # the QP that was solved (diagnostics, tests; dropped by XLA when unused)
+
+
+class WbcQP(NamedTuple):
+  """One tick's QP: min 1/2 x'Px + q'x s.t. E x = e, lo <= G x <= hi; tau = A_tau x + h_tau."""
+
+  P: jnp.ndarray
+  q: jnp.ndarray
+  E: jnp.ndarray
+  e: jnp.ndarray
+  G: jnp.ndarray
+  lo: jnp.ndarray
+  hi: jnp.ndarray
+  A_tau: jnp.ndarray
+  h_tau: jnp.ndarray
+  scale: jnp.ndarray  # (12,) x[nr:] * scale = sole wrenches in SI units
+  rho: jnp.ndarray  # (m,) per-row ADMM step size
 
 
 def cone_matrix(mu: float, X: float, Y: float) -> np.ndarray:
@@ -163,9 +182,8 @@ class Wbc:
 
   # --------------------------------------------------------------------------- solve
 
-  def solve(self, mx: mjx.Model, d: mjx.Data, refs: WbcRefs, warm, tau_prev: jnp.ndarray,
-            q_leg_nominal: jnp.ndarray | None = None) -> WbcOut:
-    """One WBC tick: build the QP from the current state and solve it."""
+  def build_qp(self, mx: mjx.Model, d: mjx.Data, refs: WbcRefs, q_leg_nominal: jnp.ndarray | None = None) -> "WbcQP":
+    """The QP of one tick (scaled variables, unit-norm rows) from the current state."""
     cfg, idx, T = self.cfg, self.idx, self.T
     M = mjx.full_m(mx, d)
     h = d.qfrc_bias - d.qfrc_passive
@@ -246,7 +264,10 @@ class Wbc:
     Pq = Jt.T @ (wt[:, None] * Jt) + cfg.lambda_qdd * cfg.cost_scale * Mr
     lam = jnp.tile(jnp.array([cfg.lambda_torque] * 3 + [cfg.lambda_force] * 3), 2) * cfg.cost_scale * s**2
     P = jnp.zeros((self.n, self.n)).at[:self.nr, :self.nr].set(Pq)
-    P = P.at[self.nr:, self.nr:].set(jnp.diag(lam))
+    # A swing foot's wrench is forced to zero by its bounds; a large penalty on it (which leaves the
+    # optimum unchanged) makes ADMM reach that zero in a few iterations instead of many.
+    off = jnp.repeat(jnp.where(refs.fz_max > 0, 0.0, cfg.swing_wrench_penalty), 6)
+    P = P.at[self.nr:, self.nr:].set(jnp.diag(lam + off))
     qv = jnp.concatenate([-Jt.T @ (wt * at), jnp.zeros(12)])
 
     # Equality: floating-base rows of M_r nu_dd - J_c' F = -h_r.
@@ -271,17 +292,29 @@ class Wbc:
     en = jnp.linalg.norm(E, axis=1) + 1e-9
     E, e = E / en[:, None], e / en
 
-    sol = qp.solve(P, qv, G, lo, hi, E=E, e=e, iters=cfg.iters, rho=cfg.rho, alpha=cfg.alpha,
-                   sigma=cfg.sigma, warm=warm)
+    rho = jnp.where(hi - lo < 1e-9, cfg.rho * cfg.rho_eq_factor, cfg.rho)
+    return WbcQP(P, qv, E, e, G, lo, hi, A[6:], hr[6:], s, rho)
+
+  def solve(self, mx: mjx.Model, d: mjx.Data, refs: WbcRefs, warm, tau_prev: jnp.ndarray,
+            q_leg_nominal: jnp.ndarray | None = None) -> WbcOut:
+    """One WBC tick: build the QP from the current state, solve it, map to torques."""
+    cfg = self.cfg
+    pb = self.build_qp(mx, d, refs, q_leg_nominal)
+    sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=cfg.iters, rho=pb.rho,
+                   alpha=cfg.alpha, sigma=cfg.sigma, warm=warm)
     x = sol.x
-    tau = (A[6:] @ x) + hr[6:]
-    F = (x[self.nr:] * s).reshape(2, 6)
+    tau, F, qdd = self.outputs(pb, x)
     bad = ~jnp.isfinite(x).all() | ~jnp.isfinite(tau).all() | (sol.prim_res > cfg.max_residual)
     tau = jnp.where(bad, tau_prev, jnp.clip(tau, self.tau_lo, self.tau_hi))
     xs = jnp.where(bad, 0.0, x)
     new_warm = (xs, jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y))
-    qdd = T @ x[:self.nr]
-    return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res)
+    return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res, pb)
+
+  def outputs(self, pb: "WbcQP", x: jnp.ndarray):
+    """(tau (25,), sole wrenches (2, 6), full-coordinate accelerations (nv,)) from a QP solution x."""
+    tau = pb.A_tau @ x + pb.h_tau
+    F = (x[self.nr:] * pb.scale).reshape(2, 6)
+    return tau, F, self.T @ x[:self.nr]
 
   def init_warm(self):
     """Zero warm start of the right size."""
