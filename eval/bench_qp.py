@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -124,6 +125,8 @@ def main(argv: list[str] | None = None) -> dict:
                   help="comma-separated batch sizes")
   ap.add_argument("--iters", type=int, default=mpc.MpcConfig().iters,
                   help="ADMM iterations")
+  ap.add_argument("--unroll", type=int, default=mpc.MpcConfig().unroll,
+                  help="ADMM iterations per loop step (5 is ~1.2-1.4x faster on H100)")
   ap.add_argument("--repeats", type=int, default=5, help="timed runs per batch")
   ap.add_argument("--accuracy-n", type=int, default=200,
                   help="random problems for the accuracy check (0: skip)")
@@ -137,24 +140,26 @@ def main(argv: list[str] | None = None) -> dict:
     ap.error(f"--batches must be comma-separated integers, got {args.batches!r}")
   if not batches or min(batches) < 1:
     ap.error("--batches needs positive batch sizes")
-  if args.iters < 1 or args.repeats < 1:
-    ap.error("--iters and --repeats must be >= 1")
+  if args.iters < 1 or args.repeats < 1 or args.unroll < 1:
+    ap.error("--iters, --repeats and --unroll must be >= 1")
 
   dev = jax.devices()[0]
   device = f"{dev.platform}:{getattr(dev, 'device_kind', '?')}"
-  cfg = mpc.MpcConfig()
+  cfg = dataclasses.replace(mpc.MpcConfig(), unroll=args.unroll)
   planner = mpc.make_mpc(cfg)
   print(f"device: {device}  (jax {jax.__version__}, {jax.device_count()} device(s))")
   print(f"ALIP-MPC: N_s={cfg.n_s} N_dt={cfg.n_dt}  n={cfg.n_var} "
         f"m={planner.mats.C.shape[0]}  ADMM {args.iters} it, rho_bar={cfg.rho_bar}, "
-        f"alpha={cfg.alpha}, sigma={cfg.sigma}, soft w={cfg.soft_weight:g}, float32")
+        f"alpha={cfg.alpha}, sigma={cfg.sigma}, soft w={cfg.soft_weight:g}, "
+        f"unroll={cfg.unroll}, float32")
   rows = bench_mpc(planner, batches, args.iters, args.repeats)
   print(f"{'batch':>7} {'median ms':>10} {'QPs/s':>12} {'us/QP':>9} {'compile s':>10}")
   for r in rows:
     print(f"{r['batch']:>7} {1e3 * r['median_s']:>10.3f} {r['qps_per_s']:>12.4g} "
           f"{r['us_per_qp']:>9.3f} {r['compile_s']:>10.2f}")
   result = dict(device=device, jax=jax.__version__, config=dict(
-      n_s=cfg.n_s, n_dt=cfg.n_dt, iters=args.iters, rho_bar=cfg.rho_bar,
+      n_s=cfg.n_s, n_dt=cfg.n_dt, iters=args.iters, unroll=cfg.unroll,
+      rho_bar=cfg.rho_bar,
       alpha=cfg.alpha, sigma=cfg.sigma, soft_weight=cfg.soft_weight), mpc=rows)
   if args.accuracy_n > 0:
     acc = accuracy_mpc(planner, args.accuracy_n, args.iters)

@@ -54,6 +54,7 @@ class MpcConfig:
   rho_bar: float = 1.0  # rho_i = rho_bar / (C H^-1 C')_ii
   alpha: float = 1.6
   sigma: float = 1e-6
+  unroll: int = 1  # ADMM iterations per loop step (GPU kernel-launch overhead)
 
   @property
   def n_var(self) -> int:
@@ -237,7 +238,8 @@ class AlipMpc:
     sol = qp.solve_factored(self.factor, jnp.zeros(cfg.n_var, dt),
                             l - cu_star, u - cu_star,
                             iters=cfg.iters if iters is None else iters,
-                            alpha=cfg.alpha, soft_weight=self._soft, warm=warm)
+                            alpha=cfg.alpha, soft_weight=self._soft, warm=warm,
+                            unroll=cfg.unroll)
     sol = sol._replace(x=sol.x + u_star, z=sol.z + cu_star)
     U = sol.x
     u1 = alip.clip_to_foot_box(U[:2], sigma0, cfg.u_x_max, cfg.u_y_min,

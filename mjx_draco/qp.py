@@ -141,12 +141,14 @@ def solve_factored(
     f: Factor, q: ArrayLike, l: ArrayLike, u: ArrayLike, *, iters: int = 50,
     alpha: float = 1.6, soft_weight: ArrayLike | None = None,
     e: ArrayLike | None = None, warm: QPSolution | tuple | None = None,
+    unroll: int = 1,
 ) -> QPSolution:
   """Run `iters` ADMM iterations on a prefactorised problem (only q, l, u vary).
 
   soft_weight: per-row penalty w (m,) or scalar; rows with w = inf are hard.
   e: right-hand side of E x = e (needs a Factor built with E).
   warm: (x, z, y) or a QPSolution; zeros if None.
+  unroll: iterations per loop step (fewer, larger GPU kernels; longer compile).
   """
   P, C, rho, sigma = f.P, f.C, f.rho, f.sigma
   dt = P.dtype
@@ -188,7 +190,8 @@ def solve_factored(
     y_new = y + rho * (zh - z_new)
     return x_new, z_new, y_new, nu
 
-  x, z, y, nu = jax.lax.fori_loop(0, iters, body, (x0, z0, y0, nu0))
+  x, z, y, nu = jax.lax.fori_loop(0, iters, body, (x0, z0, y0, nu0),
+                                  unroll=unroll)
   prim = jnp.max(jnp.abs(_mm(C, x) - z), initial=0.0)
   grad = _mm(P, x) + q + _mm(C.T, y)
   if has_eq:
@@ -204,11 +207,12 @@ def solve(
     sigma: float = 1e-6, soft_weight: ArrayLike | None = None,
     E: ArrayLike | None = None, e: ArrayLike | None = None,
     warm: QPSolution | tuple | None = None, method: str = "chol",
+    unroll: int = 1,
 ) -> QPSolution:
   """Solve one QP by ADMM, factorising K inside (P, C may change every call)."""
   f = factorize(P, C, rho, sigma, E, method=method)
   return solve_factored(f, q, l, u, iters=iters, alpha=alpha,
-                        soft_weight=soft_weight, e=e, warm=warm)
+                        soft_weight=soft_weight, e=e, warm=warm, unroll=unroll)
 
 
 def objective(P: ArrayLike, q: ArrayLike, x: ArrayLike) -> Array:
