@@ -77,7 +77,7 @@ def accuracy_mpc(planner: mpc.AlipMpc, n: int, iters: int, seed: int = 123) -> d
   inp = mpc.sample_inputs(np.random.default_rng(seed), n, cfg, slope=0.1)
   with _quiet_stdout():
     u_ref, ok, _ = mpc.reference_plan(cfg, inp)
-    _, hard_ok, _ = mpc.reference_plan(cfg, inp, soft=False)
+    _, hard_ok, _ = mpc.reference_plan(cfg, inp, soft=False, eps=1e-6)
   out = jax.jit(jax.vmap(lambda *a: planner.solve(*a, iters=iters)))(
       *(jnp.asarray(inp[k], jnp.float32) for k in mpc.INPUT_KEYS))
   err = np.abs(np.asarray(out.u_fp, np.float64) - u_ref[:, :2]).max(1)[ok] * 1e3

@@ -6,6 +6,13 @@ stance foot relative to step n-1's, in the MPC frame. With Gibson's sampling
 C, the row-wise rho and K^-1 depend only on the config: they are built ONCE (in
 float64 on the host) and shared by every environment and call; per call only
 (q, l, u) change. `AlipMpc.solve` is written for ONE environment; vmap it.
+
+Float32: |q| reaches ~1e8 (the unstable L prediction), so the ADMM runs on
+delta = U - U*, U* the unconstrained optimum from a float64-precomputed linear
+map (q = 0, bounds shifted by C U*). With rho_i = 1/(C H^-1 C')_ii, alpha 1.6 and
+100 iterations the clipped first footstep matches a float64 OSQP solution of the
+same soft QP to p95 0.006 mm / max 0.01 mm (CPU and H100). On hard-infeasible
+problems only u_1 converges that fast; the tail u_2.. lies in flat directions.
 """
 
 from __future__ import annotations
@@ -327,7 +334,8 @@ def sample_inputs(
 
 
 def reference_plan(cfg: MpcConfig, inputs: dict[str, np.ndarray],
-                   soft: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
+                   soft: bool = True,
+                   eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray, dict]:
   """Float64 OSQP solution U (n, 2 Ns), solved flags (n,), float64 QP data."""
   with jax.enable_x64(True):
     m64 = AlipMpc(cfg, jnp.float64)
@@ -343,7 +351,8 @@ def reference_plan(cfg: MpcConfig, inputs: dict[str, np.ndarray],
   H, C = m64.mats.H, m64.mats.C
   U, ok = [], []
   for i in range(q.shape[0]):
-    x, status = qp.reference_solve(H, q[i], C, l[i], u[i], soft_weight=w)
+    x, status = qp.reference_solve(H, q[i], C, l[i], u[i], soft_weight=w,
+                                   eps=eps)
     U.append(x if x is not None and status == "solved" else np.full(H.shape[0], np.nan))
     ok.append(status == "solved")
   return np.array(U), np.array(ok), dict(H=H, C=C, q=q, l=l, u=u, w=w)

@@ -27,8 +27,9 @@ Array = jax.Array
 
 INF = 1e10  # "infinite" bound, finite in float32
 
-# Full float32 matmuls: on GPUs the default precision may use TF32 (~1e-3 relative),
-# which the ADMM fixed point cannot tolerate. Read at trace time.
+# Full float32 matmuls: the GPU default may use TF32 (~1e-3 relative); on an H100 it
+# made the MPC footstep error p95 0.25 mm instead of 0.006 mm, for ~20 % speed.
+# Read at trace time.
 PRECISION = jax.lax.Precision.HIGHEST
 
 
@@ -209,7 +210,11 @@ def solve(
     warm: QPSolution | tuple | None = None, method: str = "chol",
     unroll: int = 1,
 ) -> QPSolution:
-  """Solve one QP by ADMM, factorising K inside (P, C may change every call)."""
+  """Solve one QP by ADMM, factorising K inside (P, C may change every call).
+
+  method: "chol" (two triangular solves per iteration) or "inv" (explicit K^-1,
+  one matvec per iteration; ~1.7x faster batched on an H100 at WBC size).
+  """
   f = factorize(P, C, rho, sigma, E, method=method)
   return solve_factored(f, q, l, u, iters=iters, alpha=alpha,
                         soft_weight=soft_weight, e=e, warm=warm, unroll=unroll)

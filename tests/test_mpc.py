@@ -35,7 +35,7 @@ def _subset(inputs, mask):
 def _select(rng, count, want_feasible, noise):
   """Random MPC problems whose HARD version is feasible (or infeasible), with references."""
   inp = mpc.sample_inputs(rng, count, CFG, noise=noise, slope=0.1)
-  _, hard_ok, _ = mpc.reference_plan(CFG, inp, soft=False)
+  _, hard_ok, _ = mpc.reference_plan(CFG, inp, soft=False, eps=1e-6)
   sub = _subset(inp, hard_ok == want_feasible)
   u_ref, ok, data = mpc.reference_plan(CFG, sub)  # soft QP = what the MPC solves
   assert ok.all()

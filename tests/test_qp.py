@@ -158,9 +158,12 @@ def test_warm_start_and_residuals(plain_set):
   data, ref = plain_set
   d = [jnp.asarray(a[0], jnp.float32) for a in data]
   P, q, C, l, u = d[:5]
-  s1 = qp.solve(P, q, C, l, u, iters=50, rho=RHO)
-  s2 = qp.solve(P, q, C, l, u, iters=50, rho=RHO, warm=s1)
-  s3 = qp.solve(P, q, C, l, u, iters=100, rho=RHO)
+  run = jax.jit(lambda w, iters: qp.solve(P, q, C, l, u, iters=iters, rho=RHO,
+                                          warm=w), static_argnums=1)
+  cold = (jnp.zeros(8), jnp.zeros(16), jnp.zeros(16))
+  s1 = run(cold, 50)
+  s2 = run(s1[:3], 50)
+  s3 = run(cold, 100)
   # Warm-starting 50 + 50 iterations equals 100 cold iterations (same ADMM state).
   np.testing.assert_allclose(s2.x, s3.x, atol=1e-5)
   assert float(s2.prim_res) <= float(s1.prim_res) + 1e-6
@@ -181,10 +184,11 @@ def test_gradient_through_unrolled_loop(plain_set):
   data, _ = plain_set
   P, q, C, l, u = (jnp.asarray(a[0], jnp.float32) for a in data[:5])
 
+  @jax.jit
   def f(qv):
     return jnp.sum(qp.solve(P, qv, C, l, u, iters=300, rho=RHO).x ** 2)
 
-  g = jax.grad(f)(q)
+  g = jax.jit(jax.grad(f))(q)
   assert np.all(np.isfinite(g))
   h = 1e-2
   for j in range(3):
