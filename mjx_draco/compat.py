@@ -39,10 +39,12 @@ _MESH_AXIS = "_mjx_draco_devices"
 
 def _jax_has(name: str) -> bool:
     """True if ``jax.<name>`` exists and is usable (new jax raises on deprecated access)."""
-    try:
-        return callable(getattr(jax, name))
-    except AttributeError:
-        return False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            return callable(getattr(jax, name))
+        except AttributeError:
+            return False
 
 
 def _stack_on_devices(per_device: Sequence[Any], devices: Sequence[Any]) -> jax.Array:
