@@ -13,9 +13,12 @@ steps, wall_s.
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for --video
 
 import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
@@ -97,6 +100,7 @@ def build(args):
 
       def tick(carry, i):
         d, s, alive, tmax = carry
+        s_prev = s
         s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
         s, tau, info = ctrl.tick(mx, d, s, cmd)
         t = t_plan + i * dt
@@ -110,8 +114,9 @@ def build(args):
         rpy = robot.torso_euler(idx, d_new)
         ok = robot.is_finite(d_new) & (robot.com(mx, d_new)[2] > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
         alive_new = alive & ok
-        # A fallen env is frozen (its state stops changing) so its numbers stay finite.
+        # A fallen env is frozen (physics and controller stop changing) so its numbers stay finite.
         d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), d_new, d)
+        s = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), s, s_prev)
         tmax = jnp.maximum(tmax, jnp.where(alive, jnp.abs(tau).max(), 0.0))
         fp = d.site_xpos[idx.foot_site]
         fyaw = jax.vmap(geometry.heading)(d.site_xmat[idx.foot_site].reshape(2, 3, 3))
