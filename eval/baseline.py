@@ -1,0 +1,117 @@
+"""MPC-only baseline acceptance suite: fixed commands and ramps, one batched MJX rollout each.
+
+  python -m eval.baseline --out out/baseline        # both suites, table + JSON + plots
+  python -m eval.baseline --suite fixed --seconds 20
+
+The `fixed` suite runs every case for --seconds (default 20) and judges it by the case's own
+window (in-place and forward: the whole run; the others: the first 10 s). The `ramps` suite raises
+one command every 2 s (see eval.rollout.PROFILES) and reports the command in force when the robot
+fell: where the baseline starts to fail.
+"""
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+
+from eval import rollout
+
+# name: (vx, vy, yaw_rate, seconds judged)
+FIXED = {
+    "in place": (0.0, 0.0, 0.0, 20.0),
+    "forward 0.3": (0.3, 0.0, 0.0, 20.0),
+    "backward 0.3": (-0.3, 0.0, 0.0, 10.0),
+    "left 0.2": (0.0, 0.2, 0.0, 10.0),
+    "right 0.2": (0.0, -0.2, 0.0, 10.0),
+    "turn 0.5 rad/s": (0.0, 0.0, 0.5, 10.0),
+}
+RAMPS = ("forward-ramp", "lateral-ramp", "turn-ramp")
+
+
+def run_fixed(seconds: float, out: pathlib.Path | None):
+  """All fixed-command cases in one rollout; returns rows for the table."""
+  args = rollout.parse_args(["--envs", str(len(FIXED)), "--seconds", str(seconds), "--stance", "right",
+                             "--trace-envs", str(len(FIXED))])
+  dt_plan = 5 * 0.00175
+  n = int(np.ceil(seconds / dt_plan))
+  cmds = np.stack([np.broadcast_to(np.array(c[:3], np.float32), (n, 3)) for c in FIXED.values()])
+  res, _, _ = rollout.rollout(args, cmds)
+  rows = []
+  for i, (name, (vx, vy, wz, judged)) in enumerate(FIXED.items()):
+    alive_for = res["time_alive_s"][i]
+    ok = alive_for >= min(judged, seconds) - 1e-3
+    rows.append(dict(case=name, cmd=(vx, vy, wz), seconds=min(judged, seconds), survived=bool(ok),
+                     time_alive_s=alive_for, mean_vx=res["mean_vx"][i], mean_vy=res["mean_vy"][i],
+                     mean_yaw_rate=res["mean_yaw_rate"][i], steps=res["steps"][i],
+                     qp_fallbacks=res["qp_fallbacks"][i], max_abs_tau=res["max_abs_tau"][i]))
+  if out:
+    (out / "fixed.json").write_text(json.dumps(res))
+    rollout.plot(res, str(out / "fixed.png"))
+  return rows
+
+
+def run_ramps(seconds: float, out: pathlib.Path | None):
+  """Command ramps; returns where each one fell (or that it did not)."""
+  args = rollout.parse_args(["--envs", str(len(RAMPS)), "--seconds", str(seconds), "--stance", "right",
+                             "--trace-envs", str(len(RAMPS))])
+  dt_plan = 5 * 0.00175
+  n = int(np.ceil(seconds / dt_plan))
+  cmds = np.stack([rollout.command_schedule(rollout.parse_args(["--profile", p]), n, dt_plan) for p in RAMPS])
+  res, _, _ = rollout.rollout(args, cmds)
+  t = np.array(res["traces"]["t"])
+  rows = []
+  for i, name in enumerate(RAMPS):
+    fell = res["fell"][i]
+    k = min(int(np.searchsorted(t, res["time_alive_s"][i])), n - 1)
+    last_ok = cmds[i, max(k - int(2.0 / dt_plan), 0)]  # the command of the previous 2 s segment
+    rows.append(dict(case=name, fell=bool(fell), time_alive_s=res["time_alive_s"][i],
+                     cmd_at_fall=[round(float(v), 3) for v in cmds[i, k]] if fell else None,
+                     last_survived_cmd=[round(float(v), 3) for v in (last_ok if fell else cmds[i, -1])]))
+  if out:
+    (out / "ramps.json").write_text(json.dumps(res))
+    rollout.plot(res, str(out / "ramps.png"))
+  return rows
+
+
+def table(fixed, ramps) -> str:
+  """Markdown tables of both suites."""
+  lines = []
+  if fixed:
+    lines += ["| case | cmd (vx, vy, yaw rate) | judged s | survived | mean vx | mean vy | mean yaw rate | steps |"
+              " QP fallbacks | max abs tau |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in fixed:
+      lines.append(f"| {r['case']} | {r['cmd']} | {r['seconds']:.0f} | {'yes' if r['survived'] else 'NO'} | "
+                   f"{r['mean_vx']:.3f} | {r['mean_vy']:.3f} | {r['mean_yaw_rate']:.3f} | {r['steps']} | "
+                   f"{r['qp_fallbacks']} | {r['max_abs_tau']:.1f} |")
+  if ramps:
+    lines += ["", "| ramp (+1 level every 2 s) | fell | at t [s] | command at the fall | last level survived |",
+              "|---|---|---|---|---|"]
+    for r in ramps:
+      lines.append(f"| {r['case']} | {'yes' if r['fell'] else 'no'} | {r['time_alive_s']:.2f} | "
+                   f"{r['cmd_at_fall']} | {r['last_survived_cmd']} |")
+  return "\n".join(lines)
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--suite", choices=["fixed", "ramps", "all"], default="all")
+  p.add_argument("--seconds", type=float, default=20.0, help="length of the fixed-command run")
+  p.add_argument("--ramp-seconds", type=float, default=10.0)
+  p.add_argument("--out", default=None, help="folder for JSON, plots and table.md")
+  args = p.parse_args(argv)
+  out = pathlib.Path(args.out) if args.out else None
+  if out:
+    out.mkdir(parents=True, exist_ok=True)
+  fixed = run_fixed(args.seconds, out) if args.suite in ("fixed", "all") else []
+  ramps = run_ramps(args.ramp_seconds, out) if args.suite in ("ramps", "all") else []
+  md = table(fixed, ramps)
+  print(md)
+  if out:
+    (out / "table.md").write_text(md + "\n")
+    (out / "summary.json").write_text(json.dumps(dict(fixed=fixed, ramps=ramps), indent=1))
+  return fixed, ramps
+
+
+if __name__ == "__main__":
+  main()
