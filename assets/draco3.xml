@@ -28,7 +28,7 @@
       <geom group="2" rgba="0.75 0.75 0.8 1" density="0"/>
     </default>
     <default class="foot">
-      <geom type="box" size="0.11 0.046006 0.00225075" rgba="0.2 0.2 0.25 1" friction="1.0 0.005 0.0001"
+      <geom type="box" size="0.11 0.046006 0.00225075" rgba="0.9 0.55 0.2 1" friction="1.0 0.005 0.0001"
             solref="0.005 1" solimp="0.95 0.99 0.001"/>
     </default>
   </default>

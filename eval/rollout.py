@@ -254,7 +254,7 @@ def render_video(m, qpos: np.ndarray, path: str, fps: int = 30, dt_plan: float =
   cam = mujoco.MjvCamera()
   cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
   cam.trackbodyid = 1
-  cam.distance, cam.elevation, cam.azimuth = 2.2, -15.0, 120.0
+  cam.distance, cam.elevation, cam.azimuth = 2.4, -10.0, 100.0
   frames = []
   for q in qpos[::stride]:
     d.qpos[:] = q
