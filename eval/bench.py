@@ -1,0 +1,433 @@
+"""Throughput of the DRACO 3 stack in MJX: env ticks/s and RL steps/s per stage and batch size.
+
+  python -m eval.bench                                   # default batches: 1,1024,4096 (GPU), 1,16 (CPU)
+  python -m eval.bench --batches 1,8 --ticks 20 --repeats 3
+  python -m eval.bench --stages physics,full --batches 4096 --out bench.json
+
+Stages (each one jitted function: vmap over B envs of a lax.scan over --ticks control ticks):
+  physics  mjx.step with a joint PD towards the nominal crouch (the ratio's denominator);
+  wbc      ctrl.tick (FSM + swing + WBC QP) + mjx.step, no MPC plan;
+  full     the full controller tick: lax.cond(should_plan, plan) + ctrl.tick + mjx.step, as in
+           eval/rollout.py (one RL step = plan_every ticks with one MPC plan). Under vmap the cond's
+           predicate is batched, so XLA computes plan() on every tick and selects: this stage pays
+           for a plan per tick, not per plan_every ticks;
+  mpc      ctrl.mpc.solve alone on B sampled problems, one solve per "tick" (t_r varies per
+           tick so nothing is loop-invariant); its rate is MPC solves/s.
+
+Per (stage, batch): lower + compile time, --warmup untimed calls (default 1), then --repeats timed
+calls (each ends with block_until_ready); the state carries over from call to call, so envs keep
+evolving (cmd = 0 by default: from the nominal pose, 0.1 s of balance, then stepping in place).
+Reported: median seconds per call, ticks/s = B * ticks / median, RL steps/s = ticks/s / plan_every
+(MPC: solves/s, one per RL step),
+the ratio to physics at the same batch, and sanity counters: WBC fallbacks (s.n_fallback) and
+non-finite MPC results during the timed calls, envs still standing (CoM z > 0.45 m) and mean
+footsteps taken. A batch that runs out of memory is reported as "oom" and the run goes on.
+
+JSON (--out): meta (device_kind, backend, jax/mujoco versions, date, cpu count, host load, args, cache),
+results[stage][batch] (status, compile_s, warmup_s, times_s, median_s, ticks_per_s,
+rl_steps_per_s, sanity counters), ratios[batch] (wbc/physics, full/physics in ticks/s). The file is
+rewritten after every measurement, so a crash keeps what was measured so far.
+"""
+
+import argparse
+import datetime
+import gc
+import json
+import os
+import pathlib
+import platform
+import statistics
+import sys
+import time
+import traceback
+
+import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from mjx_draco import controller, mpc as mpc_lib, robot
+
+STAGES = ("physics", "wbc", "full", "mpc")
+DEFAULT_BATCHES = {"gpu": (1, 1024, 4096), "cpu": (1, 16)}
+FALL_COM_Z = 0.45  # same threshold as eval/rollout.py
+
+
+# ----------------------------------------------------------------------------- arguments
+
+
+def parse_int_list(text: str, name: str) -> list[int]:
+  """'1,64,1024' -> [1, 64, 1024] (order kept, duplicates dropped), with clear errors."""
+  out = []
+  for tok in text.split(","):
+    tok = tok.strip()
+    if not tok:
+      continue
+    try:
+      v = int(tok)
+    except ValueError:
+      raise SystemExit(f"{name} expects comma-separated positive integers (e.g. 1,1024,4096), got '{text}'")
+    if v < 1:
+      raise SystemExit(f"{name}: every batch size must be >= 1, got {v}")
+    if v not in out:
+      out.append(v)
+  if not out:
+    raise SystemExit(f"{name} is empty")
+  return out
+
+
+def parse_stages(text: str) -> list[str]:
+  """'physics,full' -> ['physics', 'full'] in canonical order; physics first if present."""
+  names = [t.strip() for t in text.split(",") if t.strip()]
+  bad = [n for n in names if n not in STAGES]
+  if bad or not names:
+    raise SystemExit(f"--stages: unknown stage(s) {bad or names}; choose from {','.join(STAGES)}")
+  return [s for s in STAGES if s in names]
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--batches", default=None,
+                 help="comma-separated batch sizes (default: 1,1024,4096 on GPU, 1,16 on CPU)")
+  p.add_argument("--ticks", type=int, default=50, help="control ticks per timed call (lax.scan length)")
+  p.add_argument("--repeats", type=int, default=5, help="timed calls per (stage, batch); the median is reported")
+  p.add_argument("--warmup", type=int, default=1,
+                 help="untimed calls after the compile (more: time later in the gait, e.g. while stepping)")
+  p.add_argument("--stages", default=",".join(STAGES), help=f"subset of {','.join(STAGES)}")
+  p.add_argument("--vx", type=float, default=0.0, help="commanded forward speed (default 0: step in place)")
+  p.add_argument("--vy", type=float, default=0.0)
+  p.add_argument("--yaw-rate", type=float, default=0.0)
+  p.add_argument("--no-cache", action="store_true",
+                 help="disable the persistent compilation cache (true compile times on a repeat run)")
+  p.add_argument("--out", default=None, help="write the results as JSON here")
+  args = p.parse_args(argv)
+  if args.ticks < 1:
+    raise SystemExit("--ticks must be >= 1")
+  if args.repeats < 1:
+    raise SystemExit("--repeats must be >= 1")
+  if args.warmup < 1:
+    raise SystemExit("--warmup must be >= 1 (the first call after the compile is never timed)")
+  args.stage_list = parse_stages(args.stages)
+  backend = jax.default_backend()
+  if args.batches is None:
+    args.batch_list = list(DEFAULT_BATCHES.get(backend, DEFAULT_BATCHES["gpu"]))
+  else:
+    args.batch_list = parse_int_list(args.batches, "--batches")
+  if args.out:
+    parent = pathlib.Path(args.out).resolve().parent
+    if parent.exists() and not parent.is_dir():
+      raise SystemExit(f"--out: {parent} is not a directory")
+  return args
+
+
+# ----------------------------------------------------------------------------- setup
+
+
+class Setup:
+  """Model, controller and the single-env initial state, built once."""
+
+  def __init__(self, cmd):
+    self.m = robot.load_model()
+    self.idx = robot.make_index(self.m)
+    self.mx = robot.put_model(self.m)
+    self.ctrl = controller.Controller(self.m, self.idx)
+    self.q0 = robot.nominal_qpos(self.m)
+    self.d0 = robot.make_data(self.m, self.mx, self.q0)
+    self.kp, self.kd = (jnp.asarray(g, jnp.float32) for g in robot.pd_gains(self.idx))
+    self.q_des = jnp.asarray(self.q0, jnp.float32)
+    self.cmd = controller.Command(*(jnp.asarray(v, jnp.float32) for v in cmd))
+    self.plan_every = self.ctrl.cfg.plan_every
+    self.dt = float(self.m.opt.timestep)
+
+
+def batched(tree, n: int):
+  """Copy a single-env pytree n times along a new leading axis."""
+  return jax.tree_util.tree_map(lambda x: jnp.array(jnp.broadcast_to(x, (n,) + jnp.shape(x))), tree)
+
+
+def initial_carry(su: Setup, stage: str, n: int):
+  """Batched state the stage's function consumes and returns."""
+  if stage == "mpc":
+    cfg = su.ctrl.cfg.mpc_cfg
+    inp = mpc_lib.sample_inputs(np.random.default_rng(0), n, cfg)
+    inp = {k: jnp.asarray(inp[k], jnp.float32) for k in mpc_lib.INPUT_KEYS}
+    return dict(inp=inp, acc=jnp.zeros(n, jnp.float32), n_bad=jnp.zeros(n, jnp.int32))
+  d = batched(su.d0, n)
+  if stage == "physics":
+    return dict(d=d)
+  stance = jnp.where(jnp.arange(n) % 2 == 0, 1.0, -1.0).astype(jnp.float32)  # half right, half left
+  s = jax.jit(jax.vmap(lambda st: su.ctrl.init(su.mx, su.d0, st)))(stance)
+  return dict(d=d, s=s)
+
+
+def stage_fn(su: Setup, stage: str, ticks: int):
+  """Single-env function carry -> carry running `ticks` ticks of the stage (to be vmapped)."""
+  mx, idx, ctrl, cmd = su.mx, su.idx, su.ctrl, su.cmd
+
+  if stage == "physics":
+    def one(c):
+      def body(d, _):
+        tau = robot.joint_pd(idx, d, su.q_des, su.kp, su.kd)
+        return mjx.step(mx, d.replace(ctrl=tau)), None
+      d, _ = jax.lax.scan(body, c["d"], None, length=ticks)
+      return dict(d=d)
+    return one
+
+  if stage in ("wbc", "full"):
+    plan = stage == "full"
+
+    def one(c):
+      def body(carry, _):
+        d, s = carry
+        if plan:
+          s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
+        s, tau, _ = ctrl.tick(mx, d, s, cmd)
+        d = mjx.step(mx, d.replace(ctrl=tau))
+        return (d, s), None
+      (d, s), _ = jax.lax.scan(body, (c["d"], c["s"]), None, length=ticks)
+      return dict(d=d, s=s)
+    return one
+
+  if stage == "mpc":
+    def one(c):
+      inp = c["inp"]
+
+      def body(carry, i):
+        acc, n_bad = carry
+        # A different remaining time every tick: the solve cannot be hoisted out of the loop.
+        t_r = inp["t_r"] * (1.0 - 0.5 * i / ticks)
+        out = ctrl.mpc.solve(inp["x_cm"], t_r, inp["sigma0"], inp["ly_des"], inp["lx_offset"],
+                             yaw_rate=inp["yaw_rate"], k_x=inp["k_x"], k_y=inp["k_y"])
+        return (acc + out.u_fp.sum() + out.yaw, n_bad + out.fallback.astype(jnp.int32)), None
+      (acc, n_bad), _ = jax.lax.scan(body, (c["acc"], c["n_bad"]), jnp.arange(ticks, dtype=jnp.float32))
+      return dict(inp=inp, acc=acc, n_bad=n_bad)
+    return one
+
+  raise ValueError(f"unknown stage {stage}")
+
+
+def counters(stage: str, c) -> dict:
+  """Host-side sanity counters of a batched carry."""
+  out = {}
+  if "d" in c:
+    d = c["d"]
+    com_z = np.asarray(d.subtree_com[:, 1, 2])
+    finite = np.isfinite(np.asarray(d.qpos)).all(1) & np.isfinite(np.asarray(d.qvel)).all(1)
+    out.update(standing=int(((com_z > FALL_COM_Z) & finite).sum()), finite=int(finite.sum()),
+               com_z_mean=float(np.nanmean(np.where(finite, com_z, np.nan))) if finite.any() else float("nan"),
+               sim_time_s=float(np.asarray(d.time).mean()))
+  if "s" in c:
+    s = c["s"]
+    out.update(n_fallback=int(np.asarray(s.n_fallback).sum()), n_mpc_bad=int(np.asarray(s.n_mpc_bad).sum()),
+               steps_mean=float(np.asarray(s.step_count).mean()))
+  if stage == "mpc":
+    out.update(n_mpc_bad=int(np.asarray(c["n_bad"]).sum()),
+               finite=int(np.isfinite(np.asarray(c["acc"])).sum()))
+  return out
+
+
+def loadavg():
+  """1-minute load average of the host (None where the OS has none): other work skews CPU timings."""
+  try:
+    return round(os.getloadavg()[0], 2)
+  except (AttributeError, OSError):
+    return None
+
+
+def is_oom(e: BaseException) -> bool:
+  msg = str(e)
+  return isinstance(e, MemoryError) or "RESOURCE_EXHAUSTED" in msg or "out of memory" in msg.lower() \
+      or "Out of memory" in msg
+
+
+# ----------------------------------------------------------------------------- measurement
+
+
+def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int, donate: bool) -> dict:
+  """Compile, warm up and time one (stage, batch); returns the result record."""
+  fn = jax.jit(jax.vmap(stage_fn(su, stage, ticks)), donate_argnums=0 if donate else ())
+  carry = initial_carry(su, stage, n)
+  jax.block_until_ready(carry)
+  t0 = time.perf_counter()
+  compiled = fn.lower(carry).compile()
+  compile_s = time.perf_counter() - t0
+  print(f" compiled in {compile_s:.1f} s", end="", flush=True)
+  t0 = time.perf_counter()
+  for _ in range(warmup):
+    carry = compiled(carry)
+    jax.block_until_ready(carry)
+  warmup_s = time.perf_counter() - t0
+  before = counters(stage, carry)
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    carry = compiled(carry)
+    jax.block_until_ready(carry)
+    times.append(time.perf_counter() - t0)
+  after = counters(stage, carry)
+  med = statistics.median(times)
+  rate = n * ticks / med
+  rec = dict(status="ok", batch=n, ticks=ticks, repeats=repeats, warmup=warmup, compile_s=round(compile_s, 3),
+             warmup_s=round(warmup_s, 4), times_s=[round(t, 6) for t in times], median_s=round(med, 6),
+             min_s=round(min(times), 6), loadavg_1min=loadavg())
+  if stage == "mpc":
+    rec.update(solves_per_s=rate, rl_steps_per_s=rate,
+               mpc_bad_timed=after["n_mpc_bad"] - before["n_mpc_bad"], finite=after["finite"])
+  else:
+    rec.update(ticks_per_s=rate, rl_steps_per_s=rate / su.plan_every, standing=after["standing"],
+               finite=after["finite"], com_z_mean=round(after["com_z_mean"], 4),
+               sim_time_s=round(after["sim_time_s"], 4))
+    if "n_fallback" in after:
+      rec.update(fallback_timed=after["n_fallback"] - before["n_fallback"], fallback_total=after["n_fallback"],
+                 steps_mean=round(after["steps_mean"], 2))
+    if stage == "full":
+      rec["mpc_bad_timed"] = after["n_mpc_bad"] - before["n_mpc_bad"]
+  del carry, compiled
+  return rec
+
+
+def fmt_rate(x) -> str:
+  if x is None:
+    return "-"
+  if x >= 1e6:
+    return f"{x / 1e6:.2f} M"
+  if x >= 1e3:
+    return f"{x / 1e3:.1f} k"
+  return f"{x:.0f}"
+
+
+def table(results: dict, stages: list[str], batches: list[int]) -> str:
+  """Readable summary table."""
+  head = (f"{'stage':8} {'B':>6} {'compile s':>9} {'ms/call':>9} {'ticks/s':>10} {'RL steps/s':>10} "
+          f"{'/physics':>8} {'fallbk':>6} {'standing':>9}")
+  lines = [head, "-" * len(head)]
+  for n in batches:
+    phys = results.get("physics", {}).get(str(n), {})
+    for st in stages:
+      r = results.get(st, {}).get(str(n))
+      if r is None:
+        continue
+      if r["status"] != "ok":
+        lines.append(f"{st:8} {n:>6} {r['status'].upper()}: {r.get('message', '')[:80]}")
+        continue
+      ratio = "-"
+      if st != "mpc" and phys.get("status") == "ok":
+        ratio = f"{r['ticks_per_s'] / phys['ticks_per_s']:.3f}"
+      ticks = fmt_rate(r.get("ticks_per_s")) if st != "mpc" else fmt_rate(r["solves_per_s"]) + "*"
+      fb = str(r.get("fallback_timed", "-")) if st != "mpc" else str(r["mpc_bad_timed"])
+      standing = f"{r['standing']}/{n}" if "standing" in r else f"{r['finite']}/{n}"
+      lines.append(f"{st:8} {n:>6} {r['compile_s']:>9.1f} {r['median_s'] * 1e3:>9.2f} {ticks:>10} "
+                   f"{fmt_rate(r['rl_steps_per_s']):>10} {ratio:>8} {fb:>6} {standing:>9}")
+  lines.append("* mpc: MPC solves/s (one solve per RL step); fallbk = WBC fallbacks (mpc: non-finite MPC "
+               "results) during the timed calls; standing = envs with CoM z > 0.45 m (mpc: finite results)")
+  return "\n".join(lines)
+
+
+def ratios(results: dict, batches: list[int]) -> dict:
+  out = {}
+  for n in batches:
+    phys = results.get("physics", {}).get(str(n), {})
+    if phys.get("status") != "ok":
+      continue
+    rr = {}
+    for st in ("wbc", "full"):
+      r = results.get(st, {}).get(str(n), {})
+      if r.get("status") == "ok":
+        rr[f"{st}_over_physics"] = round(r["ticks_per_s"] / phys["ticks_per_s"], 4)
+    if rr:
+      out[str(n)] = rr
+  return out
+
+
+def metadata(su: Setup, args) -> dict:
+  dev = jax.devices()[0]
+  return dict(
+      device_kind=dev.device_kind, backend=jax.default_backend(), n_devices=jax.device_count(),
+      jax_version=jax.__version__, mujoco_version=mujoco.__version__, python=platform.python_version(),
+      host=platform.machine(), cpu_count=os.cpu_count(), loadavg_1min_start=loadavg(),
+      date=datetime.date.today().isoformat(),
+      time_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+      xla_flags=os.environ.get("XLA_FLAGS", ""),
+      compilation_cache=None if args.no_cache else jax.config.jax_compilation_cache_dir,
+      plan_every=su.plan_every, dt=su.dt, nq=su.idx.nq, nv=su.idx.nv, nu=su.idx.nu,
+      wbc_iters=su.ctrl.cfg.wbc_cfg.iters, mpc_iters=su.ctrl.cfg.mpc_cfg.iters,
+      solver=dict(iterations=int(su.m.opt.iterations), ls_iterations=int(su.m.opt.ls_iterations)),
+      cmd=dict(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate),
+      args=dict(batches=args.batch_list, ticks=args.ticks, repeats=args.repeats, warmup=args.warmup,
+                stages=args.stage_list))
+
+
+def write_json(path, res):
+  p = pathlib.Path(path)
+  p.parent.mkdir(parents=True, exist_ok=True)
+  tmp = p.with_name(p.name + ".tmp")
+  tmp.write_text(json.dumps(res, indent=1))
+  tmp.replace(p)
+
+
+def main(argv=None):
+  args = parse_args(argv)
+  if args.no_cache:
+    jax.config.update("jax_enable_compilation_cache", False)
+  backend = jax.default_backend()
+  print(f"bench: {jax.devices()[0].device_kind} ({backend}), jax {jax.__version__}; batches {args.batch_list}, "
+        f"{args.ticks} ticks/call, {args.warmup} warm-up + {args.repeats} timed calls, "
+        f"stages {','.join(args.stage_list)}", flush=True)
+  load = loadavg()
+  if backend == "cpu" and load is not None and load > 0.5 * (os.cpu_count() or 1):
+    print(f"  note: host load average {load:.2f} on {os.cpu_count()} cores; other processes skew CPU timings",
+          flush=True)
+  if "physics" not in args.stage_list:
+    print("  note: no physics stage in this run, so no ratios are reported", flush=True)
+  t_start = time.perf_counter()
+  su = Setup((args.vx, args.vy, args.yaw_rate))
+  res = dict(meta=metadata(su, args), results={st: {} for st in args.stage_list}, ratios={})
+  donate = backend != "cpu"
+  n_err = 0
+  for n in args.batch_list:
+    for st in args.stage_list:
+      print(f"  [{time.perf_counter() - t_start:6.0f} s] {st:8} B={n:<6} ...", end="", flush=True)
+      try:
+        rec = measure(su, st, n, args.ticks, args.repeats, args.warmup, donate)
+        rate = rec["solves_per_s"] if st == "mpc" else rec["ticks_per_s"]
+        extra = f", fallbacks {rec['fallback_timed']}" if "fallback_timed" in rec else ""
+        if "steps_mean" in rec:
+          extra += f", footsteps/env {rec['steps_mean']:.1f}"
+        if "standing" in rec:
+          extra += f", standing {rec['standing']}/{n}"
+        print(f"; median {rec['median_s'] * 1e3:.2f} ms/call -> {fmt_rate(rate)} "
+              f"{'solves' if st == 'mpc' else 'ticks'}/s, {fmt_rate(rec['rl_steps_per_s'])} RL steps/s{extra}",
+              flush=True)
+      except Exception as e:  # noqa: BLE001  (one bad batch must not end the run)
+        oom = is_oom(e)
+        msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
+        rec = dict(status="oom" if oom else "error", batch=n, message=msg)
+        if not oom:
+          n_err += 1
+          rec["traceback"] = traceback.format_exc()[-2000:]
+        print(f"\n    {'OUT OF MEMORY' if oom else 'ERROR'} at B={n}: {msg}", flush=True)
+      res["results"][st][str(n)] = rec
+      gc.collect()
+      if args.out:
+        res["ratios"] = ratios(res["results"], args.batch_list)
+        write_json(args.out, res)
+    r = ratios(res["results"], [n]).get(str(n))
+    if r:
+      print(f"  B={n}: " + ", ".join(f"{k.replace('_over_', '/')} = {v:.3f}" for k, v in r.items()), flush=True)
+  res["ratios"] = ratios(res["results"], args.batch_list)
+  res["meta"]["total_s"] = round(time.perf_counter() - t_start, 1)
+  res["meta"]["loadavg_1min_end"] = loadavg()
+  print()
+  print(table(res["results"], args.stage_list, args.batch_list))
+  print(f"total {res['meta']['total_s']:.0f} s")
+  if args.out:
+    write_json(args.out, res)
+    print(f"wrote {args.out}")
+  return 1 if n_err else 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
