@@ -7,10 +7,9 @@
 Stages (each one jitted function: vmap over B envs of a lax.scan over --ticks control ticks):
   physics  mjx.step with a joint PD towards the nominal crouch (the ratio's denominator);
   wbc      ctrl.tick (FSM + swing + WBC QP) + mjx.step, no MPC plan;
-  full     the full controller tick: lax.cond(should_plan, plan) + ctrl.tick + mjx.step, as in
-           eval/rollout.py (one RL step = plan_every ticks with one MPC plan). Under vmap the cond's
-           predicate is batched, so XLA computes plan() on every tick and selects: this stage pays
-           for a plan per tick, not per plan_every ticks;
+  full     the controller as eval/rollout.py runs it: ctrl.control_step = plan() when due (one MPC
+           per RL step; under vmap the cond becomes a select, so every env pays for it) + plan_every
+           ticks of ctrl.tick + mjx.step (--ticks is rounded down to a multiple of plan_every);
   mpc      ctrl.mpc.solve alone on B sampled problems, one solve per "tick" (t_r varies per
            tick so nothing is loop-invariant); its rate is MPC solves/s.
 
@@ -106,6 +105,8 @@ def parse_args(argv=None):
   args = p.parse_args(argv)
   if args.ticks < 1:
     raise SystemExit("--ticks must be >= 1")
+  if args.ticks % 5:
+    raise SystemExit("--ticks must be a multiple of 5 (one RL step = 5 control ticks)")
   if args.repeats < 1:
     raise SystemExit("--repeats must be >= 1")
   if args.warmup < 1:
@@ -176,18 +177,27 @@ def stage_fn(su: Setup, stage: str, ticks: int):
       return dict(d=d)
     return one
 
-  if stage in ("wbc", "full"):
-    plan = stage == "full"
-
+  if stage == "wbc":
     def one(c):
       def body(carry, _):
         d, s = carry
-        if plan:
-          s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
         s, tau, _ = ctrl.tick(mx, d, s, cmd)
         d = mjx.step(mx, d.replace(ctrl=tau))
         return (d, s), None
       (d, s), _ = jax.lax.scan(body, (c["d"], c["s"]), None, length=ticks)
+      return dict(d=d, s=s)
+    return one
+
+  if stage == "full":
+    # One control step = plan() when due (once, batched as a select) + plan_every ticks.
+    n_steps = ticks // ctrl.cfg.plan_every
+
+    def one(c):
+      def body(carry, _):
+        d, s = carry
+        d, s, _ = ctrl.control_step(mx, d, s, cmd)
+        return (d, s), None
+      (d, s), _ = jax.lax.scan(body, (c["d"], c["s"]), None, length=n_steps)
       return dict(d=d, s=s)
     return one
 

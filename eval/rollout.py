@@ -97,45 +97,32 @@ def build(args):
       d, s, alive, tmax = carry
       c, t_plan = xs
       cmd = controller.Command(c[0], c[1], c[2])
-
-      def tick(carry, i):
-        d, s, alive, tmax = carry
-        s_prev = s
-        s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
-        s, tau, info = ctrl.tick(mx, d, s, cmd)
-        t = t_plan + i * dt
-        xfrc = d.xfrc_applied
-        if push is not None:
-          f, dur, direction, t0 = push
-          on = (t >= t0) & (t < t0 + dur)
-          fvec = f * jnp.array([np.cos(np.deg2rad(direction)), np.sin(np.deg2rad(direction)), 0.0])
-          xfrc = xfrc.at[idx.torso_body, :3].set(jnp.where(on, fvec, 0.0))
-        d_new = mjx.step(mx, d.replace(ctrl=tau, xfrc_applied=xfrc))
-        rpy = robot.torso_euler(idx, d_new)
-        ok = robot.is_finite(d_new) & (robot.com(mx, d_new)[2] > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
-        alive_new = alive & ok
-        # A fallen env is frozen (physics and controller stop changing) so its numbers stay finite.
-        d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), d_new, d)
-        s = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), s, s_prev)
-        tmax = jnp.maximum(tmax, jnp.where(alive, jnp.abs(tau).max(), 0.0))
-        fp = d.site_xpos[idx.foot_site]
-        fyaw = jax.vmap(geometry.heading)(d.site_xmat[idx.foot_site].reshape(2, 3, 3))
-        land = info.switched & alive
-        # The foot that just landed is the new stance foot.
-        side = jnp.where(s.stance > 0, 1, 0)
-        step_rec = jnp.concatenate([jnp.stack([t, land.astype(jnp.float32), side.astype(jnp.float32)]),
-                                    fp[side, :2], fyaw[side][None]])
-        return (d, s, alive_new, tmax), step_rec
-
-      (d, s, alive, tmax), steps = jax.lax.scan(tick, (d, s, alive, tmax), jnp.arange(ticks))
+      xfrc = None
+      if push is not None:
+        f, dur, direction, t0 = push
+        on = (t_plan >= t0 - 1e-6) & (t_plan < t0 + dur - 1e-6)
+        fvec = f * jnp.array([np.cos(np.deg2rad(direction)), np.sin(np.deg2rad(direction)), 0.0])
+        xfrc = d.xfrc_applied.at[idx.torso_body, :3].set(jnp.where(on, fvec, 0.0))
+      d_new, s_new, info = ctrl.control_step(mx, d, s, cmd, xfrc_applied=xfrc)
+      rpy = robot.torso_euler(idx, d_new)
+      ok = robot.is_finite(d_new) & (robot.com(mx, d_new)[2] > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
+      alive_new = alive & ok
+      # A fallen env is frozen (physics and controller stop changing) so its numbers stay finite.
+      d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), d_new, d)
+      s = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), s_new, s)
+      tmax = jnp.maximum(tmax, jnp.where(alive_new, jnp.abs(info.wbc.tau).max(), 0.0))
+      t_tick = t_plan + jnp.arange(ticks) * dt
+      land = info.switched & alive_new
+      side = jnp.where(info.stance > 0, 1.0, 0.0)  # the foot that landed is the new stance foot
+      steps = jnp.concatenate([jnp.stack([t_tick, land.astype(jnp.float32), side], -1), info.land_pose], -1)
       x4, extra, _ = ctrl.alip_state(mx, d, s)
       rec = dict(
           t=t_plan, com=robot.com(mx, d), com_vel=robot.com_vel(mx, d), rpy=robot.torso_euler(idx, d),
           stance=s.stance, alip=jnp.concatenate([x4, extra]), feet=d.site_xpos[idx.foot_site],
-          target=s.target, cmd=c, alive=alive, t_r=ctrl.remaining_time(s))
+          target=s.target, cmd=c, alive=alive_new, t_r=ctrl.remaining_time(s))
       if args.video:
         rec["qpos"] = d.qpos
-      return (d, s, alive, tmax), (rec, steps)
+      return (d, s, alive_new, tmax), (rec, steps)
 
     xs = (cmds, plan_t0)
     init = (d, s, jnp.array(True), jnp.zeros(()))

@@ -73,12 +73,15 @@ class CtrlState(NamedTuple):
   n_mpc_bad: jnp.ndarray  # () int, non-finite MPC solutions so far
   com_xy0: jnp.ndarray  # (2,) CoM xy held during the initial balance
   slope: jnp.ndarray  # (2,) known ground slope (k_x, k_y): z = k_x x + k_y y + const
+  planned: jnp.ndarray  # () bool, plan() ran since the last touchdown (the swing waits for it)
 
 
 class TickInfo(NamedTuple):
   """Per-tick diagnostics."""
 
   switched: jnp.ndarray
+  stance: jnp.ndarray  # stance sign after this tick
+  land_pose: jnp.ndarray  # (3,) x, y, yaw of the foot that touched down (valid where switched)
   fallback: jnp.ndarray
   prim_res: jnp.ndarray
   forces: jnp.ndarray
@@ -115,7 +118,7 @@ class Controller:
         yaw0=yaw0, yaw_mpc=yaw0, sw=sw, target=fp[sw_i], target_yaw=fyaw[sw_i], mpc_u=jnp.zeros(2),
         action=jnp.zeros(3), wbc_warm=self.wbc.init_warm(), tau=jnp.zeros(self.idx.nu),
         n_fallback=jnp.array(0, jnp.int32), n_mpc_bad=jnp.array(0, jnp.int32),
-        com_xy0=robot.com(mx, d)[:2], slope=jnp.asarray(slope, jnp.float32))
+        com_xy0=robot.com(mx, d)[:2], slope=jnp.asarray(slope, jnp.float32), planned=jnp.array(False))
 
   # ------------------------------------------------------------------------- helpers
 
@@ -162,15 +165,34 @@ class Controller:
     yaw_t = jnp.where(ok, yaw_t, s.target_yaw)
     sw = swing.replan(s.sw, s.t_step, target, yaw_t, cfg.swing_cfg)
     act = jnp.concatenate([u, (yaw_t - s.yaw0)[None]])
-    return s._replace(sw=sw, target=target, target_yaw=yaw_t, mpc_u=out.u_fp, action=act,
+    return s._replace(sw=sw, target=target, target_yaw=yaw_t, mpc_u=out.u_fp, action=act, planned=jnp.array(True),
                       n_mpc_bad=s.n_mpc_bad + out.fallback.astype(jnp.int32))
 
   def should_plan(self, s: CtrlState, once_per_step: bool = False):
-    """True at the ticks where plan() is due (single support, every plan_every ticks)."""
+    """plan() is due: any control step of single support (high frequency), or only the first one
+    after touchdown (low frequency). The swing does not start before the step's first plan."""
     single = s.walking & (s.ds_left == 0)
     if once_per_step:
-      return single & (s.ticks == 0)
-    return single & (s.ticks % self.cfg.plan_every == 0)
+      return single & ~s.planned
+    return single
+
+  def control_step(self, mx, d, s: CtrlState, cmd: Command, residual=None, once_per_step: bool = False,
+                   xfrc_applied=None):
+    """One control step (an RL step): plan() if due, then plan_every ticks of tick() + mjx.step.
+
+    Returns (d, s, infos) with the TickInfo of every tick stacked on a leading axis.
+    """
+    s = jax.lax.cond(self.should_plan(s, once_per_step), lambda s: self.plan(mx, d, s, cmd, residual),
+                     lambda s: s, s)
+
+    def body(carry, _):
+      d, s = carry
+      s, tau, info = self.tick(mx, d, s, cmd)
+      d = d.replace(ctrl=tau) if xfrc_applied is None else d.replace(ctrl=tau, xfrc_applied=xfrc_applied)
+      return (mjx.step(mx, d), s), info
+
+    (d, s), infos = jax.lax.scan(body, (d, s), None, length=self.cfg.plan_every)
+    return d, s, infos
 
   # ------------------------------------------------------------------------- tick
 
@@ -183,7 +205,7 @@ class Controller:
     isw = 1 - ist
 
     # Touchdown / forced switch (single support only).
-    single = s.walking & (s.ds_left == 0)
+    single = s.walking & (s.ds_left == 0) & s.planned
     sw_down = contact[isw] | (fp[isw, 2] - s.sw.z_f < cfg.td_height)
     switch = single & (((s.t_step > 0.5 * cfg.t_s) & sw_down) | (s.t_step > cfg.t_s + cfg.t_late))
 
@@ -205,14 +227,14 @@ class Controller:
     # Entering walking: fix the MPC frame at the current heading.
     yaw0 = jnp.where(start_walk, yaw_now, yaw0)
     yaw_mpc = jnp.where(start_walk, yaw_now + gamma, yaw_mpc)
-    ds_prev = s.ds_left
     ds_left = jnp.where(switch | start_walk, cfg.ds_ticks, jnp.maximum(s.ds_left - 1, 0))
-    in_ds = (ds_left > 0) | ~walking
+    planned = s.planned & ~switch & ~start_walk
+    in_ds = (ds_left > 0) | ~walking | ~planned
     t_step = jnp.where(switch, 0.0, s.t_step)
     ticks = jnp.where(switch, 0, s.ticks)
     s = s._replace(stance=new_stance, foot_pos=foot_pos, foot_yaw=foot_yaw, yaw0=yaw0, yaw_mpc=yaw_mpc,
                    sw=sw_state, ds_left=ds_left, t_step=t_step, ticks=ticks, walking=walking,
-                   step_count=s.step_count + switch.astype(jnp.int32),
+                   step_count=s.step_count + switch.astype(jnp.int32), planned=planned,
                    target=jnp.where(switch, fp[new_sw_i], s.target))
     ist = self._stance_index(s)
     isw = 1 - ist
@@ -244,12 +266,13 @@ class Controller:
         swing=is_sw.astype(jnp.float32) * swing_mask, fz_max=fz_max, upper_q=self.upper_q,
         com_xy=s.com_xy0, com_xy_on=jnp.where(walking, 0.0, 1.0))
     out = self.wbc.solve(mx, d, refs, s.wbc_warm, s.tau)
-    advance = walking & (ds_prev == 0) & ~start_walk
+    advance = walking & ~in_ds & ~start_walk
     s = s._replace(
         time=s.time + self.dt, t_step=jnp.where(advance & ~switch, s.t_step + self.dt, s.t_step),
         ticks=jnp.where(advance & ~switch, s.ticks + 1, s.ticks), wbc_warm=out.warm, tau=out.tau,
         n_fallback=s.n_fallback + out.fallback.astype(jnp.int32))
-    return s, out.tau, TickInfo(switch, out.fallback, out.prim_res, out.forces, out)
+    land = jnp.concatenate([fp[new_sw_i ^ 1, :2], f_yaw_meas[new_sw_i ^ 1][None]])
+    return s, out.tau, TickInfo(switch, s.stance, land, out.fallback, out.prim_res, out.forces, out)
 
 
 def plane_rotation(slope: jnp.ndarray) -> jnp.ndarray:
