@@ -12,6 +12,7 @@ steps, wall_s.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
@@ -83,6 +84,8 @@ def build(args):
   m = robot.load_model()
   idx = robot.make_index(m)
   cfg = controller.ControllerConfig()
+  if args.stand:  # double-support balance only: never start stepping
+    cfg = dataclasses.replace(cfg, balance_time=float("inf"))
   if args.slope:
     m = tilt_floor(m, args.slope)
   mx = robot.put_model(m)
@@ -160,7 +163,7 @@ def summarize(out, args, dt_plan: float) -> dict:
     lands = st[st[:, 1] > 0.5]
     footsteps.append([[round(float(v), 4) for v in (r[0], r[3], r[4], r[5])] + ["right" if r[2] > 0.5 else "left"]
                       for r in lands])
-    t_first = lands[0, 0] if len(lands) else t[-1]
+    t_first = lands[0, 0] if len(lands) else t[0]  # no step taken (standing): the whole run
     win = (t >= t_first) & alive[e]
     if win.sum() < 2:
       mvx.append(float("nan")), mvy.append(float("nan")), mwz.append(float("nan"))
@@ -263,6 +266,7 @@ def parse_args(argv=None):
   p.add_argument("--profile", default=None, help=f"named command profile: {', '.join(sorted(PROFILES))}")
   p.add_argument("--push", default=None, help="force_N,duration_s,direction_deg,time_s (0 deg = +x, 90 = +y)")
   p.add_argument("--slope", type=float, default=0.0, help="floor pitch in degrees (uphill towards +x)")
+  p.add_argument("--stand", action="store_true", help="balance in double support (no stepping)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--stance", choices=["right", "left", "random"], default="random")
   p.add_argument("--out", default=None)

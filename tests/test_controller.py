@@ -51,3 +51,17 @@ def test_fsm_alternates_and_times_steps(walk):
       assert (gap > 0.05) if sides[k] == "left" else (gap < -0.05), (k, sides[k], gap)
   x = np.array([s[1] for s in walk["footsteps"][1]])
   assert x[-1] - x[0] > 1.0, "forward walking should cover more than a metre"
+
+
+@pytest.mark.slow
+def test_balance_survives_push():
+  """Stage 1: double-support balance for 3 s with a 20 N x 0.2 s forward push on the torso."""
+  args = rollout.parse_args(["--stand", "--envs", "1", "--seconds", "3", "--push", "20,0.2,0,1.0"])
+  res, _, _ = rollout.rollout(args)
+  assert res["fell"] == [False] and res["steps"] == [0] and res["qp_fallbacks"] == [0]
+  com = np.array(res["traces"]["com"][0])
+  assert com[:, 2].min() > 0.66
+  assert np.abs(com[-1, :2] - com[0, :2]).max() < 0.03, "the CoM should return over the feet"
+  vel = np.array(res["traces"]["com_vel"][0])
+  t = np.array(res["traces"]["t"])
+  assert vel[(t > 1.0) & (t < 1.3), 0].max() > 0.01, "the push should be felt"
