@@ -53,8 +53,11 @@ class WbcConfig:
   kd_upper: tuple = (15.0, 15.0, 15.0, 7.0, 5.0, 5.0, 20.0, 15.0, 15.0, 15.0, 5.0, 4.0, 4.0)
   w_leg_posture: float = 0.0  # optional weak leg joint posture task (null-space drift)
   lambda_qdd: float = 5e-6
-  lambda_torque: float = 1e-3  # wrench regularisation on (tau_x, tau_y, tau_z), SI units
-  lambda_force: float = 1e-4  # on (f_x, f_y, f_z)
+  # Wrench regularisation (SI units). The sole-torque weight follows ALIP's zero-ankle-torque model
+  # and, with the force weight, gives curvature to the flat directions of the QP (CoM-xy acceleration in
+  # single support, internal forces in double support) so that a 50-iteration ADMM converges on them.
+  lambda_torque: float = 1e-1  # on (tau_x, tau_y, tau_z)
+  lambda_force: float = 1e-3  # on (f_x, f_y, f_z)
   mu: float = 0.4
   foot_half_length: float = 0.08
   foot_half_width: float = 0.04
@@ -63,10 +66,19 @@ class WbcConfig:
   force_scale: float = 100.0
   cost_scale: float = 1e-3
   iters: int = 50
-  rho: float = 5e-2
+  rho: float = 5e-2  # initial rho of every tick
   alpha: float = 1.6
   sigma: float = 1e-6
   rho_eq_factor: float = 1e3  # rho multiplier of rows with lo == hi (OSQP's rule)
+  # Adaptive rho: `iters` are run in `rho_segments` segments; after each one the scalar rho is updated
+  # by OSQP's rule rho * sqrt(rel. primal / rel. dual residual) (clipped to rho_range) and K is
+  # refactorised (43x43 Cholesky, about 3 iterations' cost). 1 = fixed rho.
+  rho_segments: int = 5
+  rho_range: tuple = (1e-3, 10.0)
+  # Rows whose dual (warm start, then each segment's) is below active_dual get rho * rho_inactive_factor:
+  # an inactive row then hardly stiffens K, which otherwise slows the flat directions by rho / curvature.
+  rho_inactive_factor: float = 1e-2
+  active_dual: float = 1e-5
   swing_wrench_penalty: float = 1e2  # extra quadratic weight on a swing foot's (scaled) wrench
   max_residual: float = 1.0  # fallback if the scaled primal residual exceeds this
 
@@ -300,8 +312,7 @@ class Wbc:
     """One WBC tick: build the QP from the current state, solve it, map to torques."""
     cfg = self.cfg
     pb = self.build_qp(mx, d, refs, q_leg_nominal)
-    sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=cfg.iters, rho=pb.rho,
-                   alpha=cfg.alpha, sigma=cfg.sigma, warm=warm)
+    sol = self.solve_qp(pb, warm)
     x = sol.x
     tau, F, qdd = self.outputs(pb, x)
     bad = ~jnp.isfinite(x).all() | ~jnp.isfinite(tau).all() | (sol.prim_res > cfg.max_residual)
@@ -309,6 +320,33 @@ class Wbc:
     xs = jnp.where(bad, 0.0, x)
     new_warm = (xs, jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y))
     return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res, pb)
+
+  def solve_qp(self, pb: "WbcQP", warm) -> qp.QPSolution:
+    """ADMM on one tick's QP: `iters` iterations in `rho_segments` segments with adaptive rho (see WbcConfig)."""
+    cfg = self.cfg
+    nseg = max(1, min(cfg.rho_segments, cfg.iters))
+    seg = [cfg.iters // nseg + (1 if k < cfg.iters % nseg else 0) for k in range(nseg)]
+    base = pb.rho / cfg.rho  # per-row multipliers (equality-like rows)
+    rb = jnp.asarray(cfg.rho, pb.P.dtype)
+    w = tuple(warm)[:3]
+    sol = None
+    for k, it in enumerate(seg):
+      act = jnp.abs(w[2]) > cfg.active_dual
+      rho = rb * base * jnp.where(act | (base > 1.0), 1.0, cfg.rho_inactive_factor)
+      sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
+                     sigma=cfg.sigma, warm=w)
+      w = (sol.x, sol.z, sol.y)
+      if k < nseg - 1:
+        gx = _mm(pb.G, sol.x)
+        px = _mm(pb.P, sol.x)
+        gty = _mm(pb.G.T, sol.y)
+        tiny = 1e-9
+        rp = jnp.max(jnp.abs(gx - sol.z)) / (jnp.maximum(jnp.max(jnp.abs(gx)), jnp.max(jnp.abs(sol.z))) + tiny)
+        rd = sol.dual_res / (jnp.maximum(jnp.maximum(jnp.max(jnp.abs(px)), jnp.max(jnp.abs(gty))),
+                                         jnp.max(jnp.abs(pb.q))) + tiny)
+        rb_new = jnp.clip(rb * jnp.sqrt(rp / (rd + 1e-12)), *cfg.rho_range)
+        rb = jnp.where(jnp.isfinite(rb_new), rb_new, rb)
+    return sol
 
   def outputs(self, pb: "WbcQP", x: jnp.ndarray):
     """(tau (25,), sole wrenches (2, 6), full-coordinate accelerations (nv,)) from a QP solution x."""
@@ -321,6 +359,10 @@ class Wbc:
     m_rows = 2 * self.n_cone + (self.nr - 6 if self.cfg.torque_limits else 0)
     z = jnp.zeros(m_rows)
     return (jnp.zeros(self.n), z, z)
+
+
+def _mm(a, b):
+  return jnp.matmul(a, b, precision=qp.PRECISION)
 
 
 def _dof_names(idx: robot.Index, dofs):
