@@ -13,7 +13,10 @@ state: a swing foot only gets F_z^max = 0, which forces its whole wrench to zero
 Torques: tau = [M_r nu_dd + h_r - J_c' F]_{6:}; reduced coordinates 6..30 are exactly the 25
 motors in actuator order (checked in make()). Forces are scaled (x holds F / force_scale) so that
 a float32 ADMM sees numbers of similar size. Solved by the exact-equality ADMM of qp.py, warm-started
-from the previous tick; a non-finite or badly converged result falls back to the previous torque.
+from the previous tick, in a few segments with OSQP's adaptive-rho rule in between and a small rho on
+rows that look inactive (Wbc.solve_qp); a non-finite or badly converged result falls back to the previous
+torque. Against a float64 optimum this gives ~0.003 N m median / 0.25 p95 torque error along a walk
+(fixed rho: 2.4 / 5.9) at about the same cost; see tests/test_wbc.py for the measured numbers.
 """
 
 import dataclasses
@@ -75,10 +78,12 @@ class WbcConfig:
   # refactorised (43x43 Cholesky, about 3 iterations' cost). 1 = fixed rho.
   rho_segments: int = 5
   rho_range: tuple = (1e-3, 10.0)
-  # Rows whose dual (warm start, then each segment's) is below active_dual get rho * rho_inactive_factor:
+  # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
+  # more than active_violation get rho * rho_inactive_factor:
   # an inactive row then hardly stiffens K, which otherwise slows the flat directions by rho / curvature.
   rho_inactive_factor: float = 1e-2
   active_dual: float = 1e-5
+  active_violation: float = 1e-4
   swing_wrench_penalty: float = 1e2  # extra quadratic weight on a swing foot's (scaled) wrench
   max_residual: float = 1.0  # fallback if the scaled primal residual exceeds this
 
@@ -331,7 +336,8 @@ class Wbc:
     w = tuple(warm)[:3]
     sol = None
     for k, it in enumerate(seg):
-      act = jnp.abs(w[2]) > cfg.active_dual
+      gx = _mm(pb.G, w[0])
+      act = (jnp.abs(w[2]) > cfg.active_dual) | (gx < pb.lo - cfg.active_violation) | (gx > pb.hi + cfg.active_violation)
       rho = rb * base * jnp.where(act | (base > 1.0), 1.0, cfg.rho_inactive_factor)
       sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
                      sigma=cfg.sigma, warm=w)

@@ -1,0 +1,239 @@
+"""WBC: the float32 adaptive-rho ADMM against a float64 OSQP reference of the same QP; torques vs C MuJoCo.
+
+Numbers measured with the defaults of WbcConfig (50 iterations in 5 adaptive-rho segments, small rho on
+inactive rows, lambda_torque 1e-1, lambda_force 1e-3), max |tau - tau_ref| in N m:
+  * stress set (random perturbed crouch, random task offsets, cold start + 4 warm-started solves of the
+    same problem, 10 seeds): double support median 0.01, max 1.3; single support median 0.3, max 2.1.
+    (The previous fixed-rho solver: 12-57 / 11-44; the same at 200 iterations in float64: 9 / 35.)
+  * closed-loop 0.3 m/s walk (1200 ticks, every 23rd): median 0.003, p95 0.25, max 10.7 (one tick just
+    after a contact switch; the old defaults gave 2.4 / 5.9 / 19).
+The bounds below sit above these with some margin; they are not loosened beyond that.
+"""
+
+import copy
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+from mujoco import mjx
+
+from mjx_draco import controller, geometry, qp, robot, wbc
+
+
+def _state(m, idx, seed, lift=0.0):
+  """A perturbed crouch (feet near the floor, or lifted by `lift`), zero velocity."""
+  rng = np.random.default_rng(seed)
+  d = mujoco.MjData(m)
+  q = robot.nominal_qpos(m)
+  q[7:] += rng.normal(0.0, 0.03, m.nq - 7)
+  for s in robot.SIDES:  # keep the rolling knees coupled
+    q[idx.qadr[f"{s}_knee_fe_jp"]] = q[idx.qadr[f"{s}_knee_fe_jd"]]
+  q[2] += lift
+  d.qpos[:] = q
+  mujoco.mj_forward(m, d)
+  return d, rng
+
+
+def _refs(idx, dx, rng, single: bool, upper_q):
+  """Task references around the current pose, random offsets (SI units): a demanding, cold-start case."""
+  fp, fR = robot.foot_poses(idx, dx)
+  fp = np.asarray(fp) + rng.normal(0.0, 0.01, (2, 3))
+  if single:
+    fp[1] += [0.01, 0.0, 0.01]  # right foot swings
+  tR = np.asarray(geometry.rot_z(jnp.float32(rng.normal(0.0, 0.05))))
+  c = np.asarray(dx.subtree_com[1])
+  return wbc.WbcRefs(
+      com_z=jnp.float32(c[2] + rng.normal(0, 0.01)), torso_R=jnp.asarray(tR, jnp.float32), torso_w=jnp.zeros(3),
+      foot_pos=jnp.asarray(fp, jnp.float32), foot_vel=jnp.asarray(rng.normal(0, 0.02, (2, 3)), jnp.float32),
+      foot_acc=jnp.zeros((2, 3)), foot_R=fR, foot_w=jnp.zeros((2, 3)),
+      swing=jnp.array([0.0, 1.0 if single else 0.0]),
+      fz_max=jnp.array([600.0, 0.0]) if single else jnp.array([310.0, 310.0]),
+      upper_q=upper_q, com_xy=jnp.asarray(c[:2] + rng.normal(0, 0.01, 2), jnp.float32),
+      com_xy_on=jnp.float32(0.0 if single else 1.0))
+
+
+def _np(pb):
+  return jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), pb)
+
+
+def _objective(pb, x):
+  return 0.5 * x @ pb.P @ x + pb.q @ x
+
+
+def _violation(pb, x):
+  """Max violation of the equality and inequality rows (unit-norm rows, scaled variables)."""
+  gx = pb.G @ x
+  v = np.maximum(pb.lo - gx, 0) + np.maximum(gx - pb.hi, 0)
+  return max(v.max(), np.abs(pb.E @ x - pb.e).max())
+
+
+def _reference(pb):
+  """float64 OSQP on the same QP (tight tolerances, polished), checked for feasibility; returns x."""
+  pb = _np(pb)
+  P = 0.5 * (pb.P + pb.P.T)
+  A = np.vstack([pb.E, pb.G])
+  lo = np.concatenate([pb.e, pb.lo])
+  hi = np.concatenate([pb.e, np.where(pb.hi >= qp.INF * 0.99, np.inf, pb.hi)])
+  solver = osqp.OSQP()
+  solver.setup(sp.csc_matrix(np.triu(P)), pb.q, sp.csc_matrix(A), lo, hi,
+               eps_abs=1e-10, eps_rel=1e-10, max_iter=400000, polishing=True, verbose=False, scaling=25)
+  r = solver.solve(raise_error=False)
+  assert r.info.status in ("solved", "solved inaccurate"), r.info.status
+  x = np.asarray(r.x)
+  assert _violation(pb, x) < 1e-6, "reference infeasible"
+  # Stationarity of the reference (KKT with OSQP's duals): the QP is ill-conditioned, so check it.
+  y = np.asarray(r.y)
+  assert np.abs(P @ x + pb.q + A.T @ y).max() < 1e-5
+  return x
+
+
+def _compare(pb, x, x_ref):
+  """(torque error max [N m], relative objective gap, violation) of x against the reference."""
+  pb = _np(pb)
+  x = np.asarray(x, np.float64)
+  tau = pb.A_tau @ x + pb.h_tau
+  tau_ref = pb.A_tau @ x_ref + pb.h_tau
+  f_ref = _objective(pb, x_ref)
+  gap = (_objective(pb, x) - f_ref) / max(1.0, abs(f_ref))
+  return np.abs(tau - tau_ref).max(), gap, _violation(pb, x)
+
+
+@pytest.fixture(scope="module")
+def setup(draco):
+  m, idx, mx = draco
+  W = wbc.Wbc(m, idx)
+  q0 = robot.nominal_qpos(m)
+  upper_q = jnp.asarray(q0[idx.upper_qadr], jnp.float32)
+  fwd = jax.jit(mjx.forward)
+  build = jax.jit(W.build_qp)
+  solve_qp = jax.jit(W.solve_qp)
+  return m, idx, mx, W, upper_q, fwd, build, solve_qp
+
+
+@pytest.mark.parametrize("single", [False, True], ids=["double", "single"])
+def test_admm_matches_float64_reference(setup, single):
+  """Stress set: cold start, then warm-started re-solves of the same problem (as a few controller ticks)."""
+  m, idx, mx, W, upper_q, fwd, build, solve_qp = setup
+  tau_err, obj_gap, viol = [], [], []
+  for seed in range(6):
+    d, rng = _state(m, idx, seed)
+    dx = fwd(mx, mjx.put_data(m, d))
+    pb = build(mx, dx, _refs(idx, dx, rng, single, upper_q))
+    x_ref = _reference(pb)
+    warm = W.init_warm()
+    for _ in range(4):
+      sol = solve_qp(pb, warm)
+      warm = (sol.x, sol.z, sol.y)
+    e, g, v = _compare(pb, sol.x, x_ref)
+    tau_err.append(e)
+    obj_gap.append(g)
+    viol.append(v)
+  print(f"\nWBC stress {'single' if single else 'double'} support, 4 x {W.cfg.iters} it float32: torque err "
+        f"median {np.median(tau_err):.3g} max {max(tau_err):.3g} N m, rel objective gap "
+        f"[{min(obj_gap):.1e}, {max(obj_gap):.1e}], violation max {max(viol):.1e}")
+  # Measured (10 seeds a case): torque err max 1.3 N m double, 2.1 N m single (medians 0.01 / 0.3); violation
+  # up to 2.7e-2 on active torque/cone rows (unit-norm rows, scaled variables: < 0.3 N m / 3 N), hence
+  # objective gaps down to -2e-3 (slightly infeasible points lie below the optimum).
+  assert max(tau_err) < 3.0
+  assert np.median(tau_err) < (1.0 if single else 0.1)
+  assert max(np.abs(obj_gap)) < 5e-3
+  assert max(viol) < 5e-2
+
+
+def test_operating_regime(setup):
+  """Closed-loop MJX walk at 0.3 m/s (controller warm starts): applied torque vs the f64 optimum."""
+  m, idx, mx, W, *_ = setup
+  dx = robot.make_data(m, mx, robot.nominal_qpos(m))
+  C = controller.Controller(m, idx)
+  cmd = controller.Command(jnp.float32(0.3), jnp.float32(0.0), jnp.float32(0.0))
+
+  def tick(c, _):
+    d, s = c
+    s = jax.lax.cond(C.should_plan(s), lambda s: C.plan(mx, d, s, cmd), lambda s: s, s)
+    s, tau, info = C.tick(mx, d, s, cmd)
+    d = mjx.step(mx, d.replace(ctrl=tau))
+    return (d, s), (tau, info.wbc.problem, s.ds_left, info.fallback)
+
+  n = 500
+  _, (tau, pbs, ds, fb) = jax.jit(lambda c: jax.lax.scan(tick, c, None, length=n))((dx, C.init(mx, dx, 1.0)))
+  tau, ds = np.asarray(tau), np.asarray(ds)
+  errs, kinds = [], []
+  for k in range(60, n, 5):
+    pb = jax.tree_util.tree_map(lambda a: a[k], pbs)
+    x_ref = _reference(pb)
+    p64 = _np(pb)
+    tau_ref = np.clip(p64.A_tau @ x_ref + p64.h_tau, idx.ctrl_lo, idx.ctrl_hi)  # applied torque is clipped
+    errs.append(np.abs(tau[k] - tau_ref).max())
+    kinds.append("ds" if ds[k] > 0 else "ss")
+  errs = np.array(errs)
+  print(f"\nWBC closed loop 0.3 m/s, {len(errs)} ticks ({kinds.count('ds')} double support): torque err median "
+        f"{np.median(errs):.3g} p95 {np.percentile(errs, 95):.3g} max {errs.max():.3g} N m, "
+        f"fallbacks {int(np.sum(fb))}")
+  assert int(np.sum(fb)) == 0
+  # Measured here (88 ticks of the first 500, incl. the start of walking): median 0.004, p95 1.5, max 11.6 N m;
+  # over 1200 ticks (every 23rd): 0.003 / 0.25 / 10.7. The worst ticks follow contact switches.
+  assert np.median(errs) < 0.05
+  assert np.percentile(errs, 95) < 3.0
+  assert errs.max() < 15.0
+
+
+def test_fallback_keeps_previous_torque(setup):
+  """A non-finite state gives a non-finite QP: Wbc.solve returns the previous torque and resets the warm start."""
+  m, idx, mx, W, upper_q, fwd, *_ = setup
+  d, rng = _state(m, idx, 3)
+  dx = fwd(mx, mjx.put_data(m, d))
+  refs = _refs(idx, dx, rng, False, upper_q)
+  tau_prev = jnp.linspace(-1.0, 1.0, idx.nu)
+  out = jax.jit(W.solve)(mx, dx.replace(qvel=dx.qvel.at[0].set(jnp.nan)), refs, W.init_warm(), tau_prev)
+  assert bool(out.fallback)
+  np.testing.assert_array_equal(np.asarray(out.tau), np.asarray(tau_prev))
+  assert all(np.isfinite(np.asarray(a)).all() for a in out.warm)
+
+
+def test_torque_reproduces_commanded_acceleration(setup):
+  """In the air, tau and the QP's sole wrenches applied as external forces give back nu_dd in C MuJoCo."""
+  m, idx, mx, W, upper_q, fwd, build, _ = setup
+  d, rng = _state(m, idx, 11, lift=0.5)
+  dx = fwd(mx, mjx.put_data(m, d))
+  refs = _refs(idx, dx, rng, False, upper_q)
+  refs = refs._replace(fz_max=jnp.array([310.0, 310.0]))
+  pb = build(mx, dx, refs)
+  x = jnp.asarray(_reference(pb), jnp.float32)
+  tau, F, qdd = W.outputs(pb, x)
+  assert np.abs(np.asarray(F)[:, 5]).max() > 50.0, "expected real contact forces in the QP solution"
+  # Within the motor limits (up to float32 rounding at an active limit).
+  assert (np.asarray(tau) >= idx.ctrl_lo - 1e-3).all() and (np.asarray(tau) <= idx.ctrl_hi + 1e-3).all()
+  # Sole wrenches (local tau, f at the sole centre) -> world wrench at each foot body's CoM.
+  xfrc = np.zeros((m.nbody, 6))
+  for i in range(2):
+    R = d.site_xmat[idx.foot_site[i]].reshape(3, 3)
+    p = d.site_xpos[idx.foot_site[i]]
+    b = idx.foot_body[i]
+    fw = R @ np.asarray(F[i, 3:], np.float64)
+    tw = R @ np.asarray(F[i, :3], np.float64) + np.cross(p - d.xipos[b], fw)
+    xfrc[b] = np.concatenate([fw, tw])
+  # The rolling-knee equality is soft in MuJoCo (solimp 0.99): with the knee motor on jd alone, its residual
+  # acceleration is ~1 % of a large unconstrained jp-jd acceleration (~70 rad/s^2 here). The WBC assumes the
+  # exact coupling, so compare against a copy of the model with a near-rigid equality.
+  m2 = copy.copy(m)
+  m2.eq_solimp[:, :2] = 0.99999
+  d2 = mujoco.MjData(m2)
+  d2.qpos[:] = d.qpos
+  d2.ctrl[:] = np.asarray(tau)
+  d2.xfrc_applied[:] = xfrc
+  mujoco.mj_forward(m2, d2)  # C MuJoCo as the independent dynamics
+  np.testing.assert_allclose(d2.qacc, np.asarray(qdd), atol=5e-2 * max(1.0, np.abs(np.asarray(qdd)).max()))
+
+
+def test_cone_rows():
+  """Wrenches inside the rectangle/friction limits pass every row; violating ones fail some row."""
+  U = wbc.cone_matrix(0.4, 0.08, 0.04)
+  ok = np.array([0.5, -1.0, 0.2, 10.0, -5.0, 300.0])  # small CoP offset, small tangential force
+  assert (U @ ok >= 0).all()
+  assert (U @ np.array([0, 0, 0, 130.0, 0, 300.0]) < 0).any()  # |f_x| > mu f_z
+  assert (U @ np.array([13.0, 0, 0, 0, 0, 300.0]) < 0).any()  # CoP outside |y| <= 0.04
+  assert (U @ np.array([0, 0, 0, 0, 0, -1.0]) < 0).any()  # pulling
