@@ -29,6 +29,7 @@ rewritten after every measurement, so a crash keeps what was measured so far.
 """
 
 import argparse
+import dataclasses
 import datetime
 import gc
 import json
@@ -101,6 +102,8 @@ def parse_args(argv=None):
   p.add_argument("--yaw-rate", type=float, default=0.0)
   p.add_argument("--no-cache", action="store_true",
                  help="disable the persistent compilation cache (true compile times on a repeat run)")
+  p.add_argument("--wbc-method", choices=["chol", "inv"], default="chol",
+                 help="WBC ADMM linear algebra (WbcConfig.qp_method)")
   p.add_argument("--out", default=None, help="write the results as JSON here")
   args = p.parse_args(argv)
   if args.ticks < 1:
@@ -130,11 +133,13 @@ def parse_args(argv=None):
 class Setup:
   """Model, controller and the single-env initial state, built once."""
 
-  def __init__(self, cmd):
+  def __init__(self, cmd, wbc_method: str = "chol"):
     self.m = robot.load_model()
     self.idx = robot.make_index(self.m)
     self.mx = robot.put_model(self.m)
-    self.ctrl = controller.Controller(self.m, self.idx)
+    cfg = controller.ControllerConfig()
+    cfg = dataclasses.replace(cfg, wbc_cfg=dataclasses.replace(cfg.wbc_cfg, qp_method=wbc_method))
+    self.ctrl = controller.Controller(self.m, self.idx, cfg)
     self.q0 = robot.nominal_qpos(self.m)
     self.d0 = robot.make_data(self.m, self.mx, self.q0)
     self.kp, self.kd = (jnp.asarray(g, jnp.float32) for g in robot.pd_gains(self.idx))
@@ -393,7 +398,7 @@ def main(argv=None):
   if "physics" not in args.stage_list:
     print("  note: no physics stage in this run, so no ratios are reported", flush=True)
   t_start = time.perf_counter()
-  su = Setup((args.vx, args.vy, args.yaw_rate))
+  su = Setup((args.vx, args.vy, args.yaw_rate), args.wbc_method)
   res = dict(meta=metadata(su, args), results={st: {} for st in args.stage_list}, ratios={})
   donate = backend != "cpu"
   n_err = 0

@@ -19,7 +19,8 @@ import pathlib
 import sys
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for --video
+if "--video" in sys.argv:  # offscreen rendering; set before mujoco is imported
+  os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
@@ -313,9 +314,15 @@ def rollout(args, cmds=None):
   res["wall_s"] = round(wall, 3)
   res["args"] = vars(args)
   print(f"simulated {args.envs} x {args.seconds:.1f} s in {wall:.1f} s")
-  print(f"fell {sum(res['fell'])}/{args.envs}; mean vx {res['mean_vx']} vy {res['mean_vy']} "
-        f"yaw-rate {res['mean_yaw_rate']}; steps {res['steps']}; qp fallbacks {res['qp_fallbacks']}; "
-        f"max |tau| {res['max_abs_tau']}")
+  if args.envs <= 8:
+    print(f"fell {sum(res['fell'])}/{args.envs}; mean vx {res['mean_vx']} vy {res['mean_vy']} "
+          f"yaw-rate {res['mean_yaw_rate']}; steps {res['steps']}; qp fallbacks {res['qp_fallbacks']}; "
+          f"max |tau| {res['max_abs_tau']}")
+  else:
+    mean = lambda k: float(np.nanmean(res[k]))  # noqa: E731
+    print(f"fell {sum(res['fell'])}/{args.envs}; mean over envs: vx {mean('mean_vx'):.4f} vy {mean('mean_vy'):.4f} "
+          f"yaw-rate {mean('mean_yaw_rate'):.4f} steps {mean('steps'):.1f}; qp fallbacks {sum(res['qp_fallbacks'])} "
+          f"in all; max |tau| {max(res['max_abs_tau']):.1f}")
   return res, out, m
 
 

@@ -77,6 +77,9 @@ class WbcConfig:
   # by OSQP's rule rho * sqrt(rel. primal / rel. dual residual) (clipped to rho_range) and K is
   # refactorised (43x43 Cholesky, about 3 iterations' cost). 1 = fixed rho.
   rho_segments: int = 5
+  # Linear algebra of the ADMM x-update: "chol" (triangular solves every iteration) or "inv"
+  # (explicit K^-1 from the Cholesky factor once per segment, then matrix-vector products).
+  qp_method: str = "chol"
   rho_range: tuple = (1e-3, 10.0)
   # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
   # more than active_violation get rho * rho_inactive_factor:
@@ -340,7 +343,7 @@ class Wbc:
       act = (jnp.abs(w[2]) > cfg.active_dual) | (gx < pb.lo - cfg.active_violation) | (gx > pb.hi + cfg.active_violation)
       rho = rb * base * jnp.where(act | (base > 1.0), 1.0, cfg.rho_inactive_factor)
       sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
-                     sigma=cfg.sigma, warm=w)
+                     sigma=cfg.sigma, warm=w, method=cfg.qp_method)
       w = (sol.x, sol.z, sol.y)
       if k < nseg - 1:
         gx = _mm(pb.G, sol.x)
