@@ -6,7 +6,8 @@
 The `fixed` suite runs every case for --seconds (default 20) and judges it by the case's own
 window (in-place and forward: the whole run; the others: the first 10 s). The `ramps` suite raises
 one command every 2 s (see eval.rollout.PROFILES) and reports the command in force when the robot
-fell: where the baseline starts to fail.
+fell: where the baseline starts to fail. The `pushes` suite applies the paper's long, medium and
+short pushes forward and sideways while stepping in place.
 """
 
 import argparse
@@ -27,6 +28,9 @@ FIXED = {
     "turn 0.5 rad/s": (0.0, 0.0, 0.5, 10.0),
 }
 RAMPS = ("forward-ramp", "lateral-ramp", "turn-ramp")
+# The paper's push types on the torso while stepping in place: (force N, duration s); each is applied
+# forward (0 deg) and to the left (90 deg) at t = 3 s, then the run goes on to 7 s.
+PUSHES = {"long": (35.0, 1.0), "medium": (100.0, 0.1), "short": (350.0, 0.0175)}
 
 
 def run_fixed(seconds: float, out: pathlib.Path | None):
@@ -74,7 +78,21 @@ def run_ramps(seconds: float, out: pathlib.Path | None):
   return rows
 
 
-def table(fixed, ramps) -> str:
+def run_pushes(seconds: float = 7.0, t_push: float = 3.0):
+  """Each push type in both directions, one rollout each (the push is compiled in)."""
+  rows = []
+  for name, (force, dur) in PUSHES.items():
+    for direction in (0.0, 90.0):
+      args = rollout.parse_args(["--envs", "1", "--seconds", str(seconds), "--stance", "right",
+                                 "--push", f"{force},{dur},{direction},{t_push}"])
+      res, _, _ = rollout.rollout(args)
+      rows.append(dict(case=f"{name} {force:g} N x {dur:g} s", direction_deg=direction, impulse_Ns=force * dur,
+                       survived=not res["fell"][0], time_alive_s=res["time_alive_s"][0],
+                       qp_fallbacks=res["qp_fallbacks"][0]))
+  return rows
+
+
+def table(fixed, ramps, pushes=()) -> str:
   """Markdown tables of both suites."""
   lines = []
   if fixed:
@@ -90,12 +108,18 @@ def table(fixed, ramps) -> str:
     for r in ramps:
       lines.append(f"| {r['case']} | {'yes' if r['fell'] else 'no'} | {r['time_alive_s']:.2f} | "
                    f"{r['cmd_at_fall']} | {r['last_survived_cmd']} |")
+  if pushes:
+    lines += ["", "| push while stepping in place (at t = 3 s) | direction | impulse N s | survived | alive s |",
+              "|---|---|---|---|---|"]
+    for r in pushes:
+      lines.append(f"| {r['case']} | {'forward' if r['direction_deg'] == 0 else 'left'} | {r['impulse_Ns']:.2f} | "
+                   f"{'yes' if r['survived'] else 'NO'} | {r['time_alive_s']:.2f} |")
   return "\n".join(lines)
 
 
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--suite", choices=["fixed", "ramps", "all"], default="all")
+  p.add_argument("--suite", choices=["fixed", "ramps", "pushes", "all"], default="all")
   p.add_argument("--seconds", type=float, default=20.0, help="length of the fixed-command run")
   p.add_argument("--ramp-seconds", type=float, default=10.0)
   p.add_argument("--out", default=None, help="folder for JSON, plots and table.md")
@@ -105,11 +129,12 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
   fixed = run_fixed(args.seconds, out) if args.suite in ("fixed", "all") else []
   ramps = run_ramps(args.ramp_seconds, out) if args.suite in ("ramps", "all") else []
-  md = table(fixed, ramps)
+  pushes = run_pushes() if args.suite in ("pushes", "all") else []
+  md = table(fixed, ramps, pushes)
   print(md)
   if out:
     (out / "table.md").write_text(md + "\n")
-    (out / "summary.json").write_text(json.dumps(dict(fixed=fixed, ramps=ramps), indent=1))
+    (out / "summary.json").write_text(json.dumps(dict(fixed=fixed, ramps=ramps, pushes=pushes), indent=1))
   return fixed, ramps
 
 
