@@ -107,7 +107,7 @@ def build(args):
         on = (t_plan >= t0 - 1e-6) & (t_plan < t0 + dur - 1e-6)
         fvec = f * jnp.array([np.cos(np.deg2rad(direction)), np.sin(np.deg2rad(direction)), 0.0])
         xfrc = d.xfrc_applied.at[idx.torso_body, :3].set(jnp.where(on, fvec, 0.0))
-      d_new, s_new, info = ctrl.control_step(mx, d, s, cmd, xfrc_applied=xfrc)
+      d_new, s_new, info = ctrl.control_step(mx, d, s, cmd, once_per_step=args.once_per_step, xfrc_applied=xfrc)
       rpy = robot.torso_euler(idx, d_new)
       ok = robot.is_finite(d_new) & (robot.com(mx, d_new)[2] > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
       alive_new = alive & ok
@@ -268,6 +268,8 @@ def parse_args(argv=None):
   p.add_argument("--push", default=None, help="force_N,duration_s,direction_deg,time_s (0 deg = +x, 90 = +y)")
   p.add_argument("--slope", type=float, default=0.0, help="floor pitch in degrees (uphill towards +x)")
   p.add_argument("--stand", action="store_true", help="balance in double support (no stepping)")
+  p.add_argument("--once-per-step", action="store_true",
+                 help="plan once per footstep (the paper's low-frequency mode) instead of at 114 Hz")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--stance", choices=["right", "left", "random"], default="random")
   p.add_argument("--out", default=None)
