@@ -1,0 +1,43 @@
+"""Command-line input checks of eval.rollout and the model loader: clear errors, no compile needed."""
+
+import numpy as np
+import pytest
+
+from eval import rollout
+from mjx_draco import robot
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--envs", "0"], "--envs must be >= 1"),
+    (["--seconds", "-1"], "--seconds must be > 0"),
+])
+def test_rollout_rejects_bad_sizes(argv, message):
+  with pytest.raises(SystemExit, match=message):
+    rollout.parse_args(argv)
+
+
+def test_rollout_push_and_profile_errors():
+  with pytest.raises(SystemExit, match="force,duration,direction_deg,time"):
+    rollout.parse_push("35,1.0")
+  with pytest.raises(SystemExit, match="duration must be > 0"):
+    rollout.parse_push("35,0,90,1")
+  assert rollout.parse_push("35,1.0,90,3") == (35.0, 1.0, 90.0, 3.0)
+  with pytest.raises(SystemExit, match="unknown --profile 'nope'"):
+    rollout.command_schedule(rollout.parse_args(["--profile", "nope"]), 10, 0.00875)
+
+
+def test_command_schedule_is_piecewise_constant():
+  args = rollout.parse_args(["--profile", "forward-ramp"])
+  dt = 0.00875
+  cmd = rollout.command_schedule(args, int(10 / dt), dt)
+  t = np.arange(cmd.shape[0]) * dt
+  assert (cmd[t < 2.0, 0] == 0.0).all()
+  np.testing.assert_allclose(cmd[(t >= 4.0) & (t < 6.0), 0], 0.4)
+  np.testing.assert_allclose(cmd[t >= 8.0, 0], 0.8)
+  assert (cmd[:, 1:] == 0).all()
+
+
+def test_missing_model_file_is_named(tmp_path):
+  missing = tmp_path / "nope.xml"
+  with pytest.raises(FileNotFoundError, match="nope.xml"):
+    robot.load_model(missing)
