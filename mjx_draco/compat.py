@@ -38,116 +38,118 @@ _MESH_AXIS = "_mjx_draco_devices"
 
 
 def _jax_has(name: str) -> bool:
-    """True if ``jax.<name>`` exists and is usable (new jax raises on deprecated access)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        try:
-            return callable(getattr(jax, name))
-        except AttributeError:
-            return False
+  """True if ``jax.<name>`` exists and is usable (new jax raises on deprecated access)."""
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore", DeprecationWarning)
+    try:
+      return callable(getattr(jax, name))
+    except AttributeError:
+      return False
 
 
 def _stack_on_devices(per_device: Sequence[Any], devices: Sequence[Any]) -> jax.Array:
-    """One array with leading axis len(devices): slice i (= per_device[i]) lives on devices[i]."""
-    first = np.shape(per_device[0])
-    if any(np.shape(x) != first for x in per_device):
-        raise ValueError(f"all shards must have the same shape, got {[np.shape(x) for x in per_device]}")
-    sharding = jax.sharding.NamedSharding(
-        jax.sharding.Mesh(np.asarray(devices, dtype=object), (_MESH_AXIS,)),
-        jax.sharding.PartitionSpec(_MESH_AXIS),
-    )
-    slices = [jax.device_put(jax.numpy.expand_dims(x, 0), d) for x, d in zip(per_device, devices)]
-    return jax.make_array_from_single_device_arrays((len(devices),) + first, sharding, slices)
+  """One array with leading axis len(devices): slice i (= per_device[i]) lives on devices[i]."""
+  first = np.shape(per_device[0])
+  if any(np.shape(x) != first for x in per_device):
+    raise ValueError(f"all shards must have the same shape, got {[np.shape(x) for x in per_device]}")
+  sharding = jax.sharding.NamedSharding(
+      jax.sharding.Mesh(np.asarray(devices, dtype=object), (_MESH_AXIS,)), jax.sharding.PartitionSpec(_MESH_AXIS)
+  )
+  slices = [jax.device_put(jax.numpy.expand_dims(x, 0), d) for x, d in zip(per_device, devices)]
+  return jax.make_array_from_single_device_arrays((len(devices),) + first, sharding, slices)
 
 
 def device_put_replicated(x: Any, devices: Sequence[Any]) -> Any:
-    """Drop-in for the removed ``jax.device_put_replicated``: leaf -> [len(devices), *shape]."""
-    devices = list(devices)
-    if not devices:
-        raise ValueError("device_put_replicated needs at least one device")
-    return jax.tree_util.tree_map(lambda leaf: _stack_on_devices([leaf] * len(devices), devices), x)
+  """Drop-in for the removed ``jax.device_put_replicated``: leaf -> [len(devices), *shape]."""
+  devices = list(devices)
+  if not devices:
+    raise ValueError("device_put_replicated needs at least one device")
+  return jax.tree_util.tree_map(lambda leaf: _stack_on_devices([leaf] * len(devices), devices), x)
 
 
 def device_put_sharded(shards: Sequence[Any], devices: Sequence[Any]) -> Any:
-    """Drop-in for the removed ``jax.device_put_sharded``: shards[i] goes to devices[i]."""
-    shards, devices = list(shards), list(devices)
-    if len(shards) != len(devices) or not devices:
-        raise ValueError(f"need one shard per device, got {len(shards)} shards for {len(devices)} devices")
-    return jax.tree_util.tree_map(lambda *leaves: _stack_on_devices(leaves, devices), *shards)
+  """Drop-in for the removed ``jax.device_put_sharded``: shards[i] goes to devices[i]."""
+  shards, devices = list(shards), list(devices)
+  if len(shards) != len(devices) or not devices:
+    raise ValueError(f"need one shard per device, got {len(shards)} shards for {len(devices)} devices")
+  return jax.tree_util.tree_map(lambda *leaves: _stack_on_devices(leaves, devices), *shards)
 
 
 def install_shims() -> list[str]:
-    """Install the device_put_* replacements on ``jax`` where missing; return names installed."""
-    installed = []
-    for name, fn in (("device_put_replicated", device_put_replicated), ("device_put_sharded", device_put_sharded)):
-        if not _jax_has(name):
-            setattr(jax, name, fn)
-            installed.append(name)
-    return installed
+  """Install the device_put_* replacements on ``jax`` where missing; return names installed."""
+  installed = []
+  for name, fn in (("device_put_replicated", device_put_replicated), ("device_put_sharded", device_put_sharded)):
+    if not _jax_has(name):
+      setattr(jax, name, fn)
+      installed.append(name)
+  return installed
 
 
 def _backends_initialized() -> bool:
-    """True if jax already created its backends (env-var flags are then too late)."""
-    try:
-        from jax._src import xla_bridge
+  """True if jax already created its backends (env-var flags are then too late)."""
+  try:
+    from jax._src import xla_bridge
 
-        return bool(xla_bridge.backends_are_initialized())
-    except Exception:  # private API; assume the worst-case "not yet"
-        return False
-
-
-def _cuda_likely() -> bool:
-    """True if a jax CUDA plugin is installed and JAX_PLATFORMS does not exclude it (no backend init)."""
-    platforms = os.environ.get("JAX_PLATFORMS", os.environ.get("JAX_PLATFORM_NAME", ""))
-    if platforms and not any(p in platforms.lower() for p in ("cuda", "gpu")):
-        return False
-    names = ("jax_cuda13_plugin", "jax_cuda12_plugin", "jax_plugins.xla_cuda13", "jax_plugins.xla_cuda12", "jaxlib.cuda")
-    for name in names:
-        try:
-            if importlib.util.find_spec(name) is not None:
-                return True
-        except (ImportError, ValueError):
-            continue
+    return bool(xla_bridge.backends_are_initialized())
+  except Exception:  # private API; assume the worst-case "not yet"
     return False
 
 
+def _cuda_likely() -> bool:
+  """True if a jax CUDA plugin is installed and JAX_PLATFORMS does not exclude it (no backend init)."""
+  platforms = os.environ.get("JAX_PLATFORMS", os.environ.get("JAX_PLATFORM_NAME", ""))
+  if platforms and not any(p in platforms.lower() for p in ("cuda", "gpu")):
+    return False
+  names = ("jax_cuda13_plugin", "jax_cuda12_plugin", "jax_plugins.xla_cuda13", "jax_plugins.xla_cuda12", "jaxlib.cuda")
+  for name in names:
+    try:
+      if importlib.util.find_spec(name) is not None:
+        return True
+    except (ImportError, ValueError):
+      continue
+  return False
+
+
 def cache_dir_default() -> str:
-    """Cache directory: $MJX_DRACO_CACHE if set, else ~/.cache/mjx_draco/jax (expanded)."""
-    return os.path.abspath(os.path.expanduser(os.environ.get(ENV_CACHE_DIR) or DEFAULT_CACHE_DIR))
+  """Cache directory: $MJX_DRACO_CACHE if set, else ~/.cache/mjx_draco/jax (expanded)."""
+  return os.path.abspath(os.path.expanduser(os.environ.get(ENV_CACHE_DIR) or DEFAULT_CACHE_DIR))
 
 
 def configure(cache_dir: str | None = None, min_compile_time_s: float = MIN_COMPILE_TIME_S) -> str:
-    """Set allocator/XLA env flags and enable the persistent compilation cache; return the cache dir."""
-    env_changed = False
-    if "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ:
-        os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+  """Set allocator/XLA env flags and enable the persistent compilation cache; return the cache dir."""
+  env_changed = False
+  if "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ:
+    os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+    env_changed = True
+  if _cuda_likely():
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in GPU_XLA_FLAGS:
+      if flag.split("=")[0] not in flags:
+        flags = f"{flags} {flag}".strip()
         env_changed = True
-    if _cuda_likely():
-        flags = os.environ.get("XLA_FLAGS", "")
-        for flag in GPU_XLA_FLAGS:
-            if flag.split("=")[0] not in flags:
-                flags = f"{flags} {flag}".strip()
-                env_changed = True
-        os.environ["XLA_FLAGS"] = flags
-    if env_changed and _backends_initialized():
-        warnings.warn("mjx_draco.compat imported after jax initialised its backends; "
-                      "XLA_PYTHON_CLIENT_PREALLOCATE / XLA_FLAGS will not take effect", stacklevel=2)
+    os.environ["XLA_FLAGS"] = flags
+  if env_changed and _backends_initialized():
+    warnings.warn(
+        "mjx_draco.compat imported after jax initialised its backends; "
+        "XLA_PYTHON_CLIENT_PREALLOCATE / XLA_FLAGS will not take effect",
+        stacklevel=2,
+    )
 
-    path = os.path.abspath(os.path.expanduser(cache_dir)) if cache_dir else cache_dir_default()
-    os.makedirs(path, exist_ok=True)
-    previous = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    if previous and previous != path:
-        # jax initialises its cache once, at the first compile; re-point it at the new dir.
-        from jax.experimental.compilation_cache import compilation_cache
+  path = os.path.abspath(os.path.expanduser(cache_dir)) if cache_dir else cache_dir_default()
+  os.makedirs(path, exist_ok=True)
+  previous = jax.config.jax_compilation_cache_dir
+  jax.config.update("jax_compilation_cache_dir", path)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
+  jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+  if previous and previous != path:
+    # jax initialises its cache once, at the first compile; re-point it at the new dir.
+    from jax.experimental.compilation_cache import compilation_cache
 
-        compilation_cache.reset_cache()
-    return path
+    compilation_cache.reset_cache()
+  return path
 
 
 install_shims()
 if not globals().get("_CONFIGURED"):
-    CACHE_DIR = configure()
-    _CONFIGURED = True
+  CACHE_DIR = configure()
+  _CONFIGURED = True

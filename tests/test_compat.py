@@ -14,42 +14,41 @@ import pytest
 
 
 def test_import_idempotent_and_shims_installed():
-    """Re-importing/reinstalling is a no-op and jax exposes working device_put_* functions."""
-    import importlib
+  """Re-importing/reinstalling is a no-op and jax exposes working device_put_* functions."""
+  import importlib
 
-    importlib.import_module("mjx_draco.compat")
-    assert compat.install_shims() == []
-    assert callable(jax.device_put_replicated) and callable(jax.device_put_sharded)
+  importlib.import_module("mjx_draco.compat")
+  assert compat.install_shims() == []
+  assert callable(jax.device_put_replicated) and callable(jax.device_put_sharded)
 
 
 def test_replicated_shape_values_and_pmap():
-    """device_put_replicated adds a leading device axis to every leaf and pmap consumes it."""
-    devices = jax.local_devices()
-    tree = {"a": jnp.arange(6.0).reshape(2, 3), "b": np.int32(7), "key": jax.random.PRNGKey(3)}
-    out = compat.device_put_replicated(tree, devices)
-    n = len(devices)
-    assert out["a"].shape == (n, 2, 3) and out["b"].shape == (n,) and out["key"].shape == (n, 2)
-    np.testing.assert_array_equal(np.asarray(out["a"][0]), np.asarray(tree["a"]))
-    assert int(out["b"][0]) == 7
-    doubled = jax.pmap(lambda t: t["a"] * 2 + t["b"])(out)
-    np.testing.assert_allclose(np.asarray(doubled[0]), np.asarray(tree["a"]) * 2 + 7)
+  """device_put_replicated adds a leading device axis to every leaf and pmap consumes it."""
+  devices = jax.local_devices()
+  tree = {"a": jnp.arange(6.0).reshape(2, 3), "b": np.int32(7), "key": jax.random.PRNGKey(3)}
+  out = compat.device_put_replicated(tree, devices)
+  n = len(devices)
+  assert out["a"].shape == (n, 2, 3) and out["b"].shape == (n,) and out["key"].shape == (n, 2)
+  np.testing.assert_array_equal(np.asarray(out["a"][0]), np.asarray(tree["a"]))
+  assert int(out["b"][0]) == 7
+  doubled = jax.pmap(lambda t: t["a"] * 2 + t["b"])(out)
+  np.testing.assert_allclose(np.asarray(doubled[0]), np.asarray(tree["a"]) * 2 + 7)
 
 
 def test_sharded_shape_values():
-    """device_put_sharded stacks one shard per device and rejects a count mismatch."""
-    devices = jax.local_devices()
-    shards = [{"x": jnp.full((2,), float(i))} for i in range(len(devices))]
-    out = compat.device_put_sharded(shards, devices)
-    assert out["x"].shape == (len(devices), 2)
-    np.testing.assert_array_equal(np.asarray(out["x"][:, 0]), np.arange(len(devices), dtype=np.float32))
-    with pytest.raises(ValueError):
-        compat.device_put_sharded(shards + shards, devices)
+  """device_put_sharded stacks one shard per device and rejects a count mismatch."""
+  devices = jax.local_devices()
+  shards = [{"x": jnp.full((2,), float(i))} for i in range(len(devices))]
+  out = compat.device_put_sharded(shards, devices)
+  assert out["x"].shape == (len(devices), 2)
+  np.testing.assert_array_equal(np.asarray(out["x"][:, 0]), np.arange(len(devices), dtype=np.float32))
+  with pytest.raises(ValueError):
+    compat.device_put_sharded(shards + shards, devices)
 
 
 def test_shims_on_two_host_devices():
-    """Fresh process with 2 CPU devices: flags set on import; each device holds its own slice."""
-    code = textwrap.dedent(
-        """
+  """Fresh process with 2 CPU devices: flags set on import; each device holds its own slice."""
+  code = textwrap.dedent("""
         import os
         os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
         os.environ["JAX_PLATFORMS"] = "cpu"
@@ -70,71 +69,70 @@ def test_shims_on_two_host_devices():
         out = jax.pmap(lambda x: x + jax.lax.axis_index("i"), axis_name="i")(s)
         np.testing.assert_array_equal(np.asarray(out), [[0.0, 0.0], [2.0, 2.0]])
         print("OK")
-        """
-    )
-    env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
-    env.pop("XLA_PYTHON_CLIENT_PREALLOCATE", None)
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0 and "OK" in res.stdout, res.stderr[-3000:]
+        """)
+  env = dict(os.environ)
+  env.pop("XLA_FLAGS", None)
+  env.pop("XLA_PYTHON_CLIENT_PREALLOCATE", None)
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+  res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+  assert res.returncode == 0 and "OK" in res.stdout, res.stderr[-3000:]
 
 
 def test_compilation_cache_dir_takes_effect(tmp_path):
-    """configure(cache_dir=...) points jax's persistent cache there and entries get written."""
-    old_dir = jax.config.jax_compilation_cache_dir
-    old_min = jax.config.jax_persistent_cache_min_compile_time_secs
-    try:
-        path = compat.configure(cache_dir=str(tmp_path / "cache"), min_compile_time_s=0.0)
-        assert path == str(tmp_path / "cache")
-        assert jax.config.jax_compilation_cache_dir == path
-        assert jax.config.jax_persistent_cache_min_entry_size_bytes == -1
+  """configure(cache_dir=...) points jax's persistent cache there and entries get written."""
+  old_dir = jax.config.jax_compilation_cache_dir
+  old_min = jax.config.jax_persistent_cache_min_compile_time_secs
+  try:
+    path = compat.configure(cache_dir=str(tmp_path / "cache"), min_compile_time_s=0.0)
+    assert path == str(tmp_path / "cache")
+    assert jax.config.jax_compilation_cache_dir == path
+    assert jax.config.jax_persistent_cache_min_entry_size_bytes == -1
 
-        @jax.jit
-        def f(x):
-            return jnp.sin(x) @ jnp.cos(x).T + 0.123456  # unique constant: fresh cache key
+    @jax.jit
+    def f(x):
+      return jnp.sin(x) @ jnp.cos(x).T + 0.123456  # unique constant: fresh cache key
 
-        f(jnp.ones((7, 5))).block_until_ready()
-        assert os.listdir(path), "no entry written to the persistent compilation cache"
-    finally:
-        compat.configure(cache_dir=old_dir, min_compile_time_s=old_min)
-    assert jax.config.jax_compilation_cache_dir == old_dir
+    f(jnp.ones((7, 5))).block_until_ready()
+    assert os.listdir(path), "no entry written to the persistent compilation cache"
+  finally:
+    compat.configure(cache_dir=old_dir, min_compile_time_s=old_min)
+  assert jax.config.jax_compilation_cache_dir == old_dir
 
 
 def test_default_cache_dir_env_var(monkeypatch, tmp_path):
-    """$MJX_DRACO_CACHE overrides the default cache location."""
-    monkeypatch.setenv(compat.ENV_CACHE_DIR, str(tmp_path / "c"))
-    assert compat.cache_dir_default() == str(tmp_path / "c")
-    monkeypatch.delenv(compat.ENV_CACHE_DIR)
-    assert compat.cache_dir_default() == os.path.expanduser(os.path.join("~", ".cache", "mjx_draco", "jax"))
+  """$MJX_DRACO_CACHE overrides the default cache location."""
+  monkeypatch.setenv(compat.ENV_CACHE_DIR, str(tmp_path / "c"))
+  assert compat.cache_dir_default() == str(tmp_path / "c")
+  monkeypatch.delenv(compat.ENV_CACHE_DIR)
+  assert compat.cache_dir_default() == os.path.expanduser(os.path.join("~", ".cache", "mjx_draco", "jax"))
 
 
 def test_brax_ppo_runs_with_shim():
-    """brax 0.14.2 PPO trains a few iterations on brax's 'fast' toy env."""
-    from brax import envs
-    from brax.training.agents.ppo import train as ppo
+  """brax 0.14.2 PPO trains a few iterations on brax's 'fast' toy env."""
+  from brax import envs
+  from brax.training.agents.ppo import train as ppo
 
-    calls = []
-    _, params, metrics = ppo.train(
-        envs.get_environment("fast"),
-        num_timesteps=2**12,
-        episode_length=32,
-        num_envs=16,
-        learning_rate=3e-4,
-        entropy_cost=1e-2,
-        discounting=0.95,
-        unroll_length=4,
-        batch_size=16,
-        num_minibatches=4,
-        num_updates_per_batch=2,
-        normalize_observations=True,
-        num_evals=2,
-        num_eval_envs=16,
-        seed=1,
-        progress_fn=lambda step, m: calls.append((step, dict(m))),
-    )
-    leaves = jax.tree_util.tree_leaves(params)
-    assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
-    assert "eval/episode_reward" in metrics and np.isfinite(metrics["eval/episode_reward"])
-    assert len(calls) >= 2 and calls[-1][0] >= 2**12
+  calls = []
+  _, params, metrics = ppo.train(
+      envs.get_environment("fast"),
+      num_timesteps=2**12,
+      episode_length=32,
+      num_envs=16,
+      learning_rate=3e-4,
+      entropy_cost=1e-2,
+      discounting=0.95,
+      unroll_length=4,
+      batch_size=16,
+      num_minibatches=4,
+      num_updates_per_batch=2,
+      normalize_observations=True,
+      num_evals=2,
+      num_eval_envs=16,
+      seed=1,
+      progress_fn=lambda step, m: calls.append((step, dict(m))),
+  )
+  leaves = jax.tree_util.tree_leaves(params)
+  assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
+  assert "eval/episode_reward" in metrics and np.isfinite(metrics["eval/episode_reward"])
+  assert len(calls) >= 2 and calls[-1][0] >= 2**12
