@@ -144,8 +144,11 @@ class Controller:
     x4, _, p_st = self.alip_state(mx, d, s)
     ly = alip.ly_from_speed(self.ap, cmd.vx)
     lx = alip.lx_offset_from_speed(self.ap, cmd.vy)
+    # The MPC frame is frozen at the step's start (yaw_mpc); pass psi0 so that the planner's footstep
+    # frame psi0 + yaw_rate T_s is that same frame even if the yaw command changed within the step.
+    psi0 = s.yaw_mpc - alip.yaw_per_step(self.ap, cmd.yaw_rate)
     out = self.mpc.solve(x4, self.remaining_time(s), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
-                         k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=s.yaw0)
+                         k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=psi0)
     res = jnp.zeros(3) if residual is None else jnp.clip(residual, -1.0, 1.0) * jnp.asarray(cfg.residual_scale)
     u = out.u_fp + res[:2]
     u = alip.clip_to_foot_box(u, s.stance, cfg.mpc_cfg.u_x_max, cfg.mpc_cfg.u_y_min, cfg.mpc_cfg.u_y_max)
