@@ -11,7 +11,7 @@ state: a swing foot only gets F_z^max = 0, which forces its whole wrench to zero
        tau_min <= [M_r nu_dd + h_r - J_c' F]_{6:} <= tau_max  (motor limits)
 
 Torques: tau = [M_r nu_dd + h_r - J_c' F]_{6:}; reduced coordinates 6..30 are exactly the 25
-motors in actuator order (checked in make()). Forces are scaled (x holds F / force_scale) so that
+motors in actuator order (checked in Wbc.__init__). Forces are scaled (x holds F / force_scale) so that
 a float32 ADMM sees numbers of similar size. Solved by the exact-equality ADMM of qp.py, warm-started
 from the previous tick, in a few segments with OSQP's adaptive-rho rule in between and a small rho on
 rows that look inactive (Wbc.solve_qp); a non-finite or badly converged result falls back to the previous
