@@ -55,6 +55,34 @@ def run_fixed(seconds: float, out: pathlib.Path | None):
   return rows
 
 
+PROFILE_AXIS = {"forward-ramp": 0, "lateral-ramp": 1, "turn-ramp": 2}
+
+
+def level_means(axis: int, t, rpy, vel, cmd, t_alive, settle: float = 0.5):
+  """{command level: mean measured value} over each level's span after `settle` s, while alive.
+
+  axis 0/1: forward/lateral CoM speed in the heading frame; 2: yaw rate (heading change / time).
+  """
+  yaw = np.unwrap(rpy[:, 2])
+  c, s = np.cos(yaw), np.sin(yaw)
+  out = {}
+  levels = cmd[:, axis]
+  starts = np.r_[0, np.nonzero(np.diff(levels))[0] + 1]
+  ends = np.r_[starts[1:], len(levels)]
+  for a, b in zip(starts, ends):
+    w = (t >= t[a] + settle) & (t < t[b - 1]) & (t < t_alive)
+    if w.sum() < 3:
+      continue
+    if axis == 2:
+      tw = t[w]
+      val = (yaw[w][-1] - yaw[w][0]) / (tw[-1] - tw[0])
+    else:
+      vh = c * vel[:, 0] + s * vel[:, 1] if axis == 0 else -s * vel[:, 0] + c * vel[:, 1]
+      val = vh[w].mean()
+    out[f"{levels[a]:g}"] = round(float(val), 3)
+  return out
+
+
 def run_ramps(seconds: float, out: pathlib.Path | None):
   """Command ramps; returns where each one fell (or that it did not)."""
   args = rollout.parse_args(["--envs", str(len(RAMPS)), "--seconds", str(seconds), "--stance", "right",
@@ -64,14 +92,18 @@ def run_ramps(seconds: float, out: pathlib.Path | None):
   cmds = np.stack([rollout.command_schedule(rollout.parse_args(["--profile", p]), n, dt_plan) for p in RAMPS])
   res, _, _ = rollout.rollout(args, cmds)
   t = np.array(res["traces"]["t"])
+  rpy = np.array(res["traces"]["rpy"])
+  vel = np.array(res["traces"]["com_vel"])
   rows = []
   for i, name in enumerate(RAMPS):
     fell = res["fell"][i]
     k = min(int(np.searchsorted(t, res["time_alive_s"][i])), n - 1)
     last_ok = cmds[i, max(k - int(2.0 / dt_plan), 0)]  # the command of the previous 2 s segment
+    reached = level_means(PROFILE_AXIS[name], t, rpy[i], vel[i], cmds[i], res["time_alive_s"][i])
     rows.append(dict(case=name, fell=bool(fell), time_alive_s=res["time_alive_s"][i],
                      cmd_at_fall=[round(float(v), 3) for v in cmds[i, k]] if fell else None,
-                     last_survived_cmd=[round(float(v), 3) for v in (last_ok if fell else cmds[i, -1])]))
+                     last_survived_cmd=[round(float(v), 3) for v in (last_ok if fell else cmds[i, -1])],
+                     reached=reached))
   if out:
     (out / "ramps.json").write_text(json.dumps(res))
     rollout.plot(res, str(out / "ramps.png"))
@@ -103,11 +135,12 @@ def table(fixed, ramps, pushes=()) -> str:
                    f"{r['mean_vx']:.3f} | {r['mean_vy']:.3f} | {r['mean_yaw_rate']:.3f} | {r['steps']} | "
                    f"{r['qp_fallbacks']} | {r['max_abs_tau']:.1f} |")
   if ramps:
-    lines += ["", "| ramp (+1 level every 2 s) | fell | at t [s] | command at the fall | last level survived |",
-              "|---|---|---|---|---|"]
+    lines += ["", "| ramp (+1 level every 2 s) | fell | at t [s] | command at the fall | last level survived |"
+              " reached per level (command: measured, after 0.5 s) |", "|---|---|---|---|---|---|"]
     for r in ramps:
+      reached = ", ".join(f"{k}: {v}" for k, v in r["reached"].items())
       lines.append(f"| {r['case']} | {'yes' if r['fell'] else 'no'} | {r['time_alive_s']:.2f} | "
-                   f"{r['cmd_at_fall']} | {r['last_survived_cmd']} |")
+                   f"{r['cmd_at_fall']} | {r['last_survived_cmd']} | {reached} |")
   if pushes:
     lines += ["", "| push while stepping in place (at t = 3 s) | direction | impulse N s | survived | alive s |",
               "|---|---|---|---|---|"]
