@@ -33,7 +33,6 @@ from mjx_draco import controller, geometry, robot
 
 # Named command profiles: list of (t_start, vx, vy, yaw_rate), piecewise constant.
 PROFILES = {
-    "stand": [(0.0, 0.0, 0.0, 0.0)],
     "in-place": [(0.0, 0.0, 0.0, 0.0)],
     "forward": [(0.0, 0.3, 0.0, 0.0)],
     "backward": [(0.0, -0.3, 0.0, 0.0)],
