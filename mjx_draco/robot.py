@@ -219,9 +219,8 @@ def torso_angvel(idx: Index, d: mjx.Data) -> jnp.ndarray:
   return d.cvel[idx.torso_body, :3]
 
 
-def knee_error(idx: Index, d: mjx.Data, m_qadr=None) -> jnp.ndarray:
+def knee_error(idx: Index, d: mjx.Data) -> jnp.ndarray:
   """(2,) q_jp - q_jd of each rolling knee (the equality constraint's residual)."""
-  del m_qadr
   jp = jnp.array([idx.qadr[f"{s}_knee_fe_jp"] for s in SIDES])
   jd = jnp.array([idx.qadr[f"{s}_knee_fe_jd"] for s in SIDES])
   return d.qpos[jp] - d.qpos[jd]
