@@ -82,6 +82,8 @@ def command_schedule(args, n_plan: int, dt_plan: float) -> np.ndarray:
 def build(args):
   """Model, controller and the jitted batched rollout."""
   m = robot.load_model()
+  if args.leg_torque_limit:
+    set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)
   cfg = controller.ControllerConfig()
   if args.stand:  # double-support balance only: never start stepping
@@ -135,6 +137,17 @@ def build(args):
 
   run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, 0, None)))
   return m, idx, mx, ctrl, run, k_x
+
+
+def set_leg_torque_limit(m, limit: float):
+  """Set every leg motor's range to +-limit N m (what-if studies of the actuator limits)."""
+  import mujoco
+
+  for i in range(m.nu):
+    name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
+    if any(name.endswith(j) for j in robot.LEG_JOINTS):
+      m.actuator_ctrlrange[i] = (-limit, limit)
+  return m
 
 
 def tilt_floor(m, deg: float):
@@ -269,6 +282,8 @@ def parse_args(argv=None):
   p.add_argument("--stand", action="store_true", help="balance in double support (no stepping)")
   p.add_argument("--once-per-step", action="store_true",
                  help="plan once per footstep (the paper's low-frequency mode) instead of at 114 Hz")
+  p.add_argument("--leg-torque-limit", type=float, default=None,
+                 help="what-if: set every leg motor's range to +-N N m (the model's are the URDF's, knee 163.4)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--stance", choices=["right", "left", "random"], default="random")
   p.add_argument("--out", default=None)
@@ -280,6 +295,8 @@ def parse_args(argv=None):
     raise SystemExit("--envs must be >= 1")
   if args.seconds <= 0:
     raise SystemExit("--seconds must be > 0")
+  if args.leg_torque_limit is not None and args.leg_torque_limit <= 0:
+    raise SystemExit("--leg-torque-limit must be > 0")
   return args
 
 

@@ -10,6 +10,7 @@ from mjx_draco import robot
 @pytest.mark.parametrize("argv, message", [
     (["--envs", "0"], "--envs must be >= 1"),
     (["--seconds", "-1"], "--seconds must be > 0"),
+    (["--leg-torque-limit", "0"], "--leg-torque-limit must be > 0"),
 ])
 def test_rollout_rejects_bad_sizes(argv, message):
   with pytest.raises(SystemExit, match=message):
@@ -41,3 +42,15 @@ def test_missing_model_file_is_named(tmp_path):
   missing = tmp_path / "nope.xml"
   with pytest.raises(FileNotFoundError, match="nope.xml"):
     robot.load_model(missing)
+
+
+def test_leg_torque_limit_sets_only_leg_motors():
+  m = robot.load_model()
+  before = m.actuator_ctrlrange.copy()
+  rollout.set_leg_torque_limit(m, 200.0)
+  idx = robot.make_index(m)
+  legs = [i for i, n in enumerate(idx.act_names) if any(n.endswith(j) for j in robot.LEG_JOINTS)]
+  assert len(legs) == 12
+  np.testing.assert_allclose(m.actuator_ctrlrange[legs], [[-200.0, 200.0]] * 12)
+  others = [i for i in range(m.nu) if i not in legs]
+  np.testing.assert_allclose(m.actuator_ctrlrange[others], before[others])
