@@ -97,7 +97,6 @@ class Controller:
     self.mpc = mpc.make_mpc(cfg.mpc_cfg)
     self.ap = cfg.mpc_cfg.alip
     q0 = robot.nominal_qpos(m)
-    self.q_nominal = jnp.asarray(q0, jnp.float32)
     self.upper_q = jnp.asarray(q0[idx.upper_qadr], jnp.float32)
     self.dt = float(m.opt.timestep)
 
@@ -155,13 +154,8 @@ class Controller:
     yaw_t = out.yaw + res[2]
     # Turning guard: in the stance-foot frame, keep sigma * y >= u_y_min (no cross-over).
     ist = self._stance_index(s)
-    R_mpc = geometry.rot_z(out.yaw)
-    local = jnp.stack([u[0], u[1], 0.0])
-    world = p_st + R_mpc @ local
-    R_st = geometry.rot_z(s.foot_yaw[ist])
-    in_st = R_st.T @ (world - p_st)
-    in_st = in_st.at[1].set(jnp.where(s.stance * in_st[1] < cfg.mpc_cfg.u_y_min, s.stance * cfg.mpc_cfg.u_y_min, in_st[1]))
-    world = p_st + R_st @ in_st
+    world = p_st + geometry.rot_z(out.yaw) @ jnp.stack([u[0], u[1], 0.0])
+    world = alip.turning_guard(world, p_st, s.foot_yaw[ist], s.stance, cfg.mpc_cfg.u_y_min)
     target = world.at[2].set(p_st[2] + s.slope @ (world[:2] - p_st[:2]))
     ok = jnp.isfinite(target).all() & jnp.isfinite(yaw_t)
     target = jnp.where(ok, target, s.target)
