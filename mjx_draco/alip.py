@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from mjx_draco import geometry
+
 Array = jax.Array
 
 
@@ -187,12 +189,7 @@ def one_step_ahead(
 
 def rz(yaw: ArrayLike) -> Array:
   """Rotation matrix (3, 3) about world z."""
-  yaw = jnp.asarray(yaw, jnp.result_type(float))
-  c, s = jnp.cos(yaw), jnp.sin(yaw)
-  o, z = jnp.ones_like(c), jnp.zeros_like(c)
-  return jnp.stack([
-      jnp.stack([c, -s, z]), jnp.stack([s, c, z]), jnp.stack([z, z, o])
-  ])
+  return geometry.rot_z(jnp.asarray(yaw, jnp.result_type(float)))
 
 
 def yaw_per_step(p: AlipParams, yaw_rate: ArrayLike) -> Array:

@@ -6,8 +6,9 @@ the MPC-only baseline. Stance sign: +1 right foot in stance, -1 left foot in sta
 Gait timing per step: `ds_ticks` control ticks of double support after each touchdown (both
 feet stance, F_z^max = 310 N each), then single support. The swing foot lands when its sole is
 found in contact (contact sensor or height below `td_height`) after half the swing; at
-T_s + t_late the switch is forced. The MPC is meant to be called every `plan_every` ticks of
-single support (114 Hz) or once per step (low-frequency mode); the caller decides.
+T_s + t_late the switch is forced. `control_step` runs one plan (MPC + residual) when due, every
+control step of single support (114 Hz) or once per step (low-frequency mode), then `plan_every` ticks;
+the swing starts only after the step's first plan.
 """
 
 import dataclasses
@@ -56,7 +57,6 @@ class CtrlState(NamedTuple):
   stance: jnp.ndarray  # () +1 right / -1 left stance
   t_step: jnp.ndarray  # () time in single support of this step [s]
   ds_left: jnp.ndarray  # () int, remaining double-support ticks
-  ticks: jnp.ndarray  # () int, single-support ticks of this step (plan cadence)
   step_count: jnp.ndarray  # () int
   foot_pos: jnp.ndarray  # (2, 3) saved stance poses [left, right]
   foot_yaw: jnp.ndarray  # (2,)
@@ -113,7 +113,7 @@ class Controller:
     z = jnp.zeros((), jnp.float32)
     return CtrlState(
         time=z, walking=jnp.array(False), stance=stance0, t_step=z, ds_left=jnp.array(0, jnp.int32),
-        ticks=jnp.array(0, jnp.int32), step_count=jnp.array(0, jnp.int32), foot_pos=fp, foot_yaw=fyaw,
+        step_count=jnp.array(0, jnp.int32), foot_pos=fp, foot_yaw=fyaw,
         yaw0=yaw0, yaw_mpc=yaw0, sw=sw, target=fp[sw_i], target_yaw=fyaw[sw_i], mpc_u=jnp.zeros(2),
         action=jnp.zeros(3), wbc_warm=self.wbc.init_warm(), tau=jnp.zeros(self.idx.nu),
         n_fallback=jnp.array(0, jnp.int32), n_mpc_bad=jnp.array(0, jnp.int32),
@@ -228,9 +228,8 @@ class Controller:
     planned = s.planned & ~switch & ~start_walk
     in_ds = (ds_left > 0) | ~walking | ~planned
     t_step = jnp.where(switch, 0.0, s.t_step)
-    ticks = jnp.where(switch, 0, s.ticks)
     s = s._replace(stance=new_stance, foot_pos=foot_pos, foot_yaw=foot_yaw, yaw0=yaw0, yaw_mpc=yaw_mpc,
-                   sw=sw_state, ds_left=ds_left, t_step=t_step, ticks=ticks, walking=walking,
+                   sw=sw_state, ds_left=ds_left, t_step=t_step, walking=walking,
                    step_count=s.step_count + switch.astype(jnp.int32), planned=planned,
                    target=jnp.where(switch, fp[new_sw_i], s.target))
     ist = self._stance_index(s)
@@ -266,7 +265,7 @@ class Controller:
     advance = walking & ~in_ds & ~start_walk
     s = s._replace(
         time=s.time + self.dt, t_step=jnp.where(advance & ~switch, s.t_step + self.dt, s.t_step),
-        ticks=jnp.where(advance & ~switch, s.ticks + 1, s.ticks), wbc_warm=out.warm, tau=out.tau,
+        wbc_warm=out.warm, tau=out.tau,
         n_fallback=s.n_fallback + out.fallback.astype(jnp.int32))
     land = jnp.concatenate([fp[new_sw_i ^ 1, :2], f_yaw_meas[new_sw_i ^ 1][None]])
     return s, out.tau, TickInfo(switch, s.stance, land, out.fallback, out.prim_res, out.forces, out)

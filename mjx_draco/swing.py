@@ -33,6 +33,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mjx_draco.geometry import wrap_angle
+
 Array = jax.Array
 
 
@@ -77,11 +79,6 @@ class SwingRef(NamedTuple):
   yaw: Array  # () wrapped to [-pi, pi)
   yaw_rate: Array  # ()
   yaw_acc: Array  # ()
-
-
-def wrap_angle(a: Array) -> Array:
-  """Wrap angles to [-pi, pi)."""
-  return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
 
 
 def quintic(
