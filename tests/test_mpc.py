@@ -8,6 +8,8 @@ import pytest
 from mjx_draco import alip
 from mjx_draco import mpc
 from mjx_draco import qp
+from reference import reference_plan
+from reference import reference_solve
 
 CFG = mpc.MpcConfig()
 P = CFG.alip
@@ -35,9 +37,9 @@ def _subset(inputs, mask):
 def _select(rng, count, want_feasible, noise):
   """Random MPC problems whose HARD version is feasible (or infeasible), with references."""
   inp = mpc.sample_inputs(rng, count, CFG, noise=noise, slope=0.1)
-  _, hard_ok, _ = mpc.reference_plan(CFG, inp, soft=False, eps=1e-6)
+  _, hard_ok, _ = reference_plan(CFG, inp, soft=False, eps=1e-6)
   sub = _subset(inp, hard_ok == want_feasible)
-  u_ref, ok, data = mpc.reference_plan(CFG, sub)  # soft QP = what the MPC solves
+  u_ref, ok, data = reference_plan(CFG, sub)  # soft QP = what the MPC solves
   assert ok.all()
   assert len(u_ref) >= 100, len(u_ref)
   return sub, u_ref, data
@@ -77,7 +79,7 @@ def _fixed_u1_eval(inp, data, u_fp, u_ref):
   e_fix = np.eye(CFG.n_var)[:2]
   tails = []
   for i in range(len(u_fp)):
-    x, status = qp.reference_solve(data["H"], data["q"][i], data["C"], data["l"][i],
+    x, status = reference_solve(data["H"], data["q"][i], data["C"], data["l"][i],
                                    data["u"][i], soft_weight=data["w"], E=e_fix,
                                    e=u_fp[i])
     assert status == "solved"
@@ -148,7 +150,7 @@ def test_feasible_vs_reference(solve_batched, feasible_set):
 def test_hard_variant_feasible(feasible_set):
   cfg = mpc.MpcConfig(soft_weight=None)
   inp, _, _ = feasible_set
-  u_ref, ok, _ = mpc.reference_plan(cfg, inp)
+  u_ref, ok, _ = reference_plan(cfg, inp)
   assert ok.all()
   out = jax.jit(jax.vmap(mpc.make_mpc(cfg).solve))(*_args(inp))
   err = _footstep_errors_mm(out, u_ref)

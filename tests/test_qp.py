@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_draco import qp
+from reference import reference_solve
 
 INF = qp.INF
 N_INST = 120
@@ -48,7 +49,7 @@ def _reference(P, q, C, l, u, w=None, E=None, e=None):
   """OSQP float64 solutions; asserts status == solved."""
   xs = []
   for i in range(P.shape[0]):
-    x, status = qp.reference_solve(
+    x, status = reference_solve(
         P[i], q[i], C[i], l[i], u[i],
         soft_weight=None if w is None else w[i],
         E=None if E is None else E[i], e=None if e is None else e[i])
@@ -126,7 +127,7 @@ def test_inverse_factor_matches_cholesky(plain_set):
 def test_infeasible_soft_rows():
   data = _random_qps(np.random.default_rng(1), N_INST, soft=True)
   P, q, C, l, u, w = data[:6]
-  hard_status = [qp.reference_solve(P[i], q[i], C[i], l[i], u[i])[1]
+  hard_status = [reference_solve(P[i], q[i], C[i], l[i], u[i])[1]
                  for i in range(5)]
   assert all("infeasible" in s for s in hard_status), hard_status
   ref = _reference(P, q, C, l, u, w)
