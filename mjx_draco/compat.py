@@ -1,6 +1,6 @@
-"""Version shims and runtime flags; import this module first in every entry point.
+"""Version shims, runtime flags and a quiet start-up; import this module first in every entry point.
 
-Importing it is idempotent and cheap. It does two things:
+Importing it is idempotent and cheap. It does three things:
 
 1. **jax >= 0.10 vs brax 0.14.2.** brax's PPO/APG/SAC trainers and ``brax/training/pmap.py``
    call ``jax.device_put_replicated``, which jax 0.10 removed; on new jax merely *accessing*
@@ -18,12 +18,24 @@ Importing it is idempotent and cheap. It does two things:
    - on a CUDA install (a jax CUDA plugin is importable and ``JAX_PLATFORMS`` does not exclude
      it), appends ``--xla_gpu_triton_gemm_any=true`` to ``XLA_FLAGS`` if that flag is absent.
    It never forces a platform.
+3. **Quiet start-up.** ``mujoco/mjx/warp/__init__.py`` (mujoco-mjx 3.17) ``print``s
+   "Failed to import warp: No module named 'warp'" and the same for ``mujoco_warp`` to stdout
+   whenever the optional ``warp`` package is not installed, i.e. on every ``from mujoco import mjx``
+   here. :func:`install_quiet_mjx_warp` adds an import hook (lazy: nothing is imported early) that
+   runs that one module with stdout captured and passes every other line through; only those two
+   exact "not installed" lines are dropped (a warp that is installed but broken still reports).
+   It must be installed before mjx is first imported, hence "import first".
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib.abc
 import importlib.util
+import io
 import os
+import re
+import sys
 import warnings
 from typing import Any, Sequence
 
@@ -149,6 +161,61 @@ def configure(cache_dir: str | None = None, min_compile_time_s: float = MIN_COMP
   return path
 
 
+# The two lines mujoco/mjx/warp/__init__.py prints when the optional warp package is absent.
+_WARP_MISSING = re.compile(r"Failed to import (mujoco_)?warp: No module named 'warp'")
+_QUIET_MODULE = "mujoco.mjx.warp"
+
+
+class _QuietLoader(importlib.abc.Loader):
+  """Runs a module with stdout captured; re-prints every line except the warp-missing ones."""
+
+  def __init__(self, loader: Any):
+    self._loader = loader
+
+  def __getattr__(self, name: str) -> Any:
+    return getattr(self._loader, name)
+
+  def create_module(self, spec: Any) -> Any:
+    return self._loader.create_module(spec)
+
+  def exec_module(self, module: Any) -> None:
+    buf = io.StringIO()
+    try:
+      with contextlib.redirect_stdout(buf):
+        self._loader.exec_module(module)
+    finally:
+      kept = [ln for ln in buf.getvalue().splitlines(keepends=True)
+              if not _WARP_MISSING.fullmatch(ln.rstrip("\n"))]
+      if kept:
+        sys.stdout.write("".join(kept))
+
+
+class _QuietMjxWarpFinder(importlib.abc.MetaPathFinder):
+  """Meta-path hook that wraps the loader of mujoco.mjx.warp in :class:`_QuietLoader`."""
+
+  def find_spec(self, fullname: str, path: Any, target: Any = None) -> Any:
+    if fullname != _QUIET_MODULE:
+      return None
+    for finder in sys.meta_path:
+      if isinstance(finder, _QuietMjxWarpFinder) or not hasattr(finder, "find_spec"):
+        continue
+      spec = finder.find_spec(fullname, path, target)
+      if spec is not None:
+        if spec.loader is not None and hasattr(spec.loader, "exec_module"):
+          spec.loader = _QuietLoader(spec.loader)
+        return spec
+    return None
+
+
+def install_quiet_mjx_warp() -> bool:
+  """Install the hook that drops mjx's "Failed to import warp" prints; False if already there."""
+  if any(type(f).__name__ == "_QuietMjxWarpFinder" for f in sys.meta_path):
+    return False
+  sys.meta_path.insert(0, _QuietMjxWarpFinder())
+  return True
+
+
+install_quiet_mjx_warp()
 install_shims()
 if not globals().get("_CONFIGURED"):
   CACHE_DIR = configure()

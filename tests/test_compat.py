@@ -1,4 +1,4 @@
-"""Tests for mjx_draco.compat: device_put shims, brax PPO on jax >= 0.10, runtime flags."""
+"""Tests for mjx_draco.compat: device_put shims, brax PPO on jax >= 0.10, runtime flags, quiet start-up."""
 
 import os
 import subprocess
@@ -106,6 +106,45 @@ def test_default_cache_dir_env_var(monkeypatch, tmp_path):
   assert compat.cache_dir_default() == str(tmp_path / "c")
   monkeypatch.delenv(compat.ENV_CACHE_DIR)
   assert compat.cache_dir_default() == os.path.expanduser(os.path.join("~", ".cache", "mjx_draco", "jax"))
+
+
+def _run_python(code):
+  env = dict(os.environ, JAX_PLATFORMS="cpu")
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+  return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                        timeout=120, cwd=root)
+
+
+def test_quiet_startup():
+  """Importing the package (compat first) and mjx prints nothing, on stdout or stderr."""
+  res = _run_python("import mjx_draco.compat\nfrom mujoco import mjx\n"
+                    "from mjx_draco import alip, controller, geometry, mpc, qp, robot, swing, wbc\n"
+                    "import mujoco.mjx.warp as w\nassert w.WARP_INSTALLED in (True, False)\n")
+  assert res.returncode == 0, res.stderr[-3000:]
+  assert res.stdout == "" and res.stderr == "", (res.stdout, res.stderr)
+  # The premise: without the hook, mjx does print (as long as warp is not installed).
+  bare = _run_python("from mujoco import mjx\nimport mujoco.mjx.warp as w\nprint(w.WARP_INSTALLED)")
+  if bare.stdout.strip().endswith("False"):
+    assert "Failed to import warp: No module named 'warp'" in bare.stdout, bare.stdout
+
+
+def test_quiet_loader_drops_only_the_warp_lines(capsys):
+  """The hook's loader swallows exactly the two 'warp not installed' lines and passes the rest."""
+
+  class Loud:
+    def create_module(self, spec):
+      return None
+
+    def exec_module(self, module):
+      print("Failed to import warp: No module named 'warp'")
+      print("keep me")
+      print("Failed to import mujoco_warp: No module named 'warp'")
+      print("Failed to import warp: libcuda.so not found")  # installed but broken: reported
+
+  compat._QuietLoader(Loud()).exec_module(None)  # pylint: disable=protected-access
+  assert capsys.readouterr().out == "keep me\nFailed to import warp: libcuda.so not found\n"
+  assert compat.install_quiet_mjx_warp() is False  # already installed on import
 
 
 def test_brax_ppo_runs_with_shim():
