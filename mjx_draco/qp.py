@@ -231,3 +231,96 @@ def violation(C: ArrayLike, l: ArrayLike, u: ArrayLike, x: ArrayLike) -> Array:
   cx = _mm(jnp.asarray(C), jnp.asarray(x))
   return jnp.maximum(jnp.asarray(l) - cx, 0.0) + jnp.maximum(cx - jnp.asarray(u), 0.0)
 
+
+
+# ----------------------------------------------------------------------------- reduced operator
+
+
+class ReducedOperator(NamedTuple):
+  """One rho's exact-equality ADMM written on the inequality rows only (see solve_reduced).
+
+  With K = P + sigma I + G' diag(rho) G = L L', H = L^-1 [G' E'] = [HG HE] and S = E K^-1 E' = HE'HE,
+  the equality-constrained x-update is x~ = W (sigma x0 - q + G' w) + K^-1 E' S^-1 e with
+  W = K^-1 - K^-1 E' S^-1 E K^-1, so G x~ = M w + g with M = G W G' (m x m).
+  """
+
+  M: Array  # (m, m) G W G'
+  g: Array  # (m,) G c
+  c: Array  # (n,) x~ at w = 0
+  L: Array  # (n, n) lower Cholesky of K
+  HG: Array  # (n, m) L^-1 G'
+  HE: Array  # (n, p) L^-1 E'
+  s_chol: Array  # (p, p) lower Cholesky of S
+
+
+def reduced_operator(P: Array, q: Array, G: Array, E: Array, e: Array, rho: Array, sigma,
+                     x0: Array) -> ReducedOperator:
+  """Form M = G W G' and the affine part for one rho (1 Cholesky, 1 triangular solve with m + p
+  right-hand sides, 3 with one): the ADMM iterations then need one m x m matrix-vector product each."""
+  n, m = P.shape[0], G.shape[0]
+  dt = P.dtype
+  K = P + sigma * jnp.eye(n, dtype=dt) + _mm(G.T, rho[:, None] * G)
+  L = jnp.linalg.cholesky(0.5 * (K + K.T))
+  H = jsl.solve_triangular(L, jnp.concatenate([G.T, E.T], 1), lower=True)
+  HG, HE = H[:, :m], H[:, m:]
+  S = _mm(HE.T, HE)
+  s_chol = jnp.linalg.cholesky(0.5 * (S + S.T))
+  HEG = _mm(HE.T, HG)  # (p, m)
+  M = _mm(HG.T, HG) - _mm(HEG.T, jsl.cho_solve((s_chol, True), HEG))
+  M = 0.5 * (M + M.T)
+  xu = jsl.cho_solve((L, True), sigma * x0 - q)
+  nu0 = jsl.cho_solve((s_chol, True), _mm(E, xu) - e)
+  c = xu - jsl.solve_triangular(L.T, _mm(HE, nu0), lower=False)
+  return ReducedOperator(M, _mm(G, c), c, L, HG, HE, s_chol)
+
+
+def solve_reduced(
+    P: ArrayLike, q: ArrayLike, G: ArrayLike, l: ArrayLike, u: ArrayLike, E: ArrayLike, e: ArrayLike, *,
+    rho: ArrayLike, sigma: float = 1e-6, alpha: float = 1.6, iters: int = 50,
+    warm: QPSolution | tuple | None = None, soft_weight: ArrayLike | None = None, unroll: int = 1,
+) -> QPSolution:
+  """Exact-equality ADMM (as solve(..., E=E) with method "chol") iterated on the m inequality rows.
+
+  One difference: the proximal term sigma/2 |x - x0|^2 is anchored at the warm start x0 for the whole
+  call instead of the previous iterate, so that x drops out of the loop; the fixed point is then the
+  optimum of the QP plus sigma/2 |x - x0|^2 (sigma = 1e-6: a bias of sigma |x - x0| in the gradient).
+  Each iteration is w = rho z - y, z~ = M w + g, then the usual relaxation, projection and dual update;
+  x = W G' omega + gamma c + beta x0 is recovered once at the end from the relaxed sum omega of the w's.
+  Residuals as in solve_factored; nu is the least-squares multiplier of E at the returned x.
+  """
+  P = jnp.asarray(P)
+  dt = P.dtype
+  G = jnp.asarray(G, dt)
+  E = jnp.asarray(E, dt)
+  q, l, u, e = (jnp.asarray(a, dt) for a in (q, l, u, e))
+  n, m = P.shape[0], G.shape[0]
+  rho = jnp.broadcast_to(jnp.asarray(rho, dt), (m,))
+  soft = _soft_factor(soft_weight, rho)
+  if warm is None:
+    x0, z0, y0 = jnp.zeros(n, dt), jnp.zeros(m, dt), jnp.zeros(m, dt)
+  else:
+    x0, z0, y0 = (jnp.asarray(a, dt) for a in tuple(warm)[:3])
+  op = reduced_operator(P, q, G, E, e, rho, jnp.asarray(sigma, dt), x0)
+
+  def body(_, carry):
+    z, y, om = carry
+    w = rho * z - y
+    zt = _mm(op.M, w) + op.g
+    zh = alpha * zt + (1.0 - alpha) * z
+    v = zh + y / rho
+    proj = jnp.clip(v, l, u)
+    z_new = proj if soft is None else v - soft * (v - proj)
+    y_new = y + rho * (zh - z_new)
+    return z_new, y_new, alpha * w + (1.0 - alpha) * om
+
+  z, y, om = jax.lax.fori_loop(0, iters, body, (z0, y0, jnp.zeros(m, dt)), unroll=unroll)
+  beta = (1.0 - alpha)**iters
+  hw = _mm(op.HG, om)
+  hw = hw - _mm(op.HE, jsl.cho_solve((op.s_chol, True), _mm(op.HE.T, hw)))
+  x = jsl.solve_triangular(op.L.T, hw, lower=False) + (1.0 - beta) * op.c + beta * x0
+  prim = jnp.maximum(jnp.max(jnp.abs(_mm(G, x) - z), initial=0.0), jnp.max(jnp.abs(_mm(E, x) - e), initial=0.0))
+  grad = _mm(P, x) + q + _mm(G.T, y)
+  EEt = _mm(E, E.T)
+  nu = -jnp.linalg.solve(EEt + 1e-12 * jnp.eye(E.shape[0], dtype=dt), _mm(E, grad))
+  dual = jnp.max(jnp.abs(grad + _mm(E.T, nu)), initial=0.0)
+  return QPSolution(x, z, y, prim, dual, nu)

@@ -79,7 +79,13 @@ class WbcConfig:
   rho_segments: int = 5
   # Linear algebra of the ADMM x-update: "chol" (triangular solves every iteration) or "inv"
   # (explicit K^-1 from the Cholesky factor once per segment, then matrix-vector products).
+  # "reduced": per segment form M = G W G' (W: K^-1 with the equality Schur complement folded in, see
+  # qp.solve_reduced), so that an iteration is one 59 x 59 matrix-vector product plus the projections.
   qp_method: str = "chol"
+  # Carry the scalar rho across ticks in the warm start (x, z, y, rho) and update it after every segment,
+  # the last one included, instead of starting each tick at `rho`.
+  rho_carry: bool = False
+  unroll: int = 1  # ADMM iterations per loop step (qp.solve_factored / solve_reduced)
   rho_range: tuple = (1e-3, 10.0)
   # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
   # more than active_violation get rho * rho_inactive_factor:
@@ -319,43 +325,67 @@ class Wbc:
             q_leg_nominal: jnp.ndarray | None = None) -> WbcOut:
     """One WBC tick: build the QP from the current state, solve it, map to torques."""
     cfg = self.cfg
-    pb = self.build_qp(mx, d, refs, q_leg_nominal)
-    sol = self.solve_qp(pb, warm)
-    x = sol.x
-    tau, F, qdd = self.outputs(pb, x)
-    bad = ~jnp.isfinite(x).all() | ~jnp.isfinite(tau).all() | (sol.prim_res > cfg.max_residual)
-    tau = jnp.where(bad, tau_prev, jnp.clip(tau, self.tau_lo, self.tau_hi))
-    xs = jnp.where(bad, 0.0, x)
-    new_warm = (xs, jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y))
+    with jax.named_scope("wbc_build"):
+      pb = self.build_qp(mx, d, refs, q_leg_nominal)
+    with jax.named_scope("wbc_solve"):
+      sol, rb = self.solve_qp_warm(pb, warm)
+      x = sol.x
+      tau, F, qdd = self.outputs(pb, x)
+      bad = ~jnp.isfinite(x).all() | ~jnp.isfinite(tau).all() | (sol.prim_res > cfg.max_residual)
+      tau = jnp.where(bad, tau_prev, jnp.clip(tau, self.tau_lo, self.tau_hi))
+      xs = jnp.where(bad, 0.0, x)
+      new_warm = (xs, jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y), jnp.where(bad, cfg.rho, rb))
     return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res, pb)
 
   def solve_qp(self, pb: "WbcQP", warm) -> qp.QPSolution:
-    """ADMM on one tick's QP: `iters` iterations in `rho_segments` segments with adaptive rho (see WbcConfig)."""
+    """ADMM on one tick's QP: `iters` iterations in `rho_segments` segments with adaptive rho (see WbcConfig).
+
+    warm: (x, z, y) or (x, z, y, rho_bar) (rho_bar is read only with rho_carry).
+    """
+    return self.solve_qp_warm(pb, warm)[0]
+
+  def solve_qp_warm(self, pb: "WbcQP", warm):
+    """(solution, rho_bar for the next tick): solve_qp plus the carried scalar rho."""
     cfg = self.cfg
     nseg = max(1, min(cfg.rho_segments, cfg.iters))
     seg = [cfg.iters // nseg + (1 if k < cfg.iters % nseg else 0) for k in range(nseg)]
     base = pb.rho / cfg.rho  # per-row multipliers (equality-like rows)
+    w = tuple(warm)
     rb = jnp.asarray(cfg.rho, pb.P.dtype)
-    w = tuple(warm)[:3]
+    if cfg.rho_carry and len(w) > 3:
+      rb = jnp.clip(jnp.asarray(w[3], pb.P.dtype), *cfg.rho_range)
+    w = w[:3]
     sol = None
+    n_upd = nseg if cfg.rho_carry else nseg - 1
     for k, it in enumerate(seg):
       gx = _mm(pb.G, w[0])
       act = (jnp.abs(w[2]) > cfg.active_dual) | (gx < pb.lo - cfg.active_violation) | (gx > pb.hi + cfg.active_violation)
       rho = rb * base * jnp.where(act | (base > 1.0), 1.0, cfg.rho_inactive_factor)
-      sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
-                     sigma=cfg.sigma, warm=w, method=cfg.qp_method)
+      if cfg.qp_method == "reduced":
+        sol = qp.solve_reduced(pb.P, pb.q, pb.G, pb.lo, pb.hi, pb.E, pb.e, rho=rho, sigma=cfg.sigma, alpha=cfg.alpha,
+                               iters=it, warm=w, unroll=cfg.unroll)
+      else:
+        sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
+                       sigma=cfg.sigma, warm=w, method=cfg.qp_method, unroll=cfg.unroll)
       w = (sol.x, sol.z, sol.y)
-      if k < nseg - 1:
-        gx = _mm(pb.G, sol.x)
-        px = _mm(pb.P, sol.x)
-        gty = _mm(pb.G.T, sol.y)
-        tiny = 1e-9
-        rp = jnp.max(jnp.abs(gx - sol.z)) / (jnp.maximum(jnp.max(jnp.abs(gx)), jnp.max(jnp.abs(sol.z))) + tiny)
-        rd = sol.dual_res / (jnp.maximum(jnp.maximum(jnp.max(jnp.abs(px)), jnp.max(jnp.abs(gty))),
-                                         jnp.max(jnp.abs(pb.q))) + tiny)
-        rb_new = jnp.clip(rb * jnp.sqrt(rp / (rd + 1e-12)), *cfg.rho_range)
-        rb = jnp.where(jnp.isfinite(rb_new), rb_new, rb)
-    return sol
+      if k < n_upd:
+        rb = self._rho_update(pb, sol, rb)
+    return sol, rb
+
+  def _rho_update(self, pb: "WbcQP", sol: qp.QPSolution, rb):
+    """OSQP's rule rho * sqrt(rel. primal / rel. dual residual), clipped; no gradient flows through it."""
+    cfg = self.cfg
+    sol = jax.lax.stop_gradient(sol)
+    rb = jax.lax.stop_gradient(rb)
+    gx = _mm(pb.G, sol.x)
+    px = _mm(pb.P, sol.x)
+    gty = _mm(pb.G.T, sol.y)
+    tiny = 1e-9
+    rp = jnp.max(jnp.abs(gx - sol.z)) / (jnp.maximum(jnp.max(jnp.abs(gx)), jnp.max(jnp.abs(sol.z))) + tiny)
+    rd = sol.dual_res / (jnp.maximum(jnp.maximum(jnp.max(jnp.abs(px)), jnp.max(jnp.abs(gty))),
+                                     jnp.max(jnp.abs(pb.q))) + tiny)
+    rb_new = jnp.clip(rb * jnp.sqrt(rp / (rd + 1e-12)), *cfg.rho_range)
+    return jax.lax.stop_gradient(jnp.where(jnp.isfinite(rb_new), rb_new, rb))
 
   def outputs(self, pb: "WbcQP", x: jnp.ndarray):
     """(tau (25,), sole wrenches (2, 6), full-coordinate accelerations (nv,)) from a QP solution x."""
@@ -367,7 +397,7 @@ class Wbc:
     """Zero warm start of the right size."""
     m_rows = 2 * self.n_cone + (self.nr - 6 if self.cfg.torque_limits else 0)
     z = jnp.zeros(m_rows)
-    return (jnp.zeros(self.n), z, z)
+    return (jnp.zeros(self.n), z, z, jnp.asarray(self.cfg.rho, jnp.float32))
 
 
 def _mm(a, b):
