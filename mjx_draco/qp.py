@@ -9,6 +9,11 @@ over-relaxation alpha, per-row rho (vector), proximal sigma, soft rows
 (x, z, y) and primal/dual residuals. Jit-able and reverse-mode differentiable
 by unrolling.
 
+`solve` without a rho adapts it as OSQP does (rho_bar * sqrt(rel. primal / rel. dual
+residual) every 25 iterations, K refactorised in between; 500 iterations by default), so a
+generic QP converges without tuning; with a rho given (the MPC and WBC paths) it runs one
+fixed factorisation, exactly as `factorize` + `solve_factored`.
+
 Infinite bounds: use +-INF (= 1e10), a large finite number, so that clips and
 products stay finite in float32; +-inf also works for hard rows.
 """
@@ -202,22 +207,95 @@ def solve_factored(
   return QPSolution(x, z, y, prim, dual, nu)
 
 
+# Adaptive rho (the default of `solve` when no rho is given): OSQP's rule, applied every
+# RHO_SEGMENT iterations with a refactorisation of K in between.
+ADAPTIVE_ITERS = 500  # default iteration count with adaptive rho
+RHO_SEGMENT = 25  # iterations between rho updates (OSQP checks every 25)
+RHO_INIT = 0.1  # OSQP's default rho
+RHO_RANGE = (1e-6, 1e6)  # OSQP's RHO_MIN, RHO_MAX
+RHO_EQ_SCALE = 1e2  # rows with l = u: x RHO_EQ_SCALE (OSQP: 1e3; in float32 that leaves a 3e-4 error floor)
+FIXED_RHO_ITERS = 50  # default iteration count when the caller passes rho
+
+
+def adaptive_rho_rows(l: Array, u: Array, rho_bar: Array) -> Array:
+  """OSQP's per-row rho: rho_bar on inequality rows, 1e3 rho_bar on l = u rows, RHO_MIN on free rows."""
+  free = (l <= -INF) & (u >= INF)
+  eq = (u - l) <= 1e-4 * jnp.maximum(1.0, jnp.abs(u))
+  rho = jnp.where(eq, RHO_EQ_SCALE * rho_bar, rho_bar)
+  return jnp.where(free, RHO_RANGE[0], rho)
+
+
+def rho_estimate(P: Array, q: Array, C: Array, sol: QPSolution, rho_bar: Array,
+                 E: Array | None = None, e: Array | None = None) -> Array:
+  """OSQP's update rho * sqrt(rel. primal / rel. dual residual), clipped to RHO_RANGE."""
+  tiny = jnp.asarray(1e-30, P.dtype)
+  norm = lambda a: jnp.max(jnp.abs(a), initial=0.0)
+  cx = _mm(C, sol.x)
+  prim_scale = jnp.maximum(norm(cx), norm(sol.z))
+  grad_terms = [norm(_mm(P, sol.x)), norm(_mm(C.T, sol.y)), norm(q)]
+  if E is not None:
+    prim_scale = jnp.maximum(prim_scale, jnp.maximum(norm(_mm(E, sol.x)), norm(e)))
+    grad_terms.append(norm(_mm(E.T, sol.nu)))
+  dual_scale = jnp.max(jnp.stack(grad_terms))
+  rp = sol.prim_res / (prim_scale + tiny)
+  rd = sol.dual_res / (dual_scale + tiny)
+  new = jnp.clip(rho_bar * jnp.sqrt(rp / (rd + tiny)), *RHO_RANGE)
+  return jnp.where(jnp.isfinite(new), new, rho_bar)
+
+
 def solve(
     P: ArrayLike, q: ArrayLike, C: ArrayLike, l: ArrayLike, u: ArrayLike, *,
-    iters: int = 50, rho: ArrayLike = 0.1, alpha: float = 1.6,
+    iters: int | None = None, rho: ArrayLike | None = None, alpha: float = 1.6,
     sigma: float = 1e-6, soft_weight: ArrayLike | None = None,
     E: ArrayLike | None = None, e: ArrayLike | None = None,
     warm: QPSolution | tuple | None = None, method: str = "chol",
-    unroll: int = 1,
+    unroll: int = 1, rho_segment: int = RHO_SEGMENT,
 ) -> QPSolution:
   """Solve one QP by ADMM, factorising K inside (P, C may change every call).
 
+  rho: None (default) adapts rho as OSQP does: per-row rho (1e3 x on l = u rows, 1e-6 on
+    free rows) from a scalar rho_bar that starts at 0.1 and is set to
+    rho_bar * sqrt(rel. primal / rel. dual residual) every `rho_segment` iterations, K being
+    refactorised in between (iters defaults to ADAPTIVE_ITERS). A given rho (scalar or (m,))
+    is used as is for all iterations, with one factorisation (iters defaults to 50).
   method: "chol" (two triangular solves per iteration) or "inv" (explicit K^-1,
   one matvec per iteration; ~1.7x faster batched on an H100 at WBC size).
   """
-  f = factorize(P, C, rho, sigma, E, method=method)
-  return solve_factored(f, q, l, u, iters=iters, alpha=alpha,
-                        soft_weight=soft_weight, e=e, warm=warm, unroll=unroll)
+  if rho is not None:
+    f = factorize(P, C, rho, sigma, E, method=method)
+    return solve_factored(f, q, l, u, iters=FIXED_RHO_ITERS if iters is None else iters,
+                          alpha=alpha, soft_weight=soft_weight, e=e, warm=warm,
+                          unroll=unroll)
+  iters = ADAPTIVE_ITERS if iters is None else iters
+  P = jnp.asarray(P)
+  dt = P.dtype
+  q, C, l, u = (jnp.asarray(a, dt) for a in (q, C, l, u))
+  E = None if E is None else jnp.asarray(E, dt)
+  e = None if e is None else jnp.asarray(e, dt)
+  n, m = P.shape[0], C.shape[0]
+  if warm is None:
+    warm = (jnp.zeros(n, dt), jnp.zeros(m, dt), jnp.zeros(m, dt))
+  warm = tuple(jnp.asarray(a, dt) for a in tuple(warm)[:3])
+  seg = max(1, min(rho_segment, iters))
+  n_seg, rest = divmod(iters, seg)
+
+  def segment(rho_bar, w, k):
+    f = factorize(P, C, adaptive_rho_rows(l, u, rho_bar), sigma, E, method=method)
+    return solve_factored(f, q, l, u, iters=k, alpha=alpha, soft_weight=soft_weight,
+                          e=e, warm=w, unroll=unroll)
+
+  def body(carry, _):
+    rho_bar, w = carry
+    sol = segment(rho_bar, w, seg)
+    rho_bar = jax.lax.stop_gradient(rho_estimate(P, q, C, sol, rho_bar, E, e))
+    return (rho_bar, sol[:3]), sol
+
+  carry = (jnp.asarray(RHO_INIT, dt), warm)
+  if rest == 0:  # the last segment runs without a rho update after it
+    n_seg, rest = n_seg - 1, seg
+  if n_seg > 0:
+    carry, _ = jax.lax.scan(body, carry, None, length=n_seg)
+  return segment(carry[0], carry[1], rest)
 
 
 def objective(P: ArrayLike, q: ArrayLike, x: ArrayLike) -> Array:

@@ -16,8 +16,11 @@ ITERS = 2000  # generic random QPs with a fixed scalar rho need many iterations
 RHO = 3.0
 
 
-def _random_qps(rng, count, n=8, m=16, p_eq=0, soft=False):
-  """Random QPs with active constraints around a feasible point (optionally soft/infeasible)."""
+def _random_qps(rng, count, n=8, m=16, p_eq=0, soft=False, eq_rows=0):
+  """Random QPs with active constraints around a feasible point (optionally soft/infeasible).
+
+  eq_rows: the first eq_rows rows of C get l = u (equality rows inside C).
+  """
   out = []
   for _ in range(count):
     a = rng.normal(size=(n, n))
@@ -31,6 +34,7 @@ def _random_qps(rng, count, n=8, m=16, p_eq=0, soft=False):
     r = rng.uniform(size=m)
     l = np.where(r < 0.2, -INF, l)  # one-sided rows
     u = np.where((r >= 0.2) & (r < 0.4), INF, u)
+    l[:eq_rows] = u[:eq_rows] = cx[:eq_rows]
     w = np.full(m, np.inf)
     if soft:
       # Rows 0..k-1 and k..2k-1 share C but have disjoint intervals: infeasible if hard.
@@ -196,3 +200,66 @@ def test_gradient_through_unrolled_loop(plain_set):
     d = jnp.zeros_like(q).at[j].set(h)
     fd = (f(q + d) - f(q - d)) / (2 * h)
     assert abs(float(fd) - float(g[j])) < 2e-2 * (1 + abs(float(g[j]))), (fd, g[j])
+
+
+def _rel_err(x, ref):
+  """max |x - x_ref| / max |x_ref| per instance."""
+  return np.abs(np.asarray(x, np.float64) - ref).max(1) / np.abs(ref).max(1)
+
+
+@pytest.mark.parametrize("case, size, bounds", [
+    # (n, m, p) and (p95, max) bounds on the relative error, ~3-4x the measured values below.
+    ("mpc", dict(n=8, m=32), (1e-4, 1.2e-2)),
+    ("wbc_E", dict(n=43, m=53, p_eq=6), (2e-5, 6e-4)),
+    ("wbc_rows", dict(n=43, m=59, eq_rows=6), (4e-4, 2e-3)),
+])
+def test_default_adaptive_rho_converges(case, size, bounds):
+  """qp.solve with its defaults (no rho, no iters: adaptive rho) converges on generic QPs.
+
+  60 random well-conditioned float32 QPs per size (P = A'A/n + 0.5 I, active rows, one-sided
+  rows), relative error max|x - x_ref| / max|x_ref| against float64 OSQP (eps 1e-9), measured
+  (median / p95 / max, and how many of 60 exceed 1e-2):
+
+  | size | old default (rho 0.1 fixed) 50 it | rho 0.1, 2000 it | adaptive, 500 it (new default) |
+  |---|---|---|---|
+  | MPC n=8, m=32 | 1.2e-1 / 4.4e-1 / 5.1e-1, 60 | 7.5e-7 / 2.2e-2 / 6.0e-2, 5 | 4.3e-7 / 2.7e-5 / 3.6e-3, 0 |
+  | WBC n=43, m=53 + E (6) | 6.9e-2 / 1.8e-1 / 2.2e-1, 60 | 2.2e-6 / 1.2e-4 / 3.9e-3, 0 | 1.9e-6 / 4.1e-6 / 1.6e-4, 0 |
+  | WBC n=43, m=59 (6 rows l=u) | 9.1e-2 / 1.8e-1 / 2.6e-1, 60 | 2.1e-6 / 1.4e-4 / 3.6e-3, 0 | 3.2e-5 / 9.9e-5 / 5.2e-4, 0 |
+
+  Adaptive at 200 / 300 iterations: MPC max 2.0e-2 / 1.1e-2, WBC-E max 1.1e-3 / 6.9e-4. The
+  l = u rows get 1e2 rho (OSQP: 1e3, which in float32 leaves a floor of ~3e-4 median).
+  """
+  seed = {"mpc": 100, "wbc_E": 101, "wbc_rows": 102}[case]
+  data = _random_qps(np.random.default_rng(seed), 60, **size)
+  P, q, C, l, u, _, E, e = data
+  eq = size.get("p_eq", 0) > 0
+  ref = _reference(P, q, C, l, u, E=E if eq else None, e=e if eq else None)
+
+  def one(P, q, C, l, u, E, e):
+    return qp.solve(P, q, C, l, u, E=E if eq else None, e=e if eq else None)
+
+  sol = jax.jit(jax.vmap(one))(*(jnp.asarray(a, jnp.float32) for a in (P, q, C, l, u, E, e)))
+  err = _rel_err(sol.x, ref)
+  print(f"\n[adaptive rho, {case}] rel. error median {np.median(err):.1e} "
+        f"p95 {np.percentile(err, 95):.1e} max {err.max():.1e}")
+  assert np.percentile(err, 95) < bounds[0]
+  assert err.max() < bounds[1]
+
+
+def test_explicit_rho_is_one_fixed_factorisation(plain_set):
+  """With rho given, solve = factorize + solve_factored (the MPC/WBC path), bit for bit."""
+  data, _ = plain_set
+  P, q, C, l, u = (jnp.asarray(a[0], jnp.float32) for a in data[:5])
+  rho = jnp.linspace(0.5, 2.0, C.shape[0])
+  args = (P, q, C, l, u, rho)
+  a = jax.jit(lambda P, q, C, l, u, r: qp.solve(P, q, C, l, u, iters=37, rho=r, alpha=1.3,
+                                                 sigma=1e-4))(*args)
+  b = jax.jit(lambda P, q, C, l, u, r: qp.solve_factored(
+      qp.factorize(P, C, r, 1e-4), q, l, u, iters=37, alpha=1.3))(*args)
+  for x, y in zip(a, b):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+  # and without iters: the old default of 50 iterations
+  c = jax.jit(lambda P, q, C, l, u, r: qp.solve(P, q, C, l, u, rho=r))(*args)
+  d = jax.jit(lambda P, q, C, l, u, r: qp.solve_factored(qp.factorize(P, C, r), q, l, u,
+                                                          iters=50))(*args)
+  np.testing.assert_array_equal(np.asarray(c.x), np.asarray(d.x))
