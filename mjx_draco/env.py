@@ -1,0 +1,380 @@
+"""The RL environment: a brax `Env` around the ALIP-MPC + WBC controller of ONE robot.
+
+    env = make("forward", mode="high")           # or mode="low", any task of tasks.TASKS
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    state = jax.jit(env.step)(state, jnp.zeros(3))  # residual (dx, dy, dyaw) in [-1, 1]^3
+
+brax's wrappers (`envs.training.wrap`: vmap, episode length, auto-reset) and `ppo.train` use it
+unchanged. Modes (algorithms.md §6.1):
+  * "high": one RL step = one `control_step` (one MPC call + `plan_every` WBC ticks, 8.75 ms);
+  * "low": one RL step = one footstep: a fixed-length scan of control steps that stops advancing
+    after the leg switch (masked, so it vmaps); the plan (and the residual) happens once per step.
+    The first RL step of an episode is the initial double-support balance.
+
+Observation s_k (§6.2): sigma, T_r, alpha = (x_c, y_c, z_c, L_x, L_y, L_z) about the stance sole in
+the MPC frame (measured CoM height), psi = (torso roll/pitch/yaw, swing-foot roll/pitch/yaw, torso
+angular velocity), beta = (L_x^offset, L_y^des, gamma^des) and the previous total action
+(u_x, u_y, yaw) relative to the stance sole in the MPC frame. Euler angles and the angular
+velocity are expressed in the MPC frame (yaw relative to psi_MPC, so turning does not wrap them);
+roll and pitch are the same as in world axes. The previous action is read from the swing
+trajectory's own target, i.e. the footstep the swing really follows (a replan inside the freeze
+window of `swing.replan` does not move it). "low" drops T_r and the previous action.
+
+Reward (§6.4): `r_end` terms at a transition that contains a leg switch, `r_sw` terms otherwise,
+the residual penalties at every step; all zero on termination. Every term is a named entry,
+reported as the metric `reward/<term>`. Termination: CoM height above the stance sole outside
+[z_min, z_max], or any non-finite state (the previous finite state is kept so nothing non-finite
+leaves the env).
+
+Episodes: the task's command, command-change times, push schedule, slope and initial stance are
+drawn in `reset`. brax's AutoResetWrapper restores a cached first `pipeline_state` (the MJX data)
+but not `info`; `step` therefore recognises a restored first state (simulation time 0 after at
+least one step) and re-draws the episode and re-initialises the controller (state, warm starts,
+fallback counters) itself. The first observation after an auto-reset is the cached one (the old
+episode's command in beta); the policy's action in that step falls in the initial balance, where
+the controller ignores it.
+
+Slopes: the floor is tilted about the world y axis through the origin per episode (the model's
+floor quaternion is replaced inside the single-env step, so the model stays one static-shaped
+pytree and every env can have its own slope); the controller is told k_x = tan(pitch).
+
+`differentiable=True` runs MJX's constraint solver with one Newton iteration (a plain call instead
+of a `lax.while_loop`, so reverse mode works) and rematerialises each control step
+(`jax.checkpoint`) to bound the tape of the unrolled ADMM iterations.
+"""
+
+import dataclasses
+import inspect
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs import base as brax_base
+
+from mjx_draco import alip, controller, geometry, robot, tasks
+
+HIGH_OBS = ("sigma", "T_r", "x_c", "y_c", "z_c", "L_x", "L_y", "L_z", "torso_roll", "torso_pitch", "torso_yaw",
+            "swing_roll", "swing_pitch", "swing_yaw", "torso_wx", "torso_wy", "torso_wz", "Lx_offset", "Ly_des",
+            "gamma_des", "prev_u_x", "prev_u_y", "prev_yaw")
+LOW_OBS = tuple(n for n in HIGH_OBS if n not in ("T_r", "prev_u_x", "prev_u_y", "prev_yaw"))
+EPISODE_STEPS = {"high": 1120, "low": 35}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+  """Env settings (task and reward details live in tasks.Task / tasks.RewardConfig)."""
+
+  task: str = "forward"
+  mode: str = "high"
+  episode_length: int = 0  # RL steps per episode; 0: 1120 (high) / 35 (low), the authors' caps
+  z_min: float = 0.45  # terminate when the CoM height above the stance sole leaves [z_min, z_max]
+  z_max: float = 1.0
+  stance: str = "random"  # initial stance: random / right / left
+  differentiable: bool = False  # 1 Newton iteration + remat (reverse-mode differentiable)
+  lf_max_plan_steps: int = 0  # low mode: control steps per RL step at most; 0: T_s + t_late + DS + 1
+
+
+def _tree_where(c, a, b):
+  return jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+def _ker(w, e, s):
+  return w * jnp.exp(-jnp.square(e / s))
+
+
+def _norm_pow(v, p):
+  """||v||^p, with a gradient at v = 0 for p = 1."""
+  if p == 2.0:
+    return jnp.sum(jnp.square(v))
+  return jnp.power(jnp.sum(jnp.square(v)) + 1e-12, 0.5 * p)
+
+
+class DracoEnv(brax_base.Env):
+  """DRACO 3 residual-footstep env (single env; vmap at the edge)."""
+
+  def __init__(self, cfg: EnvConfig, task: tasks.Task, reward: tasks.RewardConfig,
+               ctrl_cfg: controller.ControllerConfig = controller.ControllerConfig()):
+    if cfg.mode not in tasks.MODES:
+      raise ValueError(f"unknown mode '{cfg.mode}'; choose from {', '.join(tasks.MODES)}")
+    if cfg.stance not in ("random", "right", "left"):
+      raise ValueError(f"stance must be random/right/left, got '{cfg.stance}'")
+    if task.prior not in ("mpc", "none"):
+      raise ValueError(f"prior must be 'mpc' or 'none', got '{task.prior}'")
+    self.cfg, self.task, self.rew = cfg, task, reward
+    m = robot.load_model()
+    if cfg.differentiable:
+      m.opt.iterations = 1
+    self.m = m
+    self.idx = robot.make_index(m)
+    self.mx = robot.put_model(m)
+    self.ctrl = controller.Controller(m, self.idx, ctrl_cfg)
+    self.ap = self.ctrl.ap
+    self.d0 = robot.make_data(m, self.mx, robot.nominal_qpos(m))
+    self.dt_plan = ctrl_cfg.plan_every * self.ctrl.dt
+    self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
+    self.high = cfg.mode == "high"
+    self.obs_layout = HIGH_OBS if self.high else LOW_OBS
+    self.episode_length = cfg.episode_length or EPISODE_STEPS[cfg.mode]
+    self.residual_scale = np.asarray(ctrl_cfg.residual_scale, np.float32)
+    self._prior_kw = {}
+    if task.prior != "mpc":
+      if "prior" not in inspect.signature(self.ctrl.control_step).parameters:
+        raise NotImplementedError("prior='none' (RL-only footsteps) needs controller.control_step(..., prior=)")
+      self._prior_kw = {"prior": task.prior}
+    if cfg.lf_max_plan_steps:
+      self.lf_steps = int(cfg.lf_max_plan_steps)
+    else:
+      c = ctrl_cfg
+      self.lf_steps = int(math.ceil((c.t_s + c.t_late + c.ds_ticks * self.ctrl.dt) / self.dt_plan)) + 1
+    self.metric_names = tuple(f"reward/{t}" for t in tasks.TERMS) + ("switch", "wbc_fallback", "mpc_fallback")
+
+  # ------------------------------------------------------------------ brax Env API
+
+  @property
+  def observation_size(self) -> int:
+    return len(self.obs_layout)
+
+  @property
+  def action_size(self) -> int:
+    return 3
+
+  @property
+  def backend(self) -> str:
+    return "mjx"
+
+  def config_dict(self) -> dict:
+    """Everything that defines this env (for config.json and policy export)."""
+    return dict(env=dataclasses.asdict(self.cfg), task=dataclasses.asdict(self.task),
+                reward=dataclasses.asdict(self.rew), obs_layout=list(self.obs_layout),
+                residual_scale=self.residual_scale.tolist(), episode_length=self.episode_length,
+                dt=self.dt_plan if self.high else None)
+
+  # ------------------------------------------------------------------ episode draws
+
+  def model(self, pitch):
+    """The MJX model with the floor pitched by `pitch` (rad), or the plain model without slopes."""
+    if not self.task.slope_deg:
+      return self.mx
+    half = -0.5 * pitch
+    q = jnp.stack([jnp.cos(half), 0.0 * half, jnp.sin(half), 0.0 * half])
+    return self.mx.replace(geom_quat=self.mx.geom_quat.at[self.floor_id].set(q))
+
+  def _draw_cmd(self, rng):
+    t = self.task
+    lo = jnp.array([t.vx[0], t.vy[0], t.yaw_rate[0]], jnp.float32)
+    hi = jnp.array([t.vx[1], t.vy[1], t.yaw_rate[1]], jnp.float32)
+    return jax.random.uniform(rng, (3,), jnp.float32, lo, hi)
+
+  def _draw_gap(self, rng):
+    """Time to the next command change (never without command changes)."""
+    if not self.task.cmd_change:
+      return jnp.float32(jnp.inf)
+    return jax.random.uniform(rng, (), jnp.float32, *self.task.cmd_change)
+
+  def _draw_push(self, rng, t_from):
+    """Next push: (start time, duration, force (3,)) after t_from, or never without pushes."""
+    if not self.task.push:
+      return jnp.float32(jnp.inf), jnp.float32(0.0), jnp.zeros(3)
+    k1, k2, k3 = jax.random.split(rng, 3)
+    t0 = t_from + jax.random.uniform(k1, (), jnp.float32, *self.task.push_gap)
+    long = jax.random.bernoulli(k2)
+    f = jnp.where(long, tasks.PUSH_LONG[0], tasks.PUSH_SHORT[0])
+    dur = jnp.where(long, tasks.PUSH_LONG[1], tasks.PUSH_SHORT[1])
+    ang = jax.random.randint(k3, (), 0, 4).astype(jnp.float32) * (0.5 * jnp.pi)  # +x, +y, -x, -y
+    return t0, dur, f * jnp.stack([jnp.cos(ang), jnp.sin(ang), 0.0])
+
+  def _draw_episode(self, rng, d) -> dict:
+    """Per-episode draws and a fresh controller state (warm starts and counters zero)."""
+    k_cmd, k_gap, k_push, k_slope, k_st = jax.random.split(rng, 5)
+    a = math.radians(self.task.slope_deg)
+    pitch = jax.random.uniform(k_slope, (), jnp.float32, -a, a) if a else jnp.float32(0.0)
+    if self.cfg.stance == "random":
+      stance = jnp.where(jax.random.bernoulli(k_st), 1.0, -1.0)
+    else:
+      stance = jnp.float32(1.0 if self.cfg.stance == "right" else -1.0)
+    s = self.ctrl.init(self.model(pitch), d, stance, jnp.stack([jnp.tan(pitch), 0.0]))
+    t0, dur, f = self._draw_push(k_push, jnp.float32(self.ctrl.cfg.balance_time))
+    return dict(ctrl=s, cmd=self._draw_cmd(k_cmd), cmd_t=self._draw_gap(k_gap), push_t0=t0, push_dur=dur,
+                push_f=f, pitch=pitch, lx_end=jnp.float32(0.0))
+
+  def _command(self, cmd):
+    return controller.Command(cmd[0], cmd[1], cmd[2])
+
+  def _xfrc(self, d, info):
+    if not self.task.push:
+      return None
+    on = (d.time >= info["push_t0"] - 1e-6) & (d.time < info["push_t0"] + info["push_dur"] - 1e-6)
+    return jnp.zeros_like(d.xfrc_applied).at[self.idx.torso_body, :3].set(jnp.where(on, info["push_f"], 0.0))
+
+  # ------------------------------------------------------------------ measurements
+
+  def measure(self, mx, d, s: controller.CtrlState, cmd) -> dict:
+    """Everything the observation and the reward read, for ONE env."""
+    idx = self.idx
+    ist = jnp.where(s.stance > 0, 1, 0)
+    feet = d.site_xpos[idx.foot_site]
+    p_st = feet[ist]
+    x4, extra = robot.alip_state(mx, d, p_st, s.yaw_mpc)  # measured CoM height in the cross product
+    alpha = jnp.stack([x4[0], x4[1], extra[0], x4[2], x4[3], extra[1]])
+    Rm = geometry.rot_z(s.yaw_mpc)
+    R_t = d.site_xmat[idx.torso_site].reshape(3, 3)
+    R_sw = d.site_xmat[idx.foot_site].reshape(2, 3, 3)[1 - ist]
+    torso = geometry.euler_zyx(Rm.T @ R_t)
+    swing_e = geometry.euler_zyx(Rm.T @ R_sw)
+    w = Rm.T @ robot.torso_angvel(idx, d)
+    tgt = s.sw.target  # (x, y, yaw) the swing follows
+    rel = Rm.T @ jnp.stack([tgt[0] - p_st[0], tgt[1] - p_st[1], 0.0])
+    act = jnp.stack([rel[0], rel[1], geometry.wrap_angle(tgt[2] - s.yaw0)])
+    beta = jnp.stack([alip.lx_offset_from_speed(self.ap, cmd[1]), alip.ly_from_speed(self.ap, cmd[0]),
+                      alip.yaw_per_step(self.ap, cmd[2])]).astype(jnp.float32)
+    return dict(sigma=s.stance, t_r=self.ctrl.remaining_time(s), alpha=alpha, torso=torso, swing=swing_e, w=w,
+                beta=beta, act=act, yaw_world=geometry.heading(R_t))
+
+  def observation(self, meas: dict) -> jnp.ndarray:
+    """s_k (23 in high mode, 19 in low mode), in the order of `obs_layout`."""
+    head = [meas["sigma"][None]] + ([meas["t_r"][None]] if self.high else [])
+    tail = [meas["act"]] if self.high else []
+    return jnp.concatenate(head + [meas["alpha"], meas["torso"], meas["swing"], meas["w"], meas["beta"]] + tail)
+
+  def reward_terms(self, meas, cmd, sigma_old, yaw_mpc_old, switched, a_prev, lx_prev, res, used) -> dict:
+    """Every reward term of §6.4 (unmasked by termination), keyed by name."""
+    rc, ap = self.rew, self.ap
+    mzh, main = ap.mzh, alip.lx_main(ap)
+    lx_off = alip.lx_offset_from_speed(ap, cmd[1])
+    ly_des = alip.ly_from_speed(ap, cmd[0])
+    z_c, lx, ly = meas["alpha"][2], meas["alpha"][3], meas["alpha"][4]
+    end = dict(
+        alive=jnp.float32(rc.alive),
+        lx=_ker(rc.w_lx, (lx - (lx_off - sigma_old * main)) / mzh, rc.s_lx),
+        ly=_ker(rc.w_ly, (ly - ly_des) / mzh, rc.s_ly),
+        yaw=_ker(rc.w_yaw, geometry.wrap_angle(meas["yaw_world"] - yaw_mpc_old), rc.s_yaw),
+        z_h=-rc.w_zh * jnp.abs(z_c - ap.z_h),
+        roll_pitch=-rc.w_rp * jnp.sum(jnp.square(meas["torso"][:2])),
+        lx_sym=_ker(rc.w_lx_sym, (lx + lx_prev - 2.0 * lx_off) / mzh, rc.s_lx_sym),
+    )
+    e_lx = jnp.maximum(0.0, jnp.abs(lx - lx_off) - main) / mzh
+    da = jnp.sqrt(jnp.sum(jnp.square(meas["act"] - a_prev)) + 1e-12) / self.dt_plan
+    sw = dict(
+        lx_sw=rc.w_lx_sw * jnp.exp(-e_lx / rc.s_lx_sw),
+        ly_sw=_ker(rc.w_ly_sw, (ly - ly_des) / mzh, rc.s_ly_sw),
+        smooth=_ker(rc.w_pi, da, rc.s_pi),
+    )
+    scaled = res * self.residual_scale
+    stp = dict(res_xy=-rc.w_res_xy * _norm_pow(scaled[:2], rc.p_res_xy) * used,
+               res_yaw=-rc.w_res_yaw * _norm_pow(scaled[2:], rc.p_res_yaw) * used)
+    sw_on = jnp.where(switched, 0.0, 1.0)
+    out = {k: v * (1.0 - sw_on) for k, v in end.items()}
+    out.update({k: v * sw_on for k, v in sw.items()})
+    out.update(stp)
+    return {k: jnp.asarray(out[k], jnp.float32) for k in tasks.TERMS}
+
+  # ------------------------------------------------------------------ reset / step
+
+  def reset(self, rng: jax.Array) -> brax_base.State:
+    rng, k = jax.random.split(rng)
+    d = self.d0
+    ep = self._draw_episode(k, d)
+    meas = self.measure(self.model(ep["pitch"]), d, ep["ctrl"], ep["cmd"])
+    info = dict(ep, rng=rng, k=jnp.int32(0), a_prev=meas["act"])
+    zero = jnp.float32(0.0)
+    metrics = {n: zero for n in self.metric_names}
+    return brax_base.State(pipeline_state=d, obs=self.observation(meas), reward=zero, done=zero, metrics=metrics,
+                           info=info)
+
+  def _control(self, mx, d, s, cmd, info, action, once_per_step):
+    fn = lambda d, s: self.ctrl.control_step(  # noqa: E731
+        mx, d, s, self._command(cmd), residual=action, once_per_step=once_per_step,
+        xfrc_applied=self._xfrc(d, info), **self._prior_kw)
+    if self.cfg.differentiable:
+      fn = jax.checkpoint(fn)
+    d2, s2, ti = fn(d, s)
+    return d2, s2, ti.switched.any(), ti.fallback.sum()
+
+  def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+    d, info = state.pipeline_state, dict(state.info)
+    rng, k_ep, k_cmd, k_gap, k_push = jax.random.split(info["rng"], 5)
+    # A first state restored by brax's AutoResetWrapper: new episode draws, fresh controller.
+    fresh = (d.time <= 0.0) & (info["k"] > 0)
+    ep = self._draw_episode(k_ep, d)
+    keep = {k: info[k] for k in ep}
+    info.update(_tree_where(fresh, ep, keep))
+    info["k"] = jnp.where(fresh, 0, info["k"])
+    meas0 = self.measure(self.model(info["pitch"]), d, info["ctrl"], info["cmd"])
+    info["a_prev"] = jnp.where(fresh, meas0["act"], info["a_prev"])
+
+    s, cmd = info["ctrl"], info["cmd"]
+    mx = self.model(info["pitch"])
+    a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+    n_bad0 = s.n_mpc_bad
+    if self.high:
+      used = self.ctrl.should_plan(s).astype(jnp.float32)
+      d2, s2, switched, n_fb = self._control(mx, d, s, cmd, info, a, False)
+      finite = robot.is_finite(d2)
+      d2, s2 = _tree_where(finite, d2, d), _tree_where(finite, s2, s)
+    else:
+      used = jnp.float32(1.0)
+
+      def body(carry, _):
+        d, s, ended, finite, n_fb = carry
+        d2, s2, sw, fb = self._control(mx, d, s, cmd, info, a, True)
+        ok = robot.is_finite(d2)
+        adv = ~ended & ok
+        boundary = sw | (s2.walking & ~s.walking)
+        return (_tree_where(adv, d2, d), _tree_where(adv, s2, s), ended | boundary | ~ok, finite & (ended | ok),
+                n_fb + jnp.where(adv, fb, 0)), None
+
+      init = (d, s, jnp.array(False), jnp.array(True), jnp.int32(0))
+      (d2, s2, _, finite, n_fb), _ = jax.lax.scan(body, init, None, length=self.lf_steps)
+      switched = jnp.array(True)
+
+    meas = self.measure(mx, d2, s2, cmd)
+    terms = self.reward_terms(meas, cmd, s.stance, s.yaw_mpc, switched, info["a_prev"], info["lx_end"], a, used)
+    obs_ok = jnp.isfinite(self.observation(meas)).all()
+    finite = finite & obs_ok & jnp.all(jnp.stack([jnp.isfinite(v) for v in terms.values()]))
+    z_c = meas["alpha"][2]
+    done = ~finite | (z_c < self.cfg.z_min) | (z_c > self.cfg.z_max)
+    terms = {k: jnp.where(done, 0.0, v) for k, v in terms.items()}
+    reward = sum(terms.values())
+
+    # Command changes and the push schedule advance after the step (the next observation shows them).
+    t = d2.time
+    change = t >= info["cmd_t"]
+    cmd_new = jnp.where(change, self._draw_cmd(k_cmd), cmd)
+    cmd_t = jnp.where(change, info["cmd_t"] + self._draw_gap(k_gap), info["cmd_t"])
+    push_over = t >= info["push_t0"] + info["push_dur"]
+    nxt = self._draw_push(k_push, t)
+    info.update(push_t0=jnp.where(push_over, nxt[0], info["push_t0"]),
+                push_dur=jnp.where(push_over, nxt[1], info["push_dur"]),
+                push_f=jnp.where(push_over, nxt[2], info["push_f"]))
+    meas_obs = self.measure(mx, d2, s2, cmd_new) if self.task.cmd_change else meas
+    obs = jnp.where(finite, self.observation(meas_obs), 0.0)
+    info.update(ctrl=s2, cmd=cmd_new, cmd_t=cmd_t, rng=rng, k=info["k"] + 1,
+                a_prev=jnp.where(finite, meas["act"], info["a_prev"]),
+                lx_end=jnp.where(switched & finite, meas["alpha"][3], info["lx_end"]))
+    metrics = {f"reward/{k}": v for k, v in terms.items()}
+    metrics.update(switch=switched.astype(jnp.float32), wbc_fallback=n_fb.astype(jnp.float32),
+                   mpc_fallback=(s2.n_mpc_bad - n_bad0).astype(jnp.float32))
+    return state.replace(pipeline_state=d2, obs=obs, reward=jnp.asarray(reward, jnp.float32),
+                         done=done.astype(jnp.float32), metrics=metrics, info=info)
+
+
+def make(task: str = "forward", mode: str = "high", **overrides) -> DracoEnv:
+  """The env for a named task and mode. Overrides may name fields of EnvConfig (e.g. z_min,
+  differentiable), of tasks.Task (e.g. vx=(0.3, 0.3), push=False, prior="none"), of
+  tasks.RewardConfig (e.g. alive=1.0), or `ctrl_cfg` (a controller.ControllerConfig)."""
+  t = tasks.get_task(task)
+  if mode not in tasks.MODES:
+    raise ValueError(f"unknown mode '{mode}'; choose from {', '.join(tasks.MODES)}")
+  ctrl_cfg = overrides.pop("ctrl_cfg", controller.ControllerConfig())
+  env_f = {f.name for f in dataclasses.fields(EnvConfig)} - {"task", "mode"}
+  task_f = {f.name for f in dataclasses.fields(tasks.Task)} - {"name"}
+  rew_f = {f.name for f in dataclasses.fields(tasks.RewardConfig)}
+  unknown = sorted(set(overrides) - env_f - task_f - rew_f)
+  if unknown:
+    raise ValueError(f"unknown env override(s) {', '.join(unknown)}; valid: {', '.join(sorted(env_f | task_f | rew_f))}")
+  cfg = EnvConfig(task=task, mode=mode, **{k: v for k, v in overrides.items() if k in env_f})
+  t = dataclasses.replace(t, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()
+                                if k in task_f})
+  rew = dataclasses.replace(tasks.reward_config(t, mode), **{k: v for k, v in overrides.items() if k in rew_f})
+  return DracoEnv(cfg, t, rew, ctrl_cfg)

@@ -1,0 +1,99 @@
+"""Named experiment configs (the paper's training tasks) and the reward weights of the MDP.
+
+A `Task` says what is drawn per episode (command ranges, command changes, pushes, slope) and which
+prior the residual is added to. `RewardConfig` holds the kernel weights and widths of
+algorithms.md §6.4 (the authors' values); `reward_config(task, mode)` picks the variant.
+Speeds are m/s; angular-momentum errors are divided by m z_H inside the reward, so every kernel
+width is a velocity (m/s), as in the authors' code.
+"""
+
+import dataclasses
+import math
+
+PUSH_SHORT = (350.0, 0.0175)  # force N, duration s
+PUSH_LONG = (35.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+  """Weights (w_*) and kernel widths (s_*) of r_end / r_sw; Ker(e) = w exp(-(e / s)^2)."""
+
+  alive: float = 0.3  # r_a
+  w_lx: float = 1.5  # r_Lx at the switch (L_x vs offset -/+ main of the finished step)
+  s_lx: float = math.sqrt(0.1)
+  w_ly: float = 2.0  # r_Ly at the switch
+  s_ly: float = 0.1
+  w_yaw: float = 1.0  # r_gamma: torso yaw vs the finished step's heading
+  s_yaw: float = 0.1
+  w_zh: float = 1.0  # r_zH = -w |z_c - z_H|
+  w_rp: float = 1.0  # r_phi = -w ||(roll, pitch)||^2
+  w_lx_sym: float = 0.0  # LF: symmetric L_x over two switches, w exp(-((Lx_k+1 + Lx_k - 2 off)/mzh/s)^2)
+  s_lx_sym: float = 0.01
+  # Residual penalties (authors' code, not in the paper): -w ||a_xy||^p_xy, -w |a_yaw|^p_yaw, on the
+  # scaled residual in m and rad, every RL step.
+  w_res_xy: float = 1.0
+  p_res_xy: float = 2.0
+  w_res_yaw: float = 3.0
+  p_res_yaw: float = 2.0
+  # Intra-step (HF only).
+  w_lx_sw: float = 0.01  # w exp(-e / s), e = max(0, |L_x - off| - main) / mzh (not squared)
+  s_lx_sw: float = 0.01
+  w_ly_sw: float = 0.005
+  s_ly_sw: float = 0.2
+  w_pi: float = 0.04  # action smoothness on ||delta a / dt_plan||
+  s_pi: float = 0.1
+
+
+HF_FORWARD = RewardConfig()
+# Turning env of the authors (freq_env_turn_20_v4): bigger alive bonus and yaw term, narrower L_x.
+HF_TURNING = dataclasses.replace(HF_FORWARD, alive=2.0, w_yaw=1.5, w_lx=0.6, s_lx=0.05, w_pi=0.1,
+                                 s_pi=math.sqrt(0.001))
+# Low-frequency env (rl_one_step): no intra-step terms, a symmetric-L_x term, non-squared penalties.
+LF = dataclasses.replace(HF_FORWARD, w_ly=1.5, w_lx=0.0, w_lx_sym=0.75, w_res_xy=0.5, p_res_xy=1.0, w_res_yaw=2.0,
+                         p_res_yaw=1.0, w_lx_sw=0.0, w_ly_sw=0.0, w_pi=0.0)
+
+# Terms of r_end (at a switch) and r_sw (intra-step); res_* apply at every step.
+END_TERMS = ("alive", "lx", "ly", "yaw", "z_h", "roll_pitch", "lx_sym")
+SW_TERMS = ("lx_sw", "ly_sw", "smooth")
+STEP_TERMS = ("res_xy", "res_yaw")
+TERMS = END_TERMS + SW_TERMS + STEP_TERMS
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+  """What one episode draws. Ranges are uniform (lo, hi); commands are (vx, vy, yaw_rate)."""
+
+  name: str
+  vx: tuple = (0.0, 0.0)  # m/s (end-of-step CoM speed, L_y^des / (m z_H))
+  vy: tuple = (0.0, 0.0)  # m/s (L_x^offset = -m z_H v_y)
+  yaw_rate: tuple = (0.0, 0.0)  # rad/s
+  cmd_change: tuple | None = None  # (min, max) s between command re-draws within an episode
+  push: bool = False  # pushes of random type (short/long), direction (+-x, +-y) and timing
+  push_gap: tuple = (1.0, 3.0)  # s from the end of a push (or the episode start) to the next one
+  slope_deg: float = 0.0  # floor pitch drawn in [-slope_deg, slope_deg] (uphill and downhill)
+  prior: str = "mpc"  # "mpc": residual on the MPC footstep; "none": the action is the footstep
+
+
+TASKS = {
+    "forward": Task("forward", vx=(-0.925, 0.925), cmd_change=(2.0, 5.0)),
+    "lateral": Task("lateral", vy=(-0.83, 0.83)),
+    "turning": Task("turning", yaw_rate=(-1.27, 1.27)),
+    "push": Task("push", vx=(-0.3, 0.3), push=True),
+    "slope": Task("slope", vx=(-0.3, 0.3), slope_deg=11.5),
+    "no-mpc": Task("no-mpc", vx=(-0.925, 0.925), cmd_change=(2.0, 5.0), prior="none"),
+}
+MODES = ("high", "low")
+
+
+def get_task(name: str) -> Task:
+  """Task by name, with a clear error."""
+  if name not in TASKS:
+    raise ValueError(f"unknown task '{name}'; choose from {', '.join(TASKS)}")
+  return TASKS[name]
+
+
+def reward_config(task: Task, mode: str) -> RewardConfig:
+  """Reward variant of the authors' code for this task and mode."""
+  if mode == "low":
+    return LF
+  return HF_TURNING if task.name == "turning" else HF_FORWARD
