@@ -8,7 +8,7 @@ Result JSON keys: fell, time_alive_s, mean_vx, mean_vy, mean_yaw_rate (per env, 
 measured from the first touchdown to the end or the fall), cmd_vx, cmd_vy, cmd_yaw_rate (time
 averages of the command over the same window), traces (per plan step, first --trace-envs envs),
 footsteps (touchdowns per env: t, x, y, yaw, side), qp_fallbacks, mpc_fallbacks, max_abs_tau,
-steps, wall_s.
+steps, ds_ticks (double-support ticks of each step), wall_s.
 """
 
 import argparse
@@ -26,6 +26,7 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from mujoco import mjx
 
@@ -79,8 +80,22 @@ def command_schedule(args, n_plan: int, dt_plan: float) -> np.ndarray:
   return cmd
 
 
+def floor_quat(deg: float, direction_deg: float = 0.0) -> np.ndarray:
+  """Floor orientation of a plane through the origin rising `deg` degrees towards `direction_deg`."""
+  a, b = np.deg2rad(deg), np.deg2rad(direction_deg)
+  axis = np.array([-np.sin(b), np.cos(b), 0.0])  # rotating z about this axis by -a tilts it up along b
+  return np.concatenate([[np.cos(-a / 2)], np.sin(-a / 2) * axis])
+
+
+def floor_slope(deg: float, direction_deg: float = 0.0) -> tuple:
+  """(k_x, k_y) of that plane: z = k_x x + k_y y."""
+  k = np.tan(np.deg2rad(deg))
+  b = np.deg2rad(direction_deg)
+  return (float(k * np.cos(b)), float(k * np.sin(b)))
+
+
 def build(args):
-  """Model, controller and the jitted batched rollout."""
+  """Model, controller and the jitted batched rollout (the floor orientation is a per-env input)."""
   m = robot.load_model()
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
@@ -88,16 +103,16 @@ def build(args):
   cfg = controller.ControllerConfig()
   if args.stand:  # double-support balance only: never start stepping
     cfg = dataclasses.replace(cfg, balance_time=float("inf"))
-  if args.slope:
-    m = tilt_floor(m, args.slope)
   mx = robot.put_model(m)
   ctrl = controller.Controller(m, idx, cfg)
   ticks = cfg.plan_every
-  k_x = float(np.tan(np.deg2rad(args.slope))) if args.slope else 0.0
   push = parse_push(args.push)
   dt = float(m.opt.timestep)
+  floor_id = int(robot._id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor"))  # pylint: disable=protected-access
 
-  def one_env(d, s, cmds, plan_t0):
+  def one_env(d, s, cmds, plan_t0, fquat):
+    mx_e = mx.replace(geom_quat=mx.geom_quat.at[floor_id].set(fquat))
+
     def plan_step(carry, xs):
       d, s, alive, tmax = carry
       c, t_plan = xs
@@ -108,9 +123,12 @@ def build(args):
         on = (t_plan >= t0 - 1e-6) & (t_plan < t0 + dur - 1e-6)
         fvec = f * jnp.array([np.cos(np.deg2rad(direction)), np.sin(np.deg2rad(direction)), 0.0])
         xfrc = d.xfrc_applied.at[idx.torso_body, :3].set(jnp.where(on, fvec, 0.0))
-      d_new, s_new, info = ctrl.control_step(mx, d, s, cmd, once_per_step=args.once_per_step, xfrc_applied=xfrc)
+      d_new, s_new, info = ctrl.control_step(mx_e, d, s, cmd, once_per_step=args.once_per_step, xfrc_applied=xfrc)
       rpy = robot.torso_euler(idx, d_new)
-      ok = robot.is_finite(d_new) & (robot.com(mx, d_new)[2] > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
+      # Fall: CoM too low above the ground plane under it, too much tilt, or a non-finite state.
+      com = robot.com(mx_e, d_new)
+      above = com[2] - s.slope @ com[:2]
+      ok = robot.is_finite(d_new) & (above > FALL_COM_Z) & (jnp.abs(rpy[:2]) < FALL_TILT).all()
       alive_new = alive & ok
       # A fallen env is frozen (physics and controller stop changing) so its numbers stay finite.
       d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), d_new, d)
@@ -119,10 +137,11 @@ def build(args):
       t_tick = t_plan + jnp.arange(ticks) * dt
       land = info.switched & alive_new
       side = jnp.where(info.stance > 0, 1.0, 0.0)  # the foot that landed is the new stance foot
-      steps = jnp.concatenate([jnp.stack([t_tick, land.astype(jnp.float32), side], -1), info.land_pose], -1)
-      x4, extra, _ = ctrl.alip_state(mx, d, s)
+      steps = jnp.concatenate([jnp.stack([t_tick, land.astype(jnp.float32), side], -1), info.land_pose,
+                               info.double_support.astype(jnp.float32)[:, None]], -1)
+      x4, extra, _ = ctrl.alip_state(mx_e, d, s)
       rec = dict(
-          t=t_plan, com=robot.com(mx, d), com_vel=robot.com_vel(mx, d), rpy=robot.torso_euler(idx, d),
+          t=t_plan, com=robot.com(mx_e, d), com_vel=robot.com_vel(mx_e, d), rpy=robot.torso_euler(idx, d),
           stance=s.stance, alip=jnp.concatenate([x4, extra]), feet=d.site_xpos[idx.foot_site],
           target=s.target, cmd=c, alive=alive_new, t_r=ctrl.remaining_time(s))
       if args.video:
@@ -135,8 +154,8 @@ def build(args):
     return dict(rec=rec, steps=steps, qp_fallbacks=s.n_fallback, mpc_fallbacks=s.n_mpc_bad,
                 max_abs_tau=tmax, n_steps=s.step_count)
 
-  run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, 0, None)))
-  return m, idx, mx, ctrl, run, k_x
+  run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, 0, None, 0)))
+  return m, idx, mx, ctrl, run, floor_id
 
 
 def set_leg_torque_limit(m, limit: float):
@@ -150,30 +169,29 @@ def set_leg_torque_limit(m, limit: float):
   return m
 
 
-def tilt_floor(m, deg: float):
-  """Tilt the floor about the world y axis through the origin (uphill towards +x)."""
-  import mujoco
-
-  gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-  a = np.deg2rad(deg)
-  m.geom_quat[gid] = [np.cos(-a / 2), 0.0, np.sin(-a / 2), 0.0]
-  return m
-
-
 def summarize(out, args, dt_plan: float) -> dict:
   """Host-side metrics from the batched rollout output."""
   rec = {k: np.asarray(v) for k, v in out["rec"].items()}
-  steps = np.asarray(out["steps"])  # (N, n_plan, ticks, 6)
+  steps = np.asarray(out["steps"])  # (N, n_plan, ticks, 7): t, landed, side, x, y, yaw, double support
   n_env, n_plan = rec["alive"].shape
   alive = rec["alive"]
   fell = ~alive[:, -1]
   t = rec["t"][0] + dt_plan
   t_alive = np.where(fell, t[np.argmin(alive, axis=1)], t[-1])
   res = dict(fell=fell.tolist(), time_alive_s=t_alive.round(4).tolist())
-  mvx, mvy, mwz, cvx, cvy, cwz, footsteps = [], [], [], [], [], [], []
+  mvx, mvy, mwz, cvx, cvy, cwz, footsteps, ds_ticks = [], [], [], [], [], [], [], []
   for e in range(n_env):
     st = steps[e].reshape(-1, steps.shape[-1])
     lands = st[st[:, 1] > 0.5]
+    # Double-support ticks of each step: the run of DS ticks that starts at its touchdown tick.
+    ds_e = []
+    for i in np.flatnonzero(st[:, 1] > 0.5):
+      n = 0
+      while i + n < len(st) and st[i + n, 6] > 0.5:
+        n += 1
+      if i + n < len(st):
+        ds_e.append(n)
+    ds_ticks.append(ds_e)
     footsteps.append([[round(float(v), 4) for v in (r[0], r[3], r[4], r[5])] + ["right" if r[2] > 0.5 else "left"]
                       for r in lands])
     t_first = lands[0, 0] if len(lands) else t[0]  # no step taken (standing): the whole run
@@ -198,7 +216,7 @@ def summarize(out, args, dt_plan: float) -> dict:
              qp_fallbacks=np.asarray(out["qp_fallbacks"]).tolist(),
              mpc_fallbacks=np.asarray(out["mpc_fallbacks"]).tolist(),
              max_abs_tau=np.asarray(out["max_abs_tau"]).round(2).tolist(),
-             steps=np.asarray(out["n_steps"]).tolist())
+             steps=np.asarray(out["n_steps"]).tolist(), ds_ticks=ds_ticks)
   k = min(args.trace_envs, n_env)
   res["traces"] = {key: (val[:k] if val.dtype == bool else np.round(val[:k], 5)).tolist()
                    for key, val in rec.items() if key not in ("t", "qpos")}
@@ -278,7 +296,11 @@ def parse_args(argv=None):
   p.add_argument("--yaw-rate", type=float, default=0.0)
   p.add_argument("--profile", default=None, help=f"named command profile: {', '.join(sorted(PROFILES))}")
   p.add_argument("--push", default=None, help="force_N,duration_s,direction_deg,time_s (0 deg = +x, 90 = +y)")
-  p.add_argument("--slope", type=float, default=0.0, help="floor pitch in degrees (uphill towards +x)")
+  p.add_argument("--slope", type=float, default=0.0,
+                 help="floor slope in degrees, rising towards --slope-dir (negative: downhill that way)")
+  p.add_argument("--slope-dir", type=float, default=0.0,
+                 help="direction (degrees from +x towards +y) in which a positive --slope rises: 0 = uphill "
+                      "ahead (sagittal), 90 = rising to the left (lateral)")
   p.add_argument("--stand", action="store_true", help="balance in double support (no stepping)")
   p.add_argument("--once-per-step", action="store_true",
                  help="plan once per footstep (the paper's low-frequency mode) instead of at 114 Hz")
@@ -297,13 +319,19 @@ def parse_args(argv=None):
     raise SystemExit("--seconds must be > 0")
   if args.leg_torque_limit is not None and args.leg_torque_limit <= 0:
     raise SystemExit("--leg-torque-limit must be > 0")
+  if not -30.0 <= args.slope <= 30.0:
+    raise SystemExit(f"--slope must be within [-30, 30] degrees, got {args.slope}")
   return args
 
 
-def rollout(args, cmds=None):
-  """Run the batched rollout; returns (result dict, raw output, MjModel)."""
+def rollout(args, cmds=None, slopes=None):
+  """Run the batched rollout; returns (result dict, raw output, MjModel).
+
+  `cmds`: (n_plan, 3) or (envs, n_plan, 3) commands (default: from args); `slopes`: (envs, 2) floor
+  (degrees, direction degrees) per env (default: --slope, --slope-dir for every env).
+  """
   t0 = time.time()
-  m, idx, mx, ctrl, run, k_x = build(args)
+  m, idx, mx, ctrl, run, floor_id = build(args)
   dt_plan = ctrl.cfg.plan_every * ctrl.dt
   n_plan = int(np.ceil(args.seconds / dt_plan))
   if cmds is None:
@@ -312,20 +340,33 @@ def rollout(args, cmds=None):
   if cmds.shape[-2:] != (n_plan, 3):
     raise ValueError(f"commands must be (n_plan={n_plan}, 3) or (envs, n_plan, 3), got {cmds.shape}")
   cmds = jnp.asarray(np.broadcast_to(cmds, (args.envs, n_plan, 3)))
+  if slopes is None:
+    slopes = np.tile([[args.slope, args.slope_dir]], (args.envs, 1))
+  slopes = np.asarray(slopes, np.float64)
+  if slopes.shape != (args.envs, 2):
+    raise ValueError(f"slopes must be (envs={args.envs}, 2) as (degrees, direction degrees), got {slopes.shape}")
   plan_t0 = jnp.arange(n_plan, dtype=jnp.float32) * dt_plan
   q0 = robot.nominal_qpos(m)
-  d0 = robot.make_data(m, mx, q0)
   rng = np.random.default_rng(args.seed)
   stance = {"right": np.ones(args.envs), "left": -np.ones(args.envs)}.get(
       args.stance, rng.choice([-1.0, 1.0], size=args.envs))
-  ds = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (args.envs,) + x.shape), d0)
-  ss = jax.vmap(lambda st: ctrl.init(mx, d0, st, (k_x, 0.0)))(jnp.asarray(stance, jnp.float32))
+  # Initial state per distinct floor: the crouch with both soles flat on the plane.
+  quats = np.stack([floor_quat(a, b) for a, b in slopes]).astype(np.float32)
+  ks = np.array([floor_slope(a, b) for a, b in slopes], np.float32)
+  d_of = {}
+  for a, b in {tuple(r) for r in slopes}:
+    mx_e = mx.replace(geom_quat=mx.geom_quat.at[floor_id].set(jnp.asarray(floor_quat(a, b), jnp.float32)))
+    d_of[(a, b)] = robot.make_data(m, mx_e, robot.qpos_on_plane(m, q0, floor_slope(a, b)))
+  d_list = [d_of[tuple(r)] for r in slopes]
+  ds = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *d_list)
+  ss = jax.vmap(lambda d, st, k: ctrl.init(mx, d, st, k))(ds, jnp.asarray(stance, jnp.float32), jnp.asarray(ks))
   print(f"compiling rollout for {args.envs} env(s), {args.seconds:.1f} s ({n_plan} plan steps) ...", flush=True)
-  lowered = run.lower(ds, ss, cmds, plan_t0)
+  fq = jnp.asarray(quats)
+  lowered = run.lower(ds, ss, cmds, plan_t0, fq)
   compiled = lowered.compile()
   t1 = time.time()
   print(f"compiled in {t1 - t0:.1f} s; simulating ...", flush=True)
-  out = compiled(ds, ss, cmds, plan_t0)
+  out = compiled(ds, ss, cmds, plan_t0, fq)
   jax.block_until_ready(out)
   wall = time.time() - t1
   res = summarize(out, args, dt_plan)

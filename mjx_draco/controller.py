@@ -1,14 +1,25 @@
 """ALIP-MPC + swing + WBC controller for ONE env: state pytree, FSM, plan() and tick().
 
 No RL knowledge: a residual (dx, dy, dyaw) in the MPC frame can be passed to plan(); zero gives
-the MPC-only baseline. Stance sign: +1 right foot in stance, -1 left foot in stance.
+the MPC-only baseline (`prior="none"` makes the action the footstep itself, without the MPC).
+Stance sign: +1 right foot in stance, -1 left foot in stance.
 
-Gait timing per step: `ds_ticks` control ticks of double support after each touchdown (both
-feet stance, F_z^max = 310 N each), then single support. The swing foot lands when its sole is
-found in contact (contact sensor or height below `td_height`) after half the swing; at
-T_s + t_late the switch is forced. `control_step` runs one plan (MPC + residual) when due, every
-control step of single support (114 Hz) or once per step (low-frequency mode), then `plan_every` ticks;
-the swing starts only after the step's first plan.
+Gait timing per step (the paper's controller, algorithms.md §5.3): the switch tick and then
+`ds_ticks - 1` more ticks of double support (both feet stance, F_z^max = 310 N each), then single
+support. The first plan of a step runs right after the double support, in whichever tick of the
+control step that falls (so double support lasts exactly `ds_ticks` ticks); in the high-frequency
+mode the plan is also refreshed at the start of every later control step of single support
+(114 Hz), in the low-frequency mode never. The swing foot lands when its sole's contact sensor
+finds the ground after half the swing (not a height test: that only holds on flat ground); at
+T_s + t_late the switch is forced. The swing's landing height comes from the planned target
+(the ground plane under the footstep).
+
+The step time T_s and the CoM height z_H are those of the ALIP model (`mpc_cfg.alip`): the MPC,
+the swing, the FSM and the WBC's CoM-height task all read them from there.
+
+Kinematics: `control_step` advances the physics with `robot.physics_step`, which leaves `d` with
+the position/velocity stages evaluated for its own qpos/qvel, so every tick's WBC sees one
+consistent state (with `mjx.step`, xpos/cdof/qM/qfrc_bias would lag qpos/qvel by one step).
 """
 
 import dataclasses
@@ -26,12 +37,9 @@ from mjx_draco import alip, geometry, mpc, robot, swing, wbc
 class ControllerConfig:
   """Gait and task settings around the MPC and the WBC."""
 
-  t_s: float = 0.275
-  z_h: float = 0.69
-  ds_ticks: int = 3
+  ds_ticks: int = 3  # double-support ticks per step, the switch tick included (rpc: 3)
   plan_every: int = 5
   t_late: float = 0.05  # forced switch this long after T_s
-  td_height: float = 0.002  # touchdown when the swing sole is this close to the ground [m]
   fz_stance: float = 600.0
   fz_double: float = 310.0
   balance_time: float = 0.1  # double-support balance (CoM xy tracked) before the first step
@@ -39,6 +47,28 @@ class ControllerConfig:
   swing_cfg: swing.SwingConfig = swing.SwingConfig()
   wbc_cfg: wbc.WbcConfig = wbc.WbcConfig()
   mpc_cfg: mpc.MpcConfig = mpc.MpcConfig()
+  # RL-only footstep box (prior="none"): the action (-1..1) maps to u_x = a_x * no_prior_range[0],
+  # sigma u_y = mid + a_y * no_prior_range[1] (mid = the middle of the foot box), yaw = a_yaw * [2].
+  no_prior_range: tuple = (0.25, 0.205, 0.35)
+
+  def __post_init__(self):
+    # One source for T_s: the ALIP model's. A swing config left at its default follows it.
+    t_s = self.mpc_cfg.alip.t_s
+    if self.swing_cfg.T_s != t_s:
+      if self.swing_cfg.T_s != swing.SwingConfig().T_s:
+        raise ValueError(f"swing_cfg.T_s = {self.swing_cfg.T_s} differs from mpc_cfg.alip.t_s = {t_s}: "
+                         "set the step time once, in mpc_cfg.alip.t_s")
+      object.__setattr__(self, "swing_cfg", dataclasses.replace(self.swing_cfg, T_s=t_s))
+
+  @property
+  def t_s(self) -> float:
+    """Nominal step time T_s [s] (from the ALIP model)."""
+    return self.mpc_cfg.alip.t_s
+
+  @property
+  def z_h(self) -> float:
+    """Nominal CoM height z_H above the stance contact [m] (from the ALIP model)."""
+    return self.mpc_cfg.alip.z_h
 
 
 class Command(NamedTuple):
@@ -56,7 +86,7 @@ class CtrlState(NamedTuple):
   walking: jnp.ndarray  # () bool, past the initial balance
   stance: jnp.ndarray  # () +1 right / -1 left stance
   t_step: jnp.ndarray  # () time in single support of this step [s]
-  ds_left: jnp.ndarray  # () int, remaining double-support ticks
+  ds_left: jnp.ndarray  # () int, double-support ticks still to run after this one
   step_count: jnp.ndarray  # () int
   foot_pos: jnp.ndarray  # (2, 3) saved stance poses [left, right]
   foot_yaw: jnp.ndarray  # (2,)
@@ -66,7 +96,8 @@ class CtrlState(NamedTuple):
   target: jnp.ndarray  # (3,) latest footstep target (world)
   target_yaw: jnp.ndarray  # ()
   mpc_u: jnp.ndarray  # (2,) latest MPC footstep in the MPC frame (before the residual)
-  action: jnp.ndarray  # (3,) last total footstep (u_x, u_y, yaw) relative to the stance foot
+  action: jnp.ndarray  # (3,) total footstep the swing follows: (u_x, u_y) from the stance foot in the
+  #                        footstep frame, yaw relative to yaw0 (the swing's own target, freeze included)
   wbc_warm: tuple
   tau: jnp.ndarray  # (25,) last torque
   n_fallback: jnp.ndarray  # () int, WBC fallbacks so far
@@ -82,6 +113,7 @@ class TickInfo(NamedTuple):
   switched: jnp.ndarray
   stance: jnp.ndarray  # stance sign after this tick
   land_pose: jnp.ndarray  # (3,) x, y, yaw of the foot that touched down (valid where switched)
+  double_support: jnp.ndarray  # () bool, this tick ran in double support (both feet stance)
   fallback: jnp.ndarray
   prim_res: jnp.ndarray
   forces: jnp.ndarray
@@ -137,58 +169,86 @@ class Controller:
 
   # ------------------------------------------------------------------------- plan
 
-  def plan(self, mx, d, s: CtrlState, cmd: Command, residual=None) -> CtrlState:
-    """MPC (+ residual in the MPC frame, in units of residual_scale) -> swing target replan."""
-    cfg = self.cfg
-    x4, _, p_st = self.alip_state(mx, d, s)
-    ly = alip.ly_from_speed(self.ap, cmd.vx)
-    lx = alip.lx_offset_from_speed(self.ap, cmd.vy)
-    # The MPC frame is frozen at the step's start (yaw_mpc); pass psi0 so that the planner's footstep
-    # frame psi0 + yaw_rate T_s is that same frame even if the yaw command changed within the step.
-    psi0 = s.yaw_mpc - alip.yaw_per_step(self.ap, cmd.yaw_rate)
-    out = self.mpc.solve(x4, self.remaining_time(s), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
-                         k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=psi0)
-    res = jnp.zeros(3) if residual is None else jnp.clip(residual, -1.0, 1.0) * jnp.asarray(cfg.residual_scale)
-    u = out.u_fp + res[:2]
-    u = alip.clip_to_foot_box(u, s.stance, cfg.mpc_cfg.u_x_max, cfg.mpc_cfg.u_y_min, cfg.mpc_cfg.u_y_max)
-    yaw_t = out.yaw + res[2]
-    # Turning guard: in the stance-foot frame, keep sigma * y >= u_y_min (no cross-over).
-    ist = self._stance_index(s)
-    world = p_st + geometry.rot_z(out.yaw) @ jnp.stack([u[0], u[1], 0.0])
-    world = alip.turning_guard(world, p_st, s.foot_yaw[ist], s.stance, cfg.mpc_cfg.u_y_min)
-    target = world.at[2].set(p_st[2] + s.slope @ (world[:2] - p_st[:2]))
-    ok = jnp.isfinite(target).all() & jnp.isfinite(yaw_t)
-    target = jnp.where(ok, target, s.target)
-    yaw_t = jnp.where(ok, yaw_t, s.target_yaw)
-    sw = swing.replan(s.sw, s.t_step, target, yaw_t, cfg.swing_cfg)
-    act = jnp.concatenate([u, (yaw_t - s.yaw0)[None]])
-    return s._replace(sw=sw, target=target, target_yaw=yaw_t, mpc_u=out.u_fp, action=act, planned=jnp.array(True),
-                      n_mpc_bad=s.n_mpc_bad + out.fallback.astype(jnp.int32))
+  def plan(self, mx, d, s: CtrlState, cmd: Command, residual=None, prior: str = "mpc") -> CtrlState:
+    """MPC (+ residual in the MPC frame, in units of residual_scale) -> swing target replan.
 
-  def should_plan(self, s: CtrlState, once_per_step: bool = False):
-    """plan() is due: any control step of single support (high frequency), or only the first one
-    after touchdown (low frequency). The swing does not start before the step's first plan."""
+    prior="mpc": footstep = MPC footstep + clip(residual, -1, 1) * residual_scale, then the foot box.
+    prior="none": no MPC (RL only); the action alone sets the footstep in the footstep frame
+    (see ControllerConfig.no_prior_range), yaw = MPC-frame heading + action yaw.
+    s.target / s.action afterwards describe the target the swing follows (unchanged inside the
+    swing's freeze window, where the replan is ignored).
+    """
+    if prior not in ("mpc", "none"):
+      raise ValueError(f"prior must be 'mpc' or 'none', got {prior!r}")
+    cfg, mc = self.cfg, self.cfg.mpc_cfg
+    with jax.named_scope("mpc"):
+      x4, _, p_st = self.alip_state(mx, d, s)
+      ly = alip.ly_from_speed(self.ap, cmd.vx)
+      lx = alip.lx_offset_from_speed(self.ap, cmd.vy)
+      # The MPC frame is frozen at the step's start (yaw_mpc); pass psi0 so that the planner's footstep
+      # frame psi0 + yaw_rate T_s is that same frame even if the yaw command changed within the step.
+      psi0 = s.yaw_mpc - alip.yaw_per_step(self.ap, cmd.yaw_rate)
+      act_in = jnp.zeros(3) if residual is None else jnp.clip(jnp.asarray(residual, jnp.float32), -1.0, 1.0)
+      if prior == "mpc":
+        out = self.mpc.solve(x4, self.remaining_time(s), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
+                             k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=psi0)
+        res = act_in * jnp.asarray(cfg.residual_scale)
+        u_fp, frame_yaw, bad = out.u_fp, out.yaw, out.fallback
+        u = u_fp + res[:2]
+        yaw_t = out.yaw + res[2]
+      else:
+        rx, ry, ryaw = cfg.no_prior_range
+        mid = 0.5 * (mc.u_y_min + mc.u_y_max)
+        u_fp = jnp.zeros(2)
+        frame_yaw, bad = s.yaw_mpc, jnp.array(False)
+        u = jnp.stack([act_in[0] * rx, s.stance * (mid + act_in[1] * ry)])
+        yaw_t = s.yaw_mpc + act_in[2] * ryaw
+    with jax.named_scope("fsm_swing"):
+      u = alip.clip_to_foot_box(u, s.stance, mc.u_x_max, mc.u_y_min, mc.u_y_max)
+      # Turning guard: in the stance-foot frame, keep sigma * y >= u_y_min (no cross-over).
+      ist = self._stance_index(s)
+      world = p_st + geometry.rot_z(frame_yaw) @ jnp.stack([u[0], u[1], 0.0])
+      world = alip.turning_guard(world, p_st, s.foot_yaw[ist], s.stance, mc.u_y_min)
+      target = world.at[2].set(p_st[2] + s.slope @ (world[:2] - p_st[:2]))
+      ok = jnp.isfinite(target).all() & jnp.isfinite(yaw_t)
+      target = jnp.where(ok, target, s.target)
+      yaw_t = jnp.where(ok, yaw_t, s.target_yaw)
+      sw = swing.replan(s.sw, s.t_step, target, yaw_t, cfg.swing_cfg, z_f=target[2])
+      # What the swing follows (the replan is ignored in the freeze window): report that, not the plan.
+      frozen = swing.is_frozen(s.sw, s.t_step, cfg.swing_cfg)
+      followed = jnp.concatenate([sw.target[:2], jnp.where(frozen, s.target[2], target[2])[None]])
+      act = _rel_pose(followed, sw.target[2], p_st, frame_yaw, s.yaw0)
+    return s._replace(sw=sw, target=followed, target_yaw=geometry.wrap_angle(sw.target[2]), mpc_u=u_fp,
+                      action=act, planned=jnp.array(True), n_mpc_bad=s.n_mpc_bad + (bad | ~ok).astype(jnp.int32))
+
+  def should_plan(self, s: CtrlState, once_per_step: bool = False, step_start: bool = True):
+    """plan() is due: the first plan of a step (right after its double support, in any tick), and in
+    the high-frequency mode also at the start of every control step of single support."""
     single = s.walking & (s.ds_left == 0)
-    if once_per_step:
-      return single & ~s.planned
+    first = single & ~s.planned
+    if once_per_step or not step_start:
+      return first
     return single
 
   def control_step(self, mx, d, s: CtrlState, cmd: Command, residual=None, once_per_step: bool = False,
-                   xfrc_applied=None):
-    """One control step (an RL step): plan() if due, then plan_every ticks of tick() + mjx.step.
+                   xfrc_applied=None, prior: str = "mpc"):
+    """One control step (an RL step): plan_every ticks of [plan() if due] + tick() + physics.
 
-    Returns (d, s, infos) with the TickInfo of every tick stacked on a leading axis.
+    plan() is due at the step's first tick in single support (high frequency) and, in any tick, when
+    a new step's double support has just ended (both modes), with the same residual. The physics is
+    `robot.physics_step`, so `d` is returned with fresh kinematics. Returns (d, s, infos) with the
+    TickInfo of every tick stacked on a leading axis.
     """
-    s = jax.lax.cond(self.should_plan(s, once_per_step), lambda s: self.plan(mx, d, s, cmd, residual),
-                     lambda s: s, s)
 
-    def body(carry, _):
+    def body(carry, k):
       d, s = carry
+      due = jnp.where(k == 0, self.should_plan(s, once_per_step), self.should_plan(s, step_start=False))
+      s = jax.lax.cond(due, lambda s: self.plan(mx, d, s, cmd, residual, prior), lambda s: s, s)
       s, tau, info = self.tick(mx, d, s, cmd)
       d = d.replace(ctrl=tau) if xfrc_applied is None else d.replace(ctrl=tau, xfrc_applied=xfrc_applied)
-      return (mjx.step(mx, d), s), info
+      return (robot.physics_step(mx, d), s), info
 
-    (d, s), infos = jax.lax.scan(body, (d, s), None, length=self.cfg.plan_every)
+    (d, s), infos = jax.lax.scan(body, (d, s), jnp.arange(self.cfg.plan_every))
     return d, s, infos
 
   # ------------------------------------------------------------------------- tick
@@ -201,9 +261,9 @@ class Controller:
     ist = self._stance_index(s)
     isw = 1 - ist
 
-    # Touchdown / forced switch (single support only).
+    # Touchdown (the swing sole's contact sensor, after half the swing) / forced switch; single support only.
     single = s.walking & (s.ds_left == 0) & s.planned
-    sw_down = contact[isw] | (fp[isw, 2] - s.sw.z_f < cfg.td_height)
+    sw_down = contact[isw]
     switch = single & (((s.t_step > 0.5 * cfg.t_s) & sw_down) | (s.t_step > cfg.t_s + cfg.t_late))
 
     new_stance = jnp.where(switch, -s.stance, s.stance)
@@ -224,14 +284,19 @@ class Controller:
     # Entering walking: fix the MPC frame at the current heading.
     yaw0 = jnp.where(start_walk, yaw_now, yaw0)
     yaw_mpc = jnp.where(start_walk, yaw_now + gamma, yaw_mpc)
-    ds_left = jnp.where(switch | start_walk, cfg.ds_ticks, jnp.maximum(s.ds_left - 1, 0))
-    planned = s.planned & ~switch & ~start_walk
-    in_ds = (ds_left > 0) | ~walking | ~planned
+    # Double support: this tick (the switch) and ds_ticks - 1 more; ds_left counts those still to run.
+    new_ds = switch | start_walk
+    in_ds = new_ds | (s.ds_left > 0) | ~walking
+    ds_left = jnp.where(new_ds, max(cfg.ds_ticks - 1, 0), jnp.maximum(s.ds_left - 1, 0))
+    planned = s.planned & ~new_ds
+    in_ds = in_ds | ~planned
     t_step = jnp.where(switch, 0.0, s.t_step)
     s = s._replace(stance=new_stance, foot_pos=foot_pos, foot_yaw=foot_yaw, yaw0=yaw0, yaw_mpc=yaw_mpc,
                    sw=sw_state, ds_left=ds_left, t_step=t_step, walking=walking,
                    step_count=s.step_count + switch.astype(jnp.int32), planned=planned,
-                   target=jnp.where(switch, fp[new_sw_i], s.target))
+                   target=jnp.where(switch, fp[new_sw_i], s.target),
+                   action=jnp.where(switch, _rel_pose(fp[new_sw_i], f_yaw_meas[new_sw_i], fp[isw], yaw_mpc, yaw0),
+                                    s.action))
     ist = self._stance_index(s)
     isw = 1 - ist
 
@@ -255,9 +320,13 @@ class Controller:
     dblend = 6 * ph * (1 - ph) / cfg.t_s
     dyaw = geometry.wrap_angle(s.yaw_mpc - s.yaw0)
     torso_yaw = s.yaw0 + blend * dyaw
-    ground = jnp.where(in_ds, jnp.mean(st_pos[:, 2]), st_pos[ist, 2])
+    # CoM height: z_H above the ground plane under the CoM (algorithms.md §2.5, §7 #31); on flat ground
+    # z_H above the stance sole (the mean of both in double support).
+    ground = jnp.where(in_ds, jnp.mean(st_pos, 0), st_pos[ist])
+    com_xy = robot.com(mx, d)[:2]
+    com_z_ref = ground[2] + s.slope @ (com_xy - ground[:2]) + cfg.z_h
     refs = wbc.WbcRefs(
-        com_z=ground + cfg.z_h, torso_R=geometry.rot_z(torso_yaw), torso_w=jnp.array([0.0, 0.0, 1.0]) * dblend * dyaw,
+        com_z=com_z_ref, torso_R=geometry.rot_z(torso_yaw), torso_w=jnp.array([0.0, 0.0, 1.0]) * dblend * dyaw,
         foot_pos=foot_pos_ref, foot_vel=foot_vel_ref, foot_acc=foot_acc_ref, foot_R=foot_R_ref, foot_w=foot_w_ref,
         swing=is_sw.astype(jnp.float32) * swing_mask, fz_max=fz_max, upper_q=self.upper_q,
         com_xy=s.com_xy0, com_xy_on=jnp.where(walking, 0.0, 1.0))
@@ -268,16 +337,22 @@ class Controller:
         wbc_warm=out.warm, tau=out.tau,
         n_fallback=s.n_fallback + out.fallback.astype(jnp.int32))
     land = jnp.concatenate([fp[new_sw_i ^ 1, :2], f_yaw_meas[new_sw_i ^ 1][None]])
-    return s, out.tau, TickInfo(switch, s.stance, land, out.fallback, out.prim_res, out.forces, out)
+    return s, out.tau, TickInfo(switch, s.stance, land, in_ds, out.fallback, out.prim_res, out.forces, out)
+
+
+def _rel_pose(p, yaw, p_st, frame_yaw, yaw0):
+  """(x, y) of p relative to p_st in the frame Rz(frame_yaw), and yaw - yaw0 (the `action` encoding)."""
+  rel = geometry.rot_z(frame_yaw).T @ (p - p_st)
+  return jnp.stack([rel[0], rel[1], geometry.wrap_angle(yaw - yaw0)])
 
 
 def plane_rotation(slope: jnp.ndarray) -> jnp.ndarray:
-  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (identity when flat)."""
-  n = jnp.array([-slope[0], -slope[1], 1.0])
-  n = n / jnp.linalg.norm(n)
-  axis = jnp.array([-n[1], n[0], 0.0])  # z x n
-  s = jnp.linalg.norm(axis)
-  c = n[2]
-  k = axis / jnp.where(s > 1e-9, s, 1.0)
-  K = geometry.skew(k)
-  return jnp.eye(3) + s * K + (1 - c) * (K @ K)
+  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (identity when flat).
+
+  Rodrigues' formula with the unnormalised axis v = z x n: R = I + [v]x + [v]x^2 / (1 + n_z), which is
+  smooth (finite gradients) at zero slope.
+  """
+  slope = jnp.asarray(slope)
+  n = jnp.array([-slope[0], -slope[1], 1.0]) / jnp.sqrt(1.0 + slope @ slope)
+  K = geometry.skew(jnp.array([-n[1], n[0], 0.0]))
+  return jnp.eye(3) + K + (K @ K) / (1.0 + n[2])

@@ -1,7 +1,8 @@
 """DRACO 3: model loading, named indices (built once), nominal pose, and single-env measurements.
 
-Every measurement takes an `mjx.Data` of ONE environment (after `mjx.forward`/`mjx.step`, so that
-kinematics, `cvel` and `sensordata` are current) and is pure JAX; batch with `jax.vmap`.
+Every measurement takes an `mjx.Data` of ONE environment (after `mjx.forward` or `physics_step`, so
+that kinematics, `cvel` and `sensordata` are current for its qpos/qvel) and is pure JAX; batch with
+`jax.vmap`.
 
 Conventions:
   * world z up; stance sign sigma = +1 right foot in stance, -1 left foot in stance;
@@ -17,6 +18,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+from mujoco.mjx._src import forward as fwd  # the stage functions of mjx.step (physics_step)
+from mujoco.mjx._src import sensor as mjx_sensor
+from mujoco.mjx._src import solver as mjx_solver
 
 from mjx_draco import geometry
 
@@ -141,6 +145,64 @@ def nominal_qpos(m: mujoco.MjModel, bend: float = NOMINAL_BEND, xy=(0.0, 0.0), y
   return q
 
 
+def plane_rotation_np(slope) -> np.ndarray:
+  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (NumPy, host side)."""
+  kx, ky = (float(v) for v in slope)
+  n = np.array([-kx, -ky, 1.0]) / np.sqrt(1.0 + kx * kx + ky * ky)
+  v = np.array([-n[1], n[0], 0.0])
+  K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+  return np.eye(3) + K + K @ K / (1.0 + n[2])
+
+
+def qpos_on_plane(m: mujoco.MjModel, q: np.ndarray, slope=(0.0, 0.0), iters: int = 30) -> np.ndarray:
+  """Move each sole of pose `q` onto the plane z = k_x x + k_y y through the origin, flat on it.
+
+  The floating base keeps its pose (raised or lowered by the plane height under it); each leg's six
+  joints (hip ie/aa/fe, the rolling knee as one angle jp = jd, ankle fe/ie) are solved by damped least
+  squares so that the sole centre lies on the plane below its flat-ground position with the sole
+  parallel to the plane. Host side (C MuJoCo), once per initial state.
+  """
+  kx, ky = (float(v) for v in slope)
+  q = np.array(q, dtype=float)
+  d = mujoco.MjData(m)
+  q[2] += kx * q[0] + ky * q[1]
+  d.qpos[:] = q
+  mujoco.mj_kinematics(m, d)
+  R_plane = plane_rotation_np((kx, ky))
+  for s in SIDES:
+    site = _id(m, mujoco.mjtObj.mjOBJ_SITE, f"{s}_foot_contact")
+    p0 = d.site_xpos[site].copy()
+    target_p = np.array([p0[0], p0[1], kx * p0[0] + ky * p0[1]])
+    R0 = d.site_xmat[site].reshape(3, 3)
+    yaw = np.arctan2(R0[1, 0], R0[0, 0])
+    c, sn = np.cos(yaw), np.sin(yaw)
+    target_R = R_plane @ np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]])
+    names = [f"{s}_{j}" for j in ("hip_ie", "hip_aa", "hip_fe", "knee_fe_jp", "ankle_fe", "ankle_ie")]
+    jids = [_id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
+    jd = _id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_knee_fe_jd")
+    for _ in range(iters):
+      mujoco.mj_kinematics(m, d)
+      mujoco.mj_comPos(m, d)
+      R = d.site_xmat[site].reshape(3, 3)
+      ep = target_p - d.site_xpos[site]
+      Re = target_R @ R.T
+      er = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
+      if max(np.abs(ep).max(), np.abs(er).max()) < 1e-9:
+        break
+      jp_, jr_ = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+      mujoco.mj_jacSite(m, d, jp_, jr_, site)
+      cols = [m.jnt_dofadr[j] for j in jids]
+      J = np.concatenate([jp_[:, cols], jr_[:, cols]], 0)
+      J[:, 3] += np.concatenate([jp_[:, m.jnt_dofadr[jd]], jr_[:, m.jnt_dofadr[jd]]])  # knee: jp = jd
+      e = np.concatenate([ep, er])
+      dq = J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(6), e)
+      for j, v in zip(jids, dq):
+        d.qpos[m.jnt_qposadr[j]] += v
+      d.qpos[m.jnt_qposadr[jd]] = d.qpos[m.jnt_qposadr[jids[3]]]
+    q = d.qpos.copy()
+  return q
+
+
 # ----------------------------------------------------------------------------- measurements
 
 
@@ -229,6 +291,31 @@ def knee_error(idx: Index, d: mjx.Data) -> jnp.ndarray:
 def is_finite(d: mjx.Data) -> jnp.ndarray:
   """True while qpos and qvel are finite."""
   return jnp.isfinite(d.qpos).all() & jnp.isfinite(d.qvel).all()
+
+
+def physics_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+  """`mjx.step` split at the other place: acceleration stages and Euler integration of `d` (whose
+  position/velocity stages are current), then the position/velocity stages of the new state.
+
+  The same operations as `mjx.step` in the same order (bit-for-bit the same trajectory), but the
+  returned data's kinematics (xpos, cdof, qM, qfrc_bias, contacts) belong to its own qpos/qvel, not to
+  the state before the step. Start from data made by `make_data` (a full `mjx.forward`).
+  """
+  with jax.named_scope("physics"):
+    d = fwd.fwd_actuation(m, d)
+    d = fwd.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:  # pylint: disable=protected-access
+      d = d.replace(qacc=d.qacc_smooth)
+    else:
+      d = jax.named_scope("solver")(mjx_solver.solve)(m, d)
+      d = mjx_sensor.sensor_acc(m, d)
+    if m.opt.integrator != fwd.IntegratorType.EULER:
+      raise NotImplementedError("physics_step supports the Euler integrator (the model's)")
+    d = fwd.euler(m, d)
+    d = fwd.fwd_position(m, d)
+    d = mjx_sensor.sensor_pos(m, d)
+    d = fwd.fwd_velocity(m, d)
+    return mjx_sensor.sensor_vel(m, d)
 
 
 def make_data(m: mujoco.MjModel, mx: mjx.Model, qpos: np.ndarray) -> mjx.Data:

@@ -33,6 +33,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mjx_draco import alip
 from mjx_draco.geometry import wrap_angle
 
 Array = jax.Array
@@ -42,7 +43,7 @@ Array = jax.Array
 class SwingConfig:
   """Static swing-trajectory parameters (hashable: safe as a jit static argument)."""
 
-  T_s: float = 0.275  # nominal swing duration [s] (rpc alip_mpc_walking)
+  T_s: float = alip.AlipParams.t_s  # nominal swing duration [s]: the ALIP step time (rpc alip_mpc_walking)
   apex: float = 0.05  # apex height above max(z0, z_f) [m] (rpc swing_height)
   freeze_frac: float = 0.2  # ignore replans when remaining time < freeze_frac * T_s
   v_td: float = -0.2  # touchdown vertical velocity [m/s] (<= 0)
@@ -158,11 +159,24 @@ def is_frozen(state: SwingState, t: Array, cfg: SwingConfig = SwingConfig()) -> 
 
 
 def replan(
-    state: SwingState, t: Array, new_target: Array, new_yaw: Array, cfg: SwingConfig = SwingConfig()
+    state: SwingState, t: Array, new_target: Array, new_yaw: Array, cfg: SwingConfig = SwingConfig(),
+    z_f: Array | None = None,
 ) -> SwingState:
-  """Restart the xy/yaw quintic from the commanded state at t toward new_target (xy[, z ignored])."""
+  """Restart the xy/yaw quintic from the commanded state at t toward new_target (x, y[, z ignored]).
+
+  With `z_f` (the landing height, e.g. the ground under the planned footstep) the touchdown height
+  follows the plan too, but only while the foot still rises (t < T_s / 2), so that the falling piece
+  never jumps; the apex is set from it only by the plan at lift-off (t <= 0), so that the rising piece
+  does not jump either. Replans inside the freeze window change nothing.
+  """
   t = jnp.asarray(t, state.T_s.dtype)
   p, v, a = _commanded(state, t)
+  zf_new, zapex_new = state.z_f, state.z_apex
+  if z_f is not None:
+    z_f = jnp.asarray(z_f, state.z_f.dtype)
+    rising = t < 0.5 * state.T_s
+    zf_new = jnp.where(rising, z_f, state.z_f)
+    zapex_new = jnp.where(t <= 0.0, jnp.maximum(state.z0, z_f) + cfg.apex, state.z_apex)
   new = SwingState(
       T_s=state.T_s,
       t_replan=t,
@@ -172,8 +186,8 @@ def replan(
       a0=a,
       target=_new_target(state.target, jnp.asarray(new_target, p.dtype), jnp.asarray(new_yaw, p.dtype), cfg),
       z0=state.z0,
-      z_f=state.z_f,
-      z_apex=state.z_apex,
+      z_f=zf_new,
+      z_apex=zapex_new,
   )
   frozen = is_frozen(state, t, cfg)
   return jax.tree_util.tree_map(lambda old, nw: jnp.where(frozen, old, nw), state, new)
