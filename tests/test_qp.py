@@ -263,3 +263,120 @@ def test_explicit_rho_is_one_fixed_factorisation(plain_set):
   d = jax.jit(lambda P, q, C, l, u, r: qp.solve_factored(qp.factorize(P, C, r), q, l, u,
                                                           iters=50))(*args)
   np.testing.assert_array_equal(np.asarray(c.x), np.asarray(d.x))
+
+
+# ---------------------------------------------------------------------------
+# The ADMM iteration itself, against an independent NumPy implementation of OSQP's
+# Algorithm 1 (Stellato et al. 2020) in its KKT form, float64. Any change to how
+# alpha, sigma, rho (per row), the soft-row prox, warm starts or the equality rows
+# enter the iteration shows up in the iterates after a few steps.
+
+
+def _np_admm(P, q, C, l, u, rho, sigma, alpha, iters, x, z, y, w=None, E=None, e=None):
+  """OSQP Alg. 1: solve the KKT system for (x~, nu), z~ = z + (nu - y) / rho, relax, project."""
+  n, m = P.shape[0], C.shape[0]
+  p = 0 if E is None else E.shape[0]
+  rho = np.broadcast_to(rho, (m,)).astype(float)
+  nu_eq = np.zeros(p)
+  for _ in range(iters):
+    # [P + sigma I, C', E'; C, -R^-1, 0; E, 0, 0] [x~; nu; mu] = [sigma x - q; z - y / rho; e]
+    K = np.zeros((n + m + p, n + m + p))
+    K[:n, :n] = P + sigma * np.eye(n)
+    K[:n, n:n + m] = C.T
+    K[n:n + m, :n] = C
+    K[n:n + m, n:n + m] = -np.diag(1.0 / rho)
+    rhs = np.concatenate([sigma * x - q, z - y / rho, np.zeros(p)])
+    if p:
+      K[:n, n + m:] = E.T
+      K[n + m:, :n] = E
+      rhs[n + m:] = e
+    sol = np.linalg.solve(K, rhs)
+    xt, nu, nu_eq = sol[:n], sol[n:n + m], sol[n + m:]
+    zt = z + (nu - y) / rho
+    x_new = alpha * xt + (1 - alpha) * x
+    v = alpha * zt + (1 - alpha) * z + y / rho
+    proj = np.clip(v, l, u)
+    if w is not None:  # prox of 1/2 w dist^2: argmin_z w/2 dist^2(z) + rho/2 (z - v)^2
+      wf = np.where(np.isinf(w), 1e300, w)
+      proj = np.where(np.isinf(w), proj, (wf * proj + rho * v) / (wf + rho))
+    y = y + rho * (alpha * zt + (1 - alpha) * z - proj)
+    x, z = x_new, proj
+  prim = np.abs(C @ x - z).max()
+  grad = P @ x + q + C.T @ y
+  if p:
+    prim = max(prim, np.abs(E @ x - e).max())
+    grad = grad + E.T @ nu_eq
+  return x, z, y, nu_eq, prim, np.abs(grad).max()
+
+
+def _iterate_problem(seed, soft=False, p_eq=0):
+  data = _random_qps(np.random.default_rng(seed), 1, soft=soft, p_eq=p_eq)
+  P, q, C, l, u, w, E, e = (a[0] for a in data)
+  rng = np.random.default_rng(seed + 100)
+  warm = (rng.normal(size=8) * 0.2, rng.normal(size=16) * 0.2, rng.normal(size=16) * 0.5)
+  rho = rng.uniform(0.3, 3.0, 16)  # per row: a swapped or scalarised rho changes the iterates
+  return P, q, C, l, u, w, E, e, warm, rho
+
+
+@pytest.mark.parametrize("variant, alpha, sigma", [
+    ("hard", 1.6, 1e-6), ("hard", 1.0, 1e-6), ("hard", 1.3, 0.3), ("soft", 1.6, 1e-6),
+    ("soft", 1.3, 0.3), ("equality", 1.6, 1e-6), ("equality", 1.3, 0.3)])
+def test_iterates_match_numpy_osqp(variant, alpha, sigma):
+  P, q, C, l, u, w, E, e, warm, rho = _iterate_problem(
+      7, soft=variant == "soft", p_eq=3 if variant == "equality" else 0)
+  w = w if variant == "soft" else None
+  E, e = (E, e) if variant == "equality" else (None, None)
+  with jax.enable_x64(True):
+    for iters in (2, 12):
+      ref = _np_admm(P, q, C, l, u, rho, sigma, alpha, iters, *warm, w=w, E=E, e=e)
+      for method in ("chol", "inv"):
+        got = qp.solve(P, q, C, l, u, iters=iters, rho=rho, alpha=alpha, sigma=sigma,
+                       soft_weight=w, E=E, e=e, warm=warm, method=method)
+        names = ("x", "z", "y", "nu", "prim_res", "dual_res")
+        for name, a, b in zip(names, (got.x, got.z, got.y, got.nu, got.prim_res, got.dual_res), ref):
+          np.testing.assert_allclose(np.asarray(a), b, rtol=1e-9, atol=1e-10,
+                                     err_msg=f"{variant} {method} it={iters} {name}")
+      # The host factorisation (MPC path) runs the same iteration.
+      f = qp.factorize_host(P, C, rho, sigma, E, dtype=jnp.float64)
+      got = qp.solve_factored(f, q, l, u, iters=iters, alpha=alpha, soft_weight=w, e=e, warm=warm)
+      np.testing.assert_allclose(np.asarray(got.x), ref[0], rtol=1e-9, atol=1e-10)
+      np.testing.assert_allclose(np.asarray(got.y), ref[2], rtol=1e-9, atol=1e-10)
+
+
+def test_settings_matter():
+  """The test above can fail: alpha, sigma and rho each change the 3-iteration iterate."""
+  P, q, C, l, u, _, _, _, warm, rho = _iterate_problem(7)
+  base = _np_admm(P, q, C, l, u, rho, 1e-6, 1.6, 3, *warm)[0]
+  for other in (_np_admm(P, q, C, l, u, rho, 1e-6, 1.5, 3, *warm)[0],
+                _np_admm(P, q, C, l, u, rho, 1e-4, 1.6, 3, *warm)[0],
+                _np_admm(P, q, C, l, u, rho[::-1], 1e-6, 1.6, 3, *warm)[0]):
+    assert np.abs(other - base).max() > 1e-6
+
+
+def test_adaptive_schedule_matches_numpy():
+  """Default (adaptive) solve: segments of 25 iterations, rho_bar from OSQP's rule between them.
+
+  Reference: per-row rho = rho_bar (1e2 rho_bar on l = u rows, 1e-6 on free rows), rho_bar
+  starts at 0.1 and becomes rho_bar sqrt((r_p / max(|Cx|, |z|)) / (r_d / max(|Px|, |C'y|, |q|))),
+  clipped to [1e-6, 1e6], after every segment but the last (algorithms.md 3.1).
+  """
+  P, q, C, l, u, _, _, _, _, _ = _iterate_problem(8)
+  l[0] = u[0] = 0.5 * (np.clip(l[0], -1, 1) + np.clip(u[0], -1, 1))  # an equality row
+  l[1], u[1] = -INF, INF
+  m = C.shape[0]
+  x, z, y = np.zeros(8), np.zeros(m), np.zeros(m)
+  rho_bar = 0.1
+  nseg = 3
+  for k in range(nseg):
+    rho = np.where(np.abs(u - l) < 1e-6, 1e2 * rho_bar, rho_bar)
+    rho = np.where((l <= -INF) & (u >= INF), 1e-6, rho)
+    x, z, y, _, prim, dual = _np_admm(P, q, C, l, u, rho, 1e-6, 1.6, 25, x, z, y)
+    if k < nseg - 1:
+      rp = prim / max(np.abs(C @ x).max(), np.abs(z).max())
+      rd = dual / max(np.abs(P @ x).max(), np.abs(C.T @ y).max(), np.abs(q).max())
+      rho_bar = float(np.clip(rho_bar * np.sqrt(rp / rd), 1e-6, 1e6))
+  with jax.enable_x64(True):
+    got = qp.solve(P, q, C, l, u, iters=25 * nseg)
+  np.testing.assert_allclose(np.asarray(got.x), x, rtol=1e-8, atol=1e-9)
+  np.testing.assert_allclose(np.asarray(got.y), y, rtol=1e-8, atol=1e-9)
+  assert abs(rho_bar - 0.1) > 1e-3  # rho did adapt
