@@ -36,6 +36,7 @@ import json
 import os
 import pathlib
 import platform
+import re
 import statistics
 import sys
 import time
@@ -49,9 +50,14 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjx_draco import controller, mpc as mpc_lib, robot
+from mjx_draco import controller, mpc as mpc_lib, qp, robot
 
 STAGES = ("physics", "wbc", "full", "mpc")
+# Scopes of a trace breakdown (--profile), matched in this order against each kernel's HLO op_name path;
+# MJX's own scopes (step, fwd_*, solve ...) count as physics.
+SCOPES = ("wbc_solve", "wbc_build", "mpc", "fsm_swing", "physics")
+MJX_SCOPES = ("step", "fwd_position", "fwd_velocity", "fwd_actuation", "fwd_acceleration", "euler", "forward",
+              "collision", "solver", "_integrate_pos", "_advance")
 DEFAULT_BATCHES = {"gpu": (1, 1024, 4096), "cpu": (1, 16)}
 FALL_COM_Z = 0.45  # same threshold as eval/rollout.py
 
@@ -88,6 +94,34 @@ def parse_stages(text: str) -> list[str]:
   return [s for s in STAGES if s in names]
 
 
+def parse_variant(text: str) -> dict:
+  """'reduced+carry+seg2+it30+u5' -> WbcConfig overrides (+ 'precision': 'default' for tf32).
+
+  Tokens: chol | inv | reduced (WbcConfig.qp_method), carry (rho_carry), segN (rho_segments), itN (iters),
+  uN (unroll), ew (reduced: M w as an elementwise product + sum), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST).
+  """
+  out = {}
+  for tok in text.split("+"):
+    tok = tok.strip()
+    if tok in ("chol", "inv", "reduced"):
+      out["qp_method"] = tok
+    elif tok == "carry":
+      out["rho_carry"] = True
+    elif tok == "ew":
+      out["matvec"] = "reduce"
+    elif tok == "tf32":
+      out["precision"] = "default"
+    elif tok[:3] == "seg" and tok[3:].isdigit():
+      out["rho_segments"] = int(tok[3:])
+    elif tok[:2] == "it" and tok[2:].isdigit():
+      out["iters"] = int(tok[2:])
+    elif tok[:1] == "u" and tok[1:].isdigit():
+      out["unroll"] = int(tok[1:])
+    else:
+      raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} (chol, inv, reduced, carry, segN, itN, uN, ew, tf32)")
+  return out
+
+
 def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--batches", default=None,
@@ -104,8 +138,31 @@ def parse_args(argv=None):
                  help="disable the persistent compilation cache (true compile times on a repeat run)")
   p.add_argument("--wbc-method", choices=["chol", "inv"], default="chol",
                  help="WBC ADMM linear algebra (WbcConfig.qp_method)")
+  p.add_argument("--variants", default=None,
+                 help="comma-separated WBC variants for the wbc/full stages, e.g. chol,reduced+carry+seg2 "
+                      "(tokens: chol inv reduced carry segN itN uN ew tf32); default: --wbc-method alone")
+  p.add_argument("--profile", default=None,
+                 help="directory: after timing, trace one call of every wbc/full stage with jax.profiler and "
+                      "write the per-scope breakdown (wbc_build, wbc_solve, mpc, fsm_swing, physics, other)")
+  p.add_argument("--accuracy", default=None,
+                 help="npz of WBC QPs with float64 references (eval.bench --dump-problems on a host with osqp): "
+                      "solve them with each variant on this device and report the torque errors")
+  p.add_argument("--accuracy-variants", default=None,
+                 help="comma-separated variants for --accuracy / --dump-closed-loop (default: --variants)")
+  p.add_argument("--dump-problems", default=None, help="host with osqp: write the --accuracy npz here and exit")
+  p.add_argument("--dump-closed-loop", default=None,
+                 help="npz: run the 0.3 m/s closed-loop walk of the WBC test with each variant here, save its QPs")
+  p.add_argument("--check-closed-loop", default=None,
+                 help="host with osqp: float64 torque errors of a --dump-closed-loop npz (one file or a glob), then exit")
+  p.add_argument("--mjx-iterations", type=int, default=None, help="override the model's solver iterations")
+  p.add_argument("--mjx-ls-iterations", type=int, default=None, help="override the model's line-search iterations")
   p.add_argument("--out", default=None, help="write the results as JSON here")
   args = p.parse_args(argv)
+  args.variant_list = [v.strip() for v in (args.variants or args.wbc_method).split(",") if v.strip()]
+  args.acc_variant_list = [v.strip() for v in (args.accuracy_variants or ",".join(args.variant_list)).split(",")
+                           if v.strip()]
+  for v in args.variant_list + args.acc_variant_list:
+    parse_variant(v)
   if args.ticks < 1:
     raise SystemExit("--ticks must be >= 1")
   if args.ticks % 5:
@@ -133,12 +190,19 @@ def parse_args(argv=None):
 class Setup:
   """Model, controller and the single-env initial state, built once."""
 
-  def __init__(self, cmd, wbc_method: str = "chol"):
+  def __init__(self, cmd, variant: str = "chol", mjx_iterations=None, mjx_ls_iterations=None):
     self.m = robot.load_model()
+    if mjx_iterations is not None:
+      self.m.opt.iterations = mjx_iterations
+    if mjx_ls_iterations is not None:
+      self.m.opt.ls_iterations = mjx_ls_iterations
     self.idx = robot.make_index(self.m)
     self.mx = robot.put_model(self.m)
     cfg = controller.ControllerConfig()
-    cfg = dataclasses.replace(cfg, wbc_cfg=dataclasses.replace(cfg.wbc_cfg, qp_method=wbc_method))
+    over = parse_variant(variant)
+    self.variant = variant
+    self.precision = over.pop("precision", None)
+    cfg = dataclasses.replace(cfg, wbc_cfg=dataclasses.replace(cfg.wbc_cfg, **over))
     self.ctrl = controller.Controller(self.m, self.idx, cfg)
     self.q0 = robot.nominal_qpos(self.m)
     self.d0 = robot.make_data(self.m, self.mx, self.q0)
@@ -261,13 +325,20 @@ def is_oom(e: BaseException) -> bool:
 # ----------------------------------------------------------------------------- measurement
 
 
-def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int, donate: bool) -> dict:
+def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int, donate: bool,
+            profile_dir: str | None = None) -> dict:
   """Compile, warm up and time one (stage, batch); returns the result record."""
   fn = jax.jit(jax.vmap(stage_fn(su, stage, ticks)), donate_argnums=0 if donate else ())
   carry = initial_carry(su, stage, n)
   jax.block_until_ready(carry)
   t0 = time.perf_counter()
-  compiled = fn.lower(carry).compile()
+  prec = qp.PRECISION
+  if su.precision == "default":
+    qp.PRECISION = jax.lax.Precision.DEFAULT
+  try:
+    compiled = fn.lower(carry).compile()
+  finally:
+    qp.PRECISION = prec
   compile_s = time.perf_counter() - t0
   print(f" compiled in {compile_s:.1f} s", end="", flush=True)
   t0 = time.perf_counter()
@@ -300,8 +371,87 @@ def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int
                  steps_mean=round(after["steps_mean"], 2))
     if stage == "full":
       rec["mpc_bad_timed"] = after["n_mpc_bad"] - before["n_mpc_bad"]
+  if profile_dir is not None:
+    try:
+      rec["profile"] = profile_call(compiled, carry, pathlib.Path(profile_dir) / f"{stage}_{su.variant}_{n}", med)
+    except Exception as e:  # noqa: BLE001  (a profiler problem must not lose the timings)
+      rec["profile"] = dict(status="error", message=str(e)[:500], traceback=traceback.format_exc()[-1500:])
   del carry, compiled
   return rec
+
+
+def _hlo_scopes(hlo_text: str) -> dict:
+  """HLO instruction name (and its '_'-normalised kernel-style name) -> metadata op_name."""
+  out = {}
+  pat = re.compile(r'^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?op_name="([^"]*)"')
+  for line in hlo_text.splitlines():
+    mt = pat.match(line)
+    if mt:
+      name, op = mt.group(1), mt.group(2)
+      out.setdefault(name, op)
+      out.setdefault(re.sub(r"[.\-]", "_", name), op)
+  return out
+
+
+def scope_of(op_name: str | None) -> str:
+  """First of SCOPES (then MJX's scopes -> physics) named in an op_name path; 'other' if none, None if unknown."""
+  if op_name is None:
+    return None
+  parts = op_name.split("/")
+  for sc in SCOPES:
+    if sc in parts:
+      return sc
+  if any(p in MJX_SCOPES for p in parts):
+    return "physics"
+  return "other"
+
+
+def profile_call(compiled, carry, path: pathlib.Path, median_s: float) -> dict:
+  """Trace one call and sum device-kernel time per scope (named scopes via the HLO op metadata)."""
+  from jax.profiler import ProfileData  # pylint: disable=import-outside-toplevel
+
+  path.mkdir(parents=True, exist_ok=True)
+  scopes = _hlo_scopes(compiled.as_text())
+  jax.profiler.start_trace(str(path))
+  t0 = time.perf_counter()
+  out = compiled(carry)
+  jax.block_until_ready(out)
+  wall = time.perf_counter() - t0
+  jax.profiler.stop_trace()
+  files = sorted(path.glob("**/*.xplane.pb"), key=lambda f: f.stat().st_mtime)
+  pd = ProfileData.from_file(str(files[-1]))
+  by_scope, by_op, n_ev, seen = {}, {}, 0, []
+  for plane in pd.planes:
+    if not plane.name.startswith("/device:"):
+      continue
+    for line in plane.lines:
+      lname = line.name.lower()
+      seen.append(f"{plane.name}|{line.name}")
+      if "kernel" not in lname and "stream" not in lname and "xla ops" not in lname:
+        continue
+      if "xla ops" in lname or "xla modules" in lname or "steps" in lname:
+        continue  # aggregate lines: only the raw kernel/stream lines are summed
+      for ev in line.events:
+        st = dict(ev.stats)
+        hlo_op = st.get("hlo_op")
+        op_name = scopes.get(hlo_op) if hlo_op else None
+        if op_name is None:
+          op_name = scopes.get(re.sub(r"[.\-]", "_", ev.name))
+        sc = scope_of(op_name) or "unattributed"
+        dur = float(ev.duration_ns) * 1e-9
+        by_scope[sc] = by_scope.get(sc, 0.0) + dur
+        key = f"{sc}|{hlo_op or ev.name}"[:160]
+        by_op[key] = by_op.get(key, 0.0) + dur
+        n_ev += 1
+  busy = sum(by_scope.values())
+  top = sorted(by_op.items(), key=lambda kv: -kv[1])[:40]
+  res = dict(status="ok", wall_s=round(wall, 6), timed_median_s=median_s, kernel_events=n_ev,
+             kernel_busy_s=round(busy, 6),
+             by_scope_s={k: round(v, 6) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1])},
+             by_scope_frac={k: round(v / busy, 4) for k, v in by_scope.items()} if busy > 0 else {},
+             top_ops_s=[(k, round(v, 6)) for k, v in top], lines=seen[:50])
+  (path / "breakdown.json").write_text(json.dumps(res, indent=1))
+  return res
 
 
 def fmt_rate(x) -> str:
@@ -316,7 +466,7 @@ def fmt_rate(x) -> str:
 
 def table(results: dict, stages: list[str], batches: list[int]) -> str:
   """Readable summary table."""
-  head = (f"{'stage':8} {'B':>6} {'compile s':>9} {'ms/call':>9} {'ticks/s':>10} {'RL steps/s':>10} "
+  head = (f"{'stage':24} {'B':>6} {'compile s':>9} {'ms/call':>9} {'ticks/s':>10} {'RL steps/s':>10} "
           f"{'/physics':>8} {'fallbk':>6} {'standing':>9}")
   lines = [head, "-" * len(head)]
   for n in batches:
@@ -326,7 +476,7 @@ def table(results: dict, stages: list[str], batches: list[int]) -> str:
       if r is None:
         continue
       if r["status"] != "ok":
-        lines.append(f"{st:8} {n:>6} {r['status'].upper()}: {r.get('message', '')[:80]}")
+        lines.append(f"{st:24} {n:>6} {r['status'].upper()}: {r.get('message', '')[:80]}")
         continue
       ratio = "-"
       if st != "mpc" and phys.get("status") == "ok":
@@ -334,7 +484,7 @@ def table(results: dict, stages: list[str], batches: list[int]) -> str:
       ticks = fmt_rate(r.get("ticks_per_s")) if st != "mpc" else fmt_rate(r["solves_per_s"]) + "*"
       fb = str(r.get("fallback_timed", "-")) if st != "mpc" else str(r["mpc_bad_timed"])
       standing = f"{r['standing']}/{n}" if "standing" in r else f"{r['finite']}/{n}"
-      lines.append(f"{st:8} {n:>6} {r['compile_s']:>9.1f} {r['median_s'] * 1e3:>9.2f} {ticks:>10} "
+      lines.append(f"{st:24} {n:>6} {r['compile_s']:>9.1f} {r['median_s'] * 1e3:>9.2f} {ticks:>10} "
                    f"{fmt_rate(r['rl_steps_per_s']):>10} {ratio:>8} {fb:>6} {standing:>9}")
   lines.append("* mpc: MPC solves/s (one solve per RL step); fallbk = WBC fallbacks (mpc: non-finite MPC "
                "results) during the timed calls; standing = envs with CoM z > 0.45 m (mpc: finite results)")
@@ -348,13 +498,123 @@ def ratios(results: dict, batches: list[int]) -> dict:
     if phys.get("status") != "ok":
       continue
     rr = {}
-    for st in ("wbc", "full"):
+    for st in results:
+      if st.split("@")[0] not in ("wbc", "full"):
+        continue
       r = results.get(st, {}).get(str(n), {})
       if r.get("status") == "ok":
         rr[f"{st}_over_physics"] = round(r["ticks_per_s"] / phys["ticks_per_s"], 4)
     if rr:
       out[str(n)] = rr
   return out
+
+
+# ----------------------------------------------------------------------------- WBC accuracy on the device
+
+PB_FIELDS = ("P", "q", "E", "e", "G", "lo", "hi", "A_tau", "h_tau", "scale", "rho")
+
+
+def dump_problems(path: str, seeds: int = 10):
+  """Host with osqp: the stress set of tests/test_wbc.py (random perturbed crouch, double and single
+  support) with float64 OSQP references, for --accuracy on a device without osqp."""
+  from tests import test_wbc as tw  # pylint: disable=import-outside-toplevel
+
+  m = robot.load_model()
+  idx, mx = robot.make_index(m), robot.put_model(m)
+  W = controller.wbc.Wbc(m, idx)
+  upper_q = jnp.asarray(robot.nominal_qpos(m)[idx.upper_qadr], jnp.float32)
+  fwd, build = jax.jit(mjx.forward), jax.jit(W.build_qp)
+  rows = {k: [] for k in PB_FIELDS + ("x_ref", "single")}
+  for single in (False, True):
+    for seed in range(seeds):
+      d, rng = tw._state(m, idx, seed)
+      dx = fwd(mx, mjx.put_data(m, d))
+      pb = build(mx, dx, tw._refs(idx, dx, rng, single, upper_q))
+      x_ref = tw._reference(pb)
+      for k in PB_FIELDS:
+        rows[k].append(np.asarray(getattr(pb, k)))
+      rows["x_ref"].append(x_ref)
+      rows["single"].append(single)
+  np.savez_compressed(path, **{k: np.stack(v) for k, v in rows.items()})
+  print(f"wrote {len(rows['single'])} problems to {path}")
+
+
+def accuracy(su: Setup, path: str, resolves: int = 4) -> dict:
+  """Torque error of the variant's float32 ADMM on this device vs the float64 references in `path`
+  (cold start + resolves - 1 warm-started re-solves, as tests/test_wbc.py), at the variant's precision."""
+  data = np.load(path)
+  pbs = controller.wbc.WbcQP(*(jnp.asarray(data[k], jnp.float32) for k in PB_FIELDS))
+  W = su.ctrl.wbc
+  nb = data["P"].shape[0]
+
+  def one(pb):
+    warm = W.init_warm()
+    for _ in range(resolves):
+      sol, rb = W.solve_qp_warm(pb, warm)
+      warm = (sol.x, sol.z, sol.y, rb)
+    return sol.x
+
+  prec = qp.PRECISION
+  if su.precision == "default":
+    qp.PRECISION = jax.lax.Precision.DEFAULT
+  try:
+    x = np.asarray(jax.jit(jax.vmap(one))(pbs), np.float64)
+  finally:
+    qp.PRECISION = prec
+  A, h, xr = data["A_tau"].astype(np.float64), data["h_tau"].astype(np.float64), data["x_ref"]
+  err = np.abs(np.einsum("bij,bj->bi", A, x - xr)).max(1)
+  out = {}
+  for name, sel in (("double", ~data["single"]), ("single", data["single"])):
+    e = err[sel]
+    out[name] = dict(n=int(sel.sum()), median=float(np.median(e)), p95=float(np.percentile(e, 95)), max=float(e.max()))
+  del h
+  return out
+
+
+def dump_closed_loop(su: Setup, path: str, ticks: int = 500, every: int = 5, vx: float = 0.3):
+  """The closed-loop walk of tests/test_wbc.py::test_operating_regime on this device: every `every`-th
+  tick's QP and applied torque, for a float64 comparison on a host with osqp (--check-closed-loop)."""
+  mx, ctrl = su.mx, su.ctrl
+  dx = robot.make_data(su.m, mx, robot.nominal_qpos(su.m))
+  cmd = controller.Command(jnp.float32(vx), jnp.float32(0.0), jnp.float32(0.0))
+
+  def tick(c, _):
+    d, s = c
+    s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
+    s, tau, info = ctrl.tick(mx, d, s, cmd)
+    d = mjx.step(mx, d.replace(ctrl=tau))
+    return (d, s), (tau, info.wbc.problem, s.ds_left, info.fallback)
+
+  prec = qp.PRECISION
+  if su.precision == "default":
+    qp.PRECISION = jax.lax.Precision.DEFAULT
+  try:
+    _, (tau, pbs, ds, fb) = jax.jit(lambda c: jax.lax.scan(tick, c, None, length=ticks))((dx, ctrl.init(mx, dx, 1.0)))
+  finally:
+    qp.PRECISION = prec
+  sel = np.arange(60, ticks, every)
+  rows = {k: np.asarray(getattr(pbs, k))[sel] for k in PB_FIELDS}
+  np.savez_compressed(path, tau=np.asarray(tau)[sel], ds=np.asarray(ds)[sel], fallbacks=int(np.sum(np.asarray(fb))),
+                      **rows)
+  return dict(ticks=ticks, saved=int(sel.size), fallbacks=int(np.sum(np.asarray(fb))))
+
+
+def check_closed_loop(path: str) -> dict:
+  """Host with osqp: float64 references for a --dump-closed-loop file; applied-torque errors."""
+  from tests import test_wbc as tw  # pylint: disable=import-outside-toplevel
+
+  data = np.load(path)
+  m = robot.load_model()
+  idx = robot.make_index(m)
+  errs = []
+  for k in range(data["tau"].shape[0]):
+    pb = controller.wbc.WbcQP(*(data[f][k] for f in PB_FIELDS))
+    x_ref = tw._reference(pb)
+    tau_ref = np.clip(pb.A_tau.astype(np.float64) @ x_ref + pb.h_tau, idx.ctrl_lo, idx.ctrl_hi)
+    errs.append(np.abs(data["tau"][k] - tau_ref).max())
+  errs = np.array(errs)
+  return dict(n=int(errs.size), median=float(np.median(errs)), p95=float(np.percentile(errs, 95)),
+              max=float(errs.max()), fallbacks=int(data["fallbacks"]))
 
 
 def metadata(su: Setup, args) -> dict:
@@ -385,12 +645,20 @@ def write_json(path, res):
 
 def main(argv=None):
   args = parse_args(argv)
+  if args.dump_problems:
+    dump_problems(args.dump_problems)
+    return 0
+  if args.check_closed_loop:
+    import glob  # pylint: disable=import-outside-toplevel
+    for f in sorted(glob.glob(args.check_closed_loop)):
+      print(f, json.dumps(check_closed_loop(f)), flush=True)
+    return 0
   if args.no_cache:
     jax.config.update("jax_enable_compilation_cache", False)
   backend = jax.default_backend()
   print(f"bench: {jax.devices()[0].device_kind} ({backend}), jax {jax.__version__}; batches {args.batch_list}, "
         f"{args.ticks} ticks/call, {args.warmup} warm-up + {args.repeats} timed calls, "
-        f"stages {','.join(args.stage_list)}", flush=True)
+        f"stages {','.join(args.stage_list)}, WBC variants {','.join(args.variant_list)}", flush=True)
   load = loadavg()
   if backend == "cpu" and load is not None and load > 0.5 * (os.cpu_count() or 1):
     print(f"  note: host load average {load:.2f} on {os.cpu_count()} cores; other processes skew CPU timings",
@@ -398,15 +666,58 @@ def main(argv=None):
   if "physics" not in args.stage_list:
     print("  note: no physics stage in this run, so no ratios are reported", flush=True)
   t_start = time.perf_counter()
-  su = Setup((args.vx, args.vy, args.yaw_rate), args.wbc_method)
-  res = dict(meta=metadata(su, args), results={st: {} for st in args.stage_list}, ratios={})
+  cmd = (args.vx, args.vy, args.yaw_rate)
+  setups = {v: Setup(cmd, v, args.mjx_iterations, args.mjx_ls_iterations)
+            for v in dict.fromkeys(args.variant_list + args.acc_variant_list)}
+  su0 = setups[args.variant_list[0]]
+  res = dict(meta=metadata(su0, args), results={}, ratios={})
+  res["meta"]["variants"] = {v: parse_variant(v) for v in args.variant_list}
+  multi = len(args.variant_list) > 1
+  keys = []  # (result key, stage, setup)
+  for st in args.stage_list:
+    if st in ("physics", "mpc"):
+      keys.append((st, st, su0))
+    else:
+      keys += [(f"{st}@{v}" if multi else st, st, setups[v]) for v in args.variant_list]
+  for key, _, _ in keys:
+    res["results"][key] = {}
   donate = backend != "cpu"
   n_err = 0
-  for n in args.batch_list:
-    for st in args.stage_list:
-      print(f"  [{time.perf_counter() - t_start:6.0f} s] {st:8} B={n:<6} ...", end="", flush=True)
+
+  def save():
+    if args.out:
+      res["ratios"] = ratios(res["results"], args.batch_list)
+      write_json(args.out, res)
+
+  if args.accuracy:
+    res["accuracy"] = {}
+    for v in args.acc_variant_list:
+      su = setups[v]
       try:
-        rec = measure(su, st, n, args.ticks, args.repeats, args.warmup, donate)
+        res["accuracy"][v] = accuracy(su, args.accuracy)
+      except Exception as e:  # noqa: BLE001
+        n_err += 1
+        res["accuracy"][v] = dict(status="error", message=str(e)[:300])
+      print(f"  accuracy {v}: {json.dumps(res['accuracy'][v])}", flush=True)
+      save()
+  if args.dump_closed_loop:
+    res["closed_loop"] = {}
+    for v in args.acc_variant_list:
+      su = setups[v]
+      path = args.dump_closed_loop.replace(".npz", f"_{v}.npz")
+      try:
+        res["closed_loop"][v] = dict(file=path, **dump_closed_loop(su, path))
+      except Exception as e:  # noqa: BLE001
+        n_err += 1
+        res["closed_loop"][v] = dict(status="error", message=str(e)[:300])
+      print(f"  closed loop {v}: {json.dumps(res['closed_loop'][v])}", flush=True)
+      save()
+  for n in args.batch_list:
+    for key, st, su in keys:
+      print(f"  [{time.perf_counter() - t_start:6.0f} s] {key:24} B={n:<6} ...", end="", flush=True)
+      try:
+        prof = args.profile if (args.profile and st in ("wbc", "full")) else None
+        rec = measure(su, st, n, args.ticks, args.repeats, args.warmup, donate, prof)
         rate = rec["solves_per_s"] if st == "mpc" else rec["ticks_per_s"]
         extra = f", fallbacks {rec['fallback_timed']}" if "fallback_timed" in rec else ""
         if "steps_mean" in rec:
@@ -416,6 +727,14 @@ def main(argv=None):
         print(f"; median {rec['median_s'] * 1e3:.2f} ms/call -> {fmt_rate(rate)} "
               f"{'solves' if st == 'mpc' else 'ticks'}/s, {fmt_rate(rec['rl_steps_per_s'])} RL steps/s{extra}",
               flush=True)
+        if "profile" in rec:
+          pr = rec["profile"]
+          if pr.get("status") == "ok":
+            print("    profile (kernel time per call): " + ", ".join(
+                f"{k} {v * 1e3:.2f} ms" for k, v in pr["by_scope_s"].items()) +
+                  f"; busy {pr['kernel_busy_s'] * 1e3:.2f} of {pr['wall_s'] * 1e3:.2f} ms wall", flush=True)
+          else:
+            print(f"    profile failed: {pr.get('message')}", flush=True)
       except Exception as e:  # noqa: BLE001  (one bad batch must not end the run)
         oom = is_oom(e)
         msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
@@ -424,11 +743,9 @@ def main(argv=None):
           n_err += 1
           rec["traceback"] = traceback.format_exc()[-2000:]
         print(f"\n    {'OUT OF MEMORY' if oom else 'ERROR'} at B={n}: {msg}", flush=True)
-      res["results"][st][str(n)] = rec
+      res["results"][key][str(n)] = rec
       gc.collect()
-      if args.out:
-        res["ratios"] = ratios(res["results"], args.batch_list)
-        write_json(args.out, res)
+      save()
     r = ratios(res["results"], [n]).get(str(n))
     if r:
       print(f"  B={n}: " + ", ".join(f"{k.replace('_over_', '/')} = {v:.3f}" for k, v in r.items()), flush=True)
@@ -436,7 +753,7 @@ def main(argv=None):
   res["meta"]["total_s"] = round(time.perf_counter() - t_start, 1)
   res["meta"]["loadavg_1min_end"] = loadavg()
   print()
-  print(table(res["results"], args.stage_list, args.batch_list))
+  print(table(res["results"], [k for k, _, _ in keys], args.batch_list))
   print(f"total {res['meta']['total_s']:.0f} s")
   if args.out:
     write_json(args.out, res)

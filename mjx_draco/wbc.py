@@ -86,6 +86,7 @@ class WbcConfig:
   # the last one included, instead of starting each tick at `rho`.
   rho_carry: bool = False
   unroll: int = 1  # ADMM iterations per loop step (qp.solve_factored / solve_reduced)
+  matvec: str = "dot"  # "reduced" only: "dot" or "reduce" (qp.solve_reduced)
   rho_range: tuple = (1e-3, 10.0)
   # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
   # more than active_violation get rho * rho_inactive_factor:
@@ -94,7 +95,11 @@ class WbcConfig:
   active_dual: float = 1e-5
   active_violation: float = 1e-4
   swing_wrench_penalty: float = 1e2  # extra quadratic weight on a swing foot's (scaled) wrench
-  max_residual: float = 1.0  # fallback if the scaled primal residual exceeds this
+  max_residual: float = 1.0  # a solve whose scaled primal residual exceeds this counts as unconverged
+  # What an unconverged (finite) solve applies: "iterate" = its own torque, clipped to the motor limits,
+  # and its iterates stay the warm start (ADMM goes on converging over the next ticks); "previous" = the
+  # previous tick's torque and a cold warm start (the old behaviour). A non-finite solve always falls back.
+  unconverged: str = "iterate"
 
 
 class WbcRefs(NamedTuple):
@@ -121,11 +126,14 @@ class WbcOut(NamedTuple):
   tau: jnp.ndarray  # (25,) motor torques
   forces: jnp.ndarray  # (2, 6) sole wrenches (local axes; tau then f)
   qdd: jnp.ndarray  # (nv,) commanded accelerations (full coordinates)
-  warm: tuple  # (x, z, y) for the next tick
-  fallback: jnp.ndarray  # () bool, the previous torque was used
+  warm: tuple  # (x, z, y, rho) for the next tick
+  fallback: jnp.ndarray  # () bool, the previous torque was used (non-finite solve; or unconverged, see WbcConfig)
   prim_res: jnp.ndarray
   dual_res: jnp.ndarray
   problem: "WbcQP"  # the QP that was solved (diagnostics, tests; dropped by XLA when unused)
+  unconverged: jnp.ndarray  # () bool, finite but prim_res > max_residual
+  torque_limited: jnp.ndarray  # () bool, a motor-limit row is active at the returned point
+  contact_limited: jnp.ndarray  # () bool, a wrench-cone row of a loaded foot is active
 
 
 class WbcQP(NamedTuple):
@@ -331,11 +339,24 @@ class Wbc:
       sol, rb = self.solve_qp_warm(pb, warm)
       x = sol.x
       tau, F, qdd = self.outputs(pb, x)
-      bad = ~jnp.isfinite(x).all() | ~jnp.isfinite(tau).all() | (sol.prim_res > cfg.max_residual)
+      finite = jnp.isfinite(x).all() & jnp.isfinite(tau).all() & jnp.isfinite(sol.z).all() & jnp.isfinite(sol.y).all()
+      unconverged = finite & (sol.prim_res > cfg.max_residual)
+      bad = ~finite | (unconverged if cfg.unconverged == "previous" else False)
       tau = jnp.where(bad, tau_prev, jnp.clip(tau, self.tau_lo, self.tau_hi))
-      xs = jnp.where(bad, 0.0, x)
-      new_warm = (xs, jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y), jnp.where(bad, cfg.rho, rb))
-    return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res, pb)
+      new_warm = (jnp.where(bad, 0.0, x), jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y),
+                  jnp.where(bad, cfg.rho, rb))
+      torque_lim, cone_lim = self.limits(pb, sol)
+    return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res, pb, unconverged, torque_lim, cone_lim)
+
+  def limits(self, pb: "WbcQP", sol: qp.QPSolution):
+    """(torque-limited, contact-limited) flags of a solution: some motor row, or some cone row of a loaded
+    foot (friction, CoP, yaw torque, f_z >= 0 or f_z <= F_z^max), sits at its bound with a nonzero dual."""
+    at = ((sol.z <= pb.lo) | (sol.z >= pb.hi)) & (jnp.abs(sol.y) > self.cfg.active_dual)
+    nc = self.n_cone
+    loaded = jnp.repeat(pb.hi[jnp.array([0, nc])] > 0, nc)
+    cone = (at[:2 * nc] & loaded).any()
+    torque = at[2 * nc:].any() if self.cfg.torque_limits else jnp.array(False)
+    return torque, cone
 
   def solve_qp(self, pb: "WbcQP", warm) -> qp.QPSolution:
     """ADMM on one tick's QP: `iters` iterations in `rho_segments` segments with adaptive rho (see WbcConfig).
@@ -363,7 +384,7 @@ class Wbc:
       rho = rb * base * jnp.where(act | (base > 1.0), 1.0, cfg.rho_inactive_factor)
       if cfg.qp_method == "reduced":
         sol = qp.solve_reduced(pb.P, pb.q, pb.G, pb.lo, pb.hi, pb.E, pb.e, rho=rho, sigma=cfg.sigma, alpha=cfg.alpha,
-                               iters=it, warm=w, unroll=cfg.unroll)
+                               iters=it, warm=w, unroll=cfg.unroll, matvec=cfg.matvec)
       else:
         sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
                        sigma=cfg.sigma, warm=w, method=cfg.qp_method, unroll=cfg.unroll)
