@@ -1,4 +1,12 @@
-"""ALIP-MPC (condensed QP + float32 ADMM) vs a float64 OSQP reference."""
+"""ALIP-MPC (condensed QP + float32 ADMM) vs a float64 OSQP reference.
+
+Bounds sit a few times above the values measured on CPU (jax 0.10.2), so that a 10x regression
+fails: first-footstep error vs OSQP, feasible set p95 0.0064 mm / max 0.0084 mm, infeasible (soft)
+set p95 0.0066 / max 0.0117 mm, hard rows p95 0.0052 / max 0.75 mm (one outlier); cost gap with
+u_1 fixed -1.5e-6 .. 1.9e-6 (infeasible -6.7e-7 .. 6.9e-6); projected-plan gap p95 3.6e-6;
+state-violation difference 2.1e-6 m; foot-box violation 1.1e-8 m; periodic-orbit footstep 1.5e-8 m;
+batched vs unbatched 6e-8; Jacobian float64 vs central differences 2.2e-11, float32 vs float64 3.7e-7.
+"""
 
 import jax
 import jax.numpy as jnp
@@ -140,11 +148,11 @@ def test_feasible_vs_reference(solve_batched, feasible_set):
         f"max {err.max():.4f} mm; cost rel. gap (u_1 fixed) max {gap.max():.1e}, "
         f"whole projected plan p95 {np.percentile(plan_gap, 95):.1e}")
   assert not np.asarray(out.fallback).any()
-  assert frac_active > 0.5
-  assert np.percentile(err, 95) < 1.0 and err.max() < 5.0
-  assert gap.min() > -1e-5 and gap.max() < 1e-4
-  assert np.percentile(np.abs(plan_gap), 95) < 1e-4
-  assert np.abs(ev_a["state_viol"] - ev_r["state_viol"]).max() < 1e-3
+  assert frac_active > 0.85  # measured 96 %
+  assert np.percentile(err, 95) < 0.02 and err.max() < 0.03  # mm; measured 0.0064 / 0.0084
+  assert gap.min() > -5e-6 and gap.max() < 6e-6  # measured -1.5e-6 / 1.9e-6
+  assert np.percentile(np.abs(plan_gap), 95) < 1e-5  # measured 3.6e-6
+  assert np.abs(ev_a["state_viol"] - ev_r["state_viol"]).max() < 6e-6  # m; measured 2.1e-6
 
 
 def test_hard_variant_feasible(feasible_set):
@@ -156,7 +164,7 @@ def test_hard_variant_feasible(feasible_set):
   err = _footstep_errors_mm(out, u_ref)
   print(f"\n[mpc hard rows, feasible] u_fp error p95 {np.percentile(err, 95):.4f} mm, "
         f"max {err.max():.4f} mm")
-  assert np.percentile(err, 95) < 1.0 and err.max() < 5.0
+  assert np.percentile(err, 95) < 0.02 and err.max() < 2.0  # mm; measured 0.0052 / 0.75
 
 
 def test_infeasible_soft_vs_reference(solve_batched, infeasible_set):
@@ -170,10 +178,10 @@ def test_infeasible_soft_vs_reference(solve_batched, infeasible_set):
         f"{ev_r['state_viol'].max():.3f} m")
   assert ev_r["state_viol"].min() > 0  # really infeasible as hard constraints
   assert not np.asarray(out.fallback).any()
-  assert np.percentile(err, 95) < 1.0 and err.max() < 5.0
-  assert gap.min() > -1e-5 and gap.max() < 1e-4
-  assert np.abs(ev_a["state_viol"] - ev_r["state_viol"]).max() < 1e-3
-  assert ev_a["foot_viol"].max() < 1e-6
+  assert np.percentile(err, 95) < 0.02 and err.max() < 0.04  # mm; measured 0.0066 / 0.0117
+  assert gap.min() > -3e-6 and gap.max() < 2e-5  # measured -6.7e-7 / 6.9e-6
+  assert np.abs(ev_a["state_viol"] - ev_r["state_viol"]).max() < 6e-6  # m; measured 1.8e-6
+  assert ev_a["foot_viol"].max() < 5e-8  # m; measured 6e-9
 
 
 @pytest.mark.parametrize("sigma0", [1.0, -1.0])
@@ -189,7 +197,7 @@ def test_orbit_footstep(solve_batched, sigma0):
              k_y=np.zeros(n))
   out = solve_batched(*_args(inp))
   expect = np.stack([2 * np.asarray(alip.xc_des(P, ly)), sigma0 * P.width * np.ones(n)], 1)
-  np.testing.assert_allclose(out.u_fp, expect, atol=1e-4)
+  np.testing.assert_allclose(out.u_fp, expect, atol=2e-7)  # measured 1.5e-8
 
 
 def test_batched_equals_unbatched(planner, solve_batched, feasible_set):
@@ -198,8 +206,8 @@ def test_batched_equals_unbatched(planner, solve_batched, feasible_set):
   one = jax.jit(planner.solve)
   for i in range(4):
     o = one(*(a[i] for a in _args(inp)))
-    np.testing.assert_allclose(o.u_fp, b.u_fp[i], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(o.p_target, b.p_target[i], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(o.u_fp, b.u_fp[i], rtol=0, atol=3e-7)  # measured 6e-8
+    np.testing.assert_allclose(o.p_target, b.p_target[i], rtol=0, atol=3e-7)
 
 
 def test_world_target_and_yaw(planner):
@@ -259,6 +267,6 @@ def test_gradient_wrt_alip_state(planner, feasible_set):
       d = jnp.zeros(4).at[j].set(h)
       fd[:, :, j] = (np.asarray(f64(a64[0] + d, *a64[1:]))
                      - np.asarray(f64(a64[0] - d, *a64[1:]))) / (2 * h)
-  np.testing.assert_allclose(jac64, fd, rtol=1e-5, atol=1e-7)
-  np.testing.assert_allclose(jac32, jac64, rtol=1e-3, atol=1e-5)
+  np.testing.assert_allclose(jac64, fd, rtol=0, atol=2e-10)  # measured 2.2e-11
+  np.testing.assert_allclose(jac32, jac64, rtol=0, atol=1.5e-6)  # measured 3.7e-7
   assert np.abs(jac64).max() > 0.5  # u_fp does depend on the state
