@@ -269,6 +269,10 @@ class DracoEnv(brax_base.Env):
     out.update(stp)
     return {k: jnp.asarray(out[k], jnp.float32) for k in tasks.TERMS}
 
+  def terminated(self, z_c, finite):
+    """Termination set: CoM height above the stance sole outside [z_min, z_max], or non-finite."""
+    return ~finite | (z_c < self.cfg.z_min) | (z_c > self.cfg.z_max)
+
   # ------------------------------------------------------------------ reset / step
 
   def reset(self, rng: jax.Array) -> brax_base.State:
@@ -332,8 +336,7 @@ class DracoEnv(brax_base.Env):
     terms = self.reward_terms(meas, cmd, s.stance, s.yaw_mpc, switched, info["a_prev"], info["lx_end"], a, used)
     obs_ok = jnp.isfinite(self.observation(meas)).all()
     finite = finite & obs_ok & jnp.all(jnp.stack([jnp.isfinite(v) for v in terms.values()]))
-    z_c = meas["alpha"][2]
-    done = ~finite | (z_c < self.cfg.z_min) | (z_c > self.cfg.z_max)
+    done = self.terminated(meas["alpha"][2], finite)
     terms = {k: jnp.where(done, 0.0, v) for k, v in terms.items()}
     reward = sum(terms.values())
 

@@ -1,0 +1,253 @@
+"""The RL env: shapes and finiteness, reward terms vs a NumPy re-computation, termination, re-draw on
+brax's auto-reset, zero residual == the MPC-only controller, and the end-to-end gradient check."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers import training as wrappers
+
+from mjx_draco import alip, controller, env as env_mod, robot, tasks
+
+POS = ("alive", "lx", "ly", "yaw", "lx_sym", "lx_sw", "ly_sw", "smooth")
+NEG = ("z_h", "roll_pitch", "res_xy", "res_yaw")
+
+
+def _rollout(env, n_envs, n_steps, episode_length, seed=0, action_fn=None):
+  """brax-wrapped (vmap + episode + auto-reset) rollout; returns the list of states."""
+  w = wrappers.wrap(env, episode_length=episode_length, action_repeat=1)
+  reset, step = jax.jit(w.reset), jax.jit(w.step)
+  st = reset(jax.random.split(jax.random.PRNGKey(seed), n_envs))
+  out = [st]
+  key = jax.random.PRNGKey(seed + 1)
+  for i in range(n_steps):
+    key, k = jax.random.split(key)
+    a = jax.random.uniform(k, (n_envs, 3), minval=-1.0, maxval=1.0) if action_fn is None else action_fn(i)
+    st = step(st, a)
+    out.append(st)
+  return out
+
+
+def test_make_errors():
+  with pytest.raises(ValueError, match="unknown task"):
+    env_mod.make("flying")
+  with pytest.raises(ValueError, match="unknown mode"):
+    env_mod.make("forward", mode="medium")
+  with pytest.raises(ValueError, match="unknown env override"):
+    env_mod.make("forward", z_minn=0.3)
+
+
+@pytest.mark.parametrize("mode", tasks.MODES)
+def test_reset_every_task(mode):
+  for name, task in tasks.TASKS.items():
+    if task.prior != "mpc" and "prior" not in controller.Controller.control_step.__code__.co_varnames:
+      with pytest.raises(NotImplementedError):
+        env_mod.make(name, mode=mode)
+      continue
+    env = env_mod.make(name, mode=mode)
+    st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 16))
+    assert st.obs.shape == (16, env.observation_size) == (16, 23 if mode == "high" else 19)
+    assert len(env.obs_layout) == env.observation_size
+    assert np.isfinite(np.asarray(st.obs)).all()
+    cmd = np.asarray(st.info["cmd"])
+    for j, rng in enumerate((task.vx, task.vy, task.yaw_rate)):
+      assert (cmd[:, j] >= rng[0] - 1e-6).all() and (cmd[:, j] <= rng[1] + 1e-6).all()
+      if rng[1] > rng[0]:
+        assert cmd[:, j].std() > 0.1 * (rng[1] - rng[0]) / 4  # drawn, not constant
+    pitch = np.asarray(st.info["pitch"])
+    assert (np.abs(pitch) <= math.radians(task.slope_deg) + 1e-6).all()
+    assert (pitch.std() > 0) == (task.slope_deg > 0)
+    assert np.isfinite(np.asarray(st.info["push_t0"])).all() == task.push
+    assert set(st.metrics) == set(env.metric_names)
+    # beta in the observation is the drawn command
+    lay = env.obs_layout
+    ap = alip.AlipParams()
+    np.testing.assert_allclose(np.asarray(st.obs)[:, lay.index("Ly_des")], ap.mzh * cmd[:, 0], rtol=1e-5, atol=1e-5)
+
+
+def test_terminated_set():
+  env = env_mod.make("forward")
+  t = lambda z, f=True: bool(env.terminated(jnp.float32(z), jnp.array(f)))  # noqa: E731
+  assert not t(0.69) and t(0.40) and t(1.05) and t(0.69, False)
+
+
+@pytest.fixture(scope="module")
+def hf_walk():
+  """Forward at 0.3 m/s, right stance, zero residual: env states and the plain controller's rollout."""
+  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right")
+  n = 40
+  step = jax.jit(env.step)
+  st = env.reset(jax.random.PRNGKey(0))
+  states = [st]
+  for _ in range(n):
+    st = step(st, jnp.zeros(3))
+    states.append(st)
+  m, idx, mx, ctrl = env.m, env.idx, env.mx, env.ctrl
+  cmd = controller.Command(jnp.float32(0.3), jnp.float32(0.0), jnp.float32(0.0))
+
+  @jax.jit
+  def run(d, s):
+    def body(c, _):
+      d, s, _ = ctrl.control_step(mx, *c, cmd)
+      return (d, s), (d.qpos, s.stance)
+    return jax.lax.scan(body, (d, s), None, length=n)
+
+  d0 = robot.make_data(m, mx, robot.nominal_qpos(m))
+  _, (qpos, stance) = run(d0, ctrl.init(mx, d0, stance0=1.0))
+  return env, states, np.asarray(qpos), np.asarray(stance)
+
+
+def test_zero_residual_is_the_mpc_controller(hf_walk):
+  env, states, qpos, stance = hf_walk
+  q_env = np.stack([np.asarray(s.pipeline_state.qpos) for s in states[1:]])
+  st_env = np.array([float(s.info["ctrl"].stance) for s in states[1:]])
+  assert (st_env == stance).all()
+  assert int(states[-1].info["ctrl"].step_count) >= 1  # it walked (a switch happened)
+  np.testing.assert_array_equal(q_env, qpos)
+
+
+def test_hf_rewards_vs_numpy(hf_walk):
+  env, states, _, _ = hf_walk
+  lay = env.obs_layout
+  ap, rc = env.ap, env.rew
+  mzh, main = ap.mzh, alip.lx_main(ap)
+  n_switch = 0
+  for prev, st in zip(states[:-1], states[1:]):
+    mt = {k[len("reward/"):]: float(v) for k, v in st.metrics.items() if k.startswith("reward/")}
+    for k in POS:
+      assert mt[k] >= 0.0, k
+    for k in NEG:
+      assert mt[k] <= 0.0, k
+    assert abs(float(st.reward) - sum(mt.values())) < 1e-5
+    assert float(st.done) == 0.0
+    o = np.asarray(st.obs)
+    z_c, lx, ly = o[lay.index("z_c")], o[lay.index("L_x")], o[lay.index("L_y")]
+    ly_des, lx_off = o[lay.index("Ly_des")], o[lay.index("Lx_offset")]
+    if float(st.metrics["switch"]):
+      n_switch += 1
+      sigma_old = float(prev.info["ctrl"].stance)
+      np.testing.assert_allclose(mt["alive"], rc.alive, rtol=1e-6)
+      np.testing.assert_allclose(mt["ly"], rc.w_ly * np.exp(-((ly - ly_des) / mzh / rc.s_ly) ** 2), rtol=1e-4,
+                                 atol=1e-6)
+      np.testing.assert_allclose(mt["lx"], rc.w_lx * np.exp(-((lx - (lx_off - sigma_old * main)) / mzh / rc.s_lx) ** 2),
+                                 rtol=1e-4, atol=1e-6)
+      np.testing.assert_allclose(mt["z_h"], -rc.w_zh * abs(z_c - ap.z_h), rtol=1e-4, atol=1e-6)
+      rp = o[[lay.index("torso_roll"), lay.index("torso_pitch")]]
+      np.testing.assert_allclose(mt["roll_pitch"], -rc.w_rp * np.sum(rp ** 2), rtol=1e-3, atol=1e-8)
+      assert mt["lx_sw"] == mt["ly_sw"] == mt["smooth"] == 0.0
+    else:
+      assert mt["alive"] == mt["ly"] == mt["z_h"] == 0.0
+      e = max(0.0, abs(lx - lx_off) - main) / mzh
+      np.testing.assert_allclose(mt["lx_sw"], rc.w_lx_sw * np.exp(-e / rc.s_lx_sw), rtol=1e-3, atol=1e-7)
+      np.testing.assert_allclose(mt["ly_sw"], rc.w_ly_sw * np.exp(-((ly - ly_des) / mzh / rc.s_ly_sw) ** 2),
+                                 rtol=1e-4, atol=1e-8)
+      da = (o[-3:] - np.asarray(prev.obs)[-3:]) / env.dt_plan
+      np.testing.assert_allclose(mt["smooth"], rc.w_pi * np.exp(-np.sum(da ** 2) / rc.s_pi ** 2), rtol=2e-3,
+                                 atol=1e-6)
+    assert mt["res_xy"] == 0.0 and mt["res_yaw"] == 0.0  # zero residual
+  assert n_switch >= 1
+
+
+def test_prev_action_is_the_swing_target(hf_walk):
+  """The previous-action entries equal the target the swing follows, also in the freeze window."""
+  env, states, _, _ = hf_walk
+  for st in states[1:]:
+    s, d = st.info["ctrl"], st.pipeline_state
+    ist = 1 if float(s.stance) > 0 else 0
+    p_st = np.asarray(d.site_xpos[env.idx.foot_site][ist])
+    tgt = np.asarray(s.sw.target)
+    c, sn = np.cos(float(s.yaw_mpc)), np.sin(float(s.yaw_mpc))
+    dx, dy = tgt[0] - p_st[0], tgt[1] - p_st[1]
+    want = [c * dx + sn * dy, -sn * dx + c * dy, (tgt[2] - float(s.yaw0) + np.pi) % (2 * np.pi) - np.pi]
+    np.testing.assert_allclose(np.asarray(st.obs)[-3:], want, atol=1e-5)
+
+
+def test_nonfinite_state_terminates(hf_walk):
+  env, states, _, _ = hf_walk
+  st = states[-1]
+  bad = st.replace(pipeline_state=st.pipeline_state.replace(qvel=st.pipeline_state.qvel.at[0].set(jnp.nan)))
+  out = jax.jit(env.step)(bad, jnp.zeros(3))
+  assert float(out.done) == 1.0 and float(out.reward) == 0.0
+  assert np.isfinite(np.asarray(out.obs)).all()
+  assert all(float(v) == 0.0 for k, v in out.metrics.items() if k.startswith("reward/"))
+
+
+def _check_batch(env, states):
+  for st in states:
+    assert st.obs.shape[-1] == env.observation_size
+    assert np.isfinite(np.asarray(st.obs)).all() and np.isfinite(np.asarray(st.reward)).all()
+    for k, v in st.metrics.items():
+      assert np.isfinite(np.asarray(v)).all(), k
+    assert robot.is_finite(jax.tree_util.tree_map(lambda x: x[0], st.pipeline_state))
+
+
+def test_hf_push_slope_commands_and_redraw():
+  """Pushes, a random slope and command changes together; brax's auto-reset re-draws the episode."""
+  env = env_mod.make("push", slope_deg=11.5, cmd_change=(0.1, 0.2), push_gap=(0.0, 0.1), stance="random")
+  ep = 30
+  states = _rollout(env, 2, ep + 4, ep)
+  _check_batch(env, states)
+  pushed = [float(np.abs(np.asarray(s.info["push_f"])).max()) for s in states]
+  assert max(pushed) > 0
+  first, later = states[1], states[-1]
+  # within the first episode the command changed (changes every 0.1-0.2 s)
+  assert not np.allclose(np.asarray(states[1].info["cmd"]), np.asarray(states[ep].info["cmd"]))
+  # the auto-reset restored the cached first data; the env re-drew slope and command and restarted the controller
+  assert float(later.pipeline_state.time[0]) < 0.1
+  assert not np.allclose(np.asarray(first.info["pitch"]), np.asarray(later.info["pitch"]))
+  assert (np.asarray(later.info["ctrl"].step_count) == 0).all()
+  assert (np.asarray(later.info["k"]) <= 4).all()
+
+
+def test_lf_steps_are_footsteps():
+  env = env_mod.make("slope", mode="low", push=True, push_gap=(0.0, 0.2))
+  states = _rollout(env, 2, 6, 4)
+  _check_batch(env, states)
+  assert env.observation_size == 19
+  st = states[3]  # after the balance step, every LF step is one footstep
+  assert (np.asarray(st.metrics["switch"]) == 1.0).all()
+  counts = [np.asarray(s.info["ctrl"].step_count) for s in states[1:5]]
+  assert (counts[0] == 0).all() and (np.diff(np.stack(counts), axis=0) == 1).all()
+  for s in states[1:]:
+    for k in POS:
+      assert (np.asarray(s.metrics[f"reward/{k}"]) >= 0).all()
+    for k in NEG:
+      assert (np.asarray(s.metrics[f"reward/{k}"]) <= 0).all()
+  # the steps after the balance step are footsteps of about T_s
+  t = [float(s.pipeline_state.time[0]) for s in states[1:5]]
+  assert all(0.2 < b - a < 0.4 for a, b in zip(t[1:], t[2:]))
+
+
+@pytest.mark.slow
+def test_gradient_matches_finite_differences():
+  """d(sum of rewards of 2 HF steps)/d(residuals) is finite and agrees with central differences."""
+  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True)
+  step = jax.jit(env.step)
+  st = env.reset(jax.random.PRNGKey(0))
+  for _ in range(16):
+    st = step(st, jnp.zeros(3))
+  assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
+  n = 2
+
+  def total(a):
+    s, tot = st, 0.0
+    for i in range(n):
+      s = env.step(s, a[i])
+      tot = tot + s.reward
+    return tot
+
+  a0 = jnp.full((n, 3), 0.1)
+  g = np.asarray(jax.jit(jax.grad(total))(a0))
+  assert np.isfinite(g).all() and np.abs(g).max() > 0
+  f = jax.jit(total)
+  eps = 1e-2
+  fd = np.zeros_like(g)
+  for i in range(n):
+    for j in range(3):
+      e = jnp.zeros((n, 3)).at[i, j].set(eps)
+      fd[i, j] = (float(f(a0 + e)) - float(f(a0 - e))) / (2 * eps)
+  err = np.linalg.norm(g - fd) / np.linalg.norm(fd)
+  print("gradient", g.tolist(), "finite differences", fd.tolist(), "relative error", err)
+  assert err < 0.05

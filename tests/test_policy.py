@@ -1,0 +1,96 @@
+"""Residual policy network: zero-initialised mean head, .npz export, NumPy inference == brax's JAX policy."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.training.acme import running_statistics
+
+from mjx_draco import env as env_mod
+from mjx_draco import policy as pol
+
+N_OBS = len(env_mod.HIGH_OBS)
+
+
+def _env_info(layout=env_mod.HIGH_OBS, task="forward", mode="high"):
+  return dict(obs_layout=list(layout), residual_scale=[0.05, 0.05, 0.05], env=dict(task=task, mode=mode),
+              task=dict(name=task), reward={}, episode_length=1120, dt=0.00875)
+
+
+def _nets():
+  return pol.make_networks(N_OBS, 3, preprocess_observations_fn=running_statistics.normalize)
+
+
+def _params(key, random_weights):
+  nets = _nets()
+  k1, k2, k3, k4 = jax.random.split(key, 4)
+  policy = nets.policy_network.init(k1)
+  value = nets.value_network.init(k2)
+  if random_weights:  # every weight non-zero, so the comparison sees every layer
+    leaves, tree = jax.tree_util.tree_flatten(policy)
+    keys = jax.random.split(k3, len(leaves))
+    policy = jax.tree_util.tree_unflatten(tree, [0.5 * jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+  norm = running_statistics.init_state(jax.ShapeDtypeStruct((N_OBS,), jnp.float32))
+  batch = 3.0 * jax.random.normal(k4, (256, N_OBS)) + jnp.arange(N_OBS)
+  norm = running_statistics.update(norm, batch)
+  return nets, (norm, policy, value)
+
+
+def test_initial_policy_is_the_mpc():
+  nets, params = _params(jax.random.PRNGKey(0), random_weights=False)
+  obs = 10.0 * jax.random.normal(jax.random.PRNGKey(1), (64, N_OBS))
+  a = pol.jax_inference(nets, params)(obs)
+  assert np.asarray(a).shape == (64, 3)
+  assert (np.asarray(a) == 0.0).all()
+  assert (np.asarray(params[1]["params"]["Dense_0"]["kernel"]) == 0).all()
+  # exploration: learned log-std, std 1 at the start
+  logits = nets.policy_network.apply(params[0], params[1], obs)
+  dist = nets.parametric_action_distribution.create_dist(logits)
+  np.testing.assert_allclose(np.asarray(dist.scale), 1.0, rtol=1e-6)
+  sizes = [params[1]["params"]["MLP_0"][f"hidden_{i}"]["kernel"].shape for i in range(2)]
+  assert sizes == [(N_OBS, 64), (64, 64)]
+
+
+def test_export_and_numpy_inference(tmp_path):
+  nets, params = _params(jax.random.PRNGKey(2), random_weights=True)
+  path = pol.export_npz(tmp_path / "p.npz", params, _env_info())
+  p = pol.load_policy(path)
+  assert p.observation_size == N_OBS and p.action_size == 3
+  assert p.task == "forward" and p.mode == "high" and p.obs_layout == env_mod.HIGH_OBS
+  np.testing.assert_allclose(p.action_scale, [0.05, 0.05, 0.05])
+  # every weight is in the file
+  with np.load(path) as f:
+    names = set(f.files)
+  n_leaves = len(jax.tree_util.tree_leaves(params[1])) + len(jax.tree_util.tree_leaves(params[2]))
+  assert len([n for n in names if n.startswith(("policy/", "value/"))]) == n_leaves
+  assert json.loads(str(np.load(path)["meta_json"]))["env_config"]["episode_length"] == 1120
+  obs = 3.0 * np.random.default_rng(0).normal(size=(500, N_OBS)).astype(np.float32) + np.arange(N_OBS)
+  a_jax = np.clip(np.asarray(pol.jax_inference(nets, params)(jnp.asarray(obs))), -1.0, 1.0)
+  a_np = p(obs)
+  assert np.abs(a_jax).max() > 0.1 and (np.abs(a_jax) < 1.0).mean() > 0.2  # not all zero, not all clipped
+  np.testing.assert_allclose(a_np, a_jax, atol=1e-5)
+  np.testing.assert_allclose(p(obs[0]), a_np[0], atol=1e-6)  # a single observation works too
+
+
+def test_policy_file_errors(tmp_path):
+  nets, params = _params(jax.random.PRNGKey(3), random_weights=False)
+  p = pol.load_policy(pol.export_npz(tmp_path / "p.npz", params, _env_info()))
+  with pytest.raises(ValueError, match="observation layout mismatch"):
+    p.check_env(env_mod.LOW_OBS)
+  with pytest.raises(ValueError, match="task mismatch"):
+    p.check_env(env_mod.HIGH_OBS, task="turning")
+  with pytest.raises(ValueError, match="mode mismatch"):
+    p.check_env(env_mod.HIGH_OBS, mode="low")
+  p.check_env(env_mod.HIGH_OBS, task="forward", mode="high")
+  with pytest.raises(ValueError, match="observation has"):
+    p(np.zeros(N_OBS - 1))
+  with pytest.raises(FileNotFoundError):
+    pol.load_policy(tmp_path / "missing.npz")
+  (tmp_path / "junk.npz").write_bytes(b"not a zip")
+  with pytest.raises(ValueError, match="cannot read"):
+    pol.load_policy(tmp_path / "junk.npz")
+  np.savez(tmp_path / "other.npz", x=np.zeros(3))
+  with pytest.raises(ValueError, match="not an mjx_draco policy"):
+    pol.load_policy(tmp_path / "other.npz")

@@ -1,0 +1,62 @@
+"""PPO hyperparameters (keys are brax `ppo.train` kwargs) and the batch-size arithmetic.
+
+Defaults follow algorithms.md §7 #26-29 (the authors' SB3 settings): lr 3e-4, gamma 0.99,
+lambda 0.95, clip 0.2, 10 epochs per batch, entropy 0, value coefficient 0.5, gradient norm 0.5,
+running observation normalisation (clip 60), 32768 samples per update in minibatches of 2048.
+With 4096 envs: unroll_length 8, batch_size 256, num_minibatches 16 (256 x 8 = 2048 samples per
+minibatch, 4096 x 8 = 32768 per update).
+"""
+
+import ml_collections
+
+SAMPLES_PER_UPDATE = 32768
+MINIBATCH_SAMPLES = 2048
+
+
+def ppo_config() -> ml_collections.ConfigDict:
+  """The PPO defaults for 4096 envs (high-frequency mode)."""
+  return ml_collections.ConfigDict(dict(
+      num_envs=4096,
+      unroll_length=8,
+      batch_size=256,
+      num_minibatches=16,
+      num_updates_per_batch=10,
+      learning_rate=3e-4,
+      discounting=0.99,
+      gae_lambda=0.95,
+      clipping_epsilon=0.2,
+      entropy_cost=0.0,
+      vf_loss_coefficient=0.5,
+      max_grad_norm=0.5,
+      normalize_advantage=True,
+      normalize_observations=True,
+      reward_scaling=1.0,
+      init_noise_std=1.0,
+      clip_obs=60.0,
+  ))
+
+
+def batch_error(num_envs: int, batch_size: int, num_minibatches: int) -> str | None:
+  """Why a batch setting cannot be used with num_envs (None when it can)."""
+  if num_envs < 1:
+    return f"--envs must be >= 1, got {num_envs}"
+  if batch_size < 1 or num_minibatches < 1:
+    return f"--batch-size and --num-minibatches must be >= 1, got {batch_size}, {num_minibatches}"
+  if (batch_size * num_minibatches) % num_envs:
+    return (f"--envs {num_envs} cannot be used with batch_size {batch_size} x num_minibatches {num_minibatches} "
+            f"= {batch_size * num_minibatches} trajectories per update (must be a multiple of the env count)")
+  return None
+
+
+def adapt_batch(num_envs: int, unroll_length: int, timesteps: int, samples_per_update: int = SAMPLES_PER_UPDATE,
+                minibatch_samples: int = MINIBATCH_SAMPLES) -> tuple[int, int]:
+  """(batch_size, num_minibatches) for num_envs: about samples_per_update per update (fewer when the
+  whole run is shorter), minibatches of about minibatch_samples, and trajectories per update a
+  multiple of num_envs (the constraint of brax's PPO)."""
+  per_collect = num_envs * unroll_length
+  k = max(1, round(samples_per_update / per_collect))
+  k = max(1, min(k, timesteps // per_collect))
+  traj = num_envs * k
+  want = max(1, round(traj * unroll_length / minibatch_samples))
+  nmb = min(range(1, traj + 1), key=lambda n: (traj % n != 0, abs(n - want)))
+  return traj // nmb, nmb

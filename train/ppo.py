@@ -1,0 +1,447 @@
+"""Train the residual footstep policy with brax's PPO (losses, unrolls, normaliser, wrappers).
+
+  python -m train.ppo --envs 4096 --task forward --mode high --timesteps 16000000 --seed 0 --out runs/fwd
+  python -m train.ppo --resume --out runs/fwd [--timesteps 32000000]
+  python -m train.ppo                       # CPU only: a small complete demo run (says so)
+
+The loop is brax's PPO (`ppo_losses.compute_ppo_loss`, `acting.generate_unroll`, running
+observation statistics, `envs.training.wrap`), driven here instead of through `ppo.train` so that
+the FULL training state (params, Adam state, normaliser, env-step count, rng) is checkpointed with
+orbax and a resumed run continues where it stopped (brax's own checkpoints keep inference params
+only). One jitted epoch = several updates; nothing syncs with the host inside it. After each epoch:
+the progress bar (env steps/s, reward per step, episode length and reward of the episodes that
+ended), TensorBoard scalars (every reward term as `reward/<term>`, episode sums), a line of
+`metrics.jsonl`; at each checkpoint and at the end: `checkpoints/`, `policy.npz`, `config.json`
+and `learning_curve.png` in the run folder. A resumed run re-initialises the env states (new
+episodes) and keeps everything else.
+"""
+
+import argparse
+import functools
+import json
+import os
+import pathlib
+import sys
+import time
+
+import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from train import config as tconfig
+
+CPU_DEMO = dict(envs=16, timesteps=16384)
+
+
+def _err(msg):
+  raise SystemExit(f"train.ppo: error: {msg}")
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  d = tconfig.ppo_config()
+  p.add_argument("--envs", type=int, default=None, help="parallel envs (default 4096; 16 on a CPU-only machine)")
+  p.add_argument("--task", default="forward")
+  p.add_argument("--mode", default="high", help="high (114 Hz, one MPC call) or low (one footstep)")
+  p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
+  p.add_argument("--timesteps", type=int, default=None, help="env steps in all (default 16M; 16384 on CPU)")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--out", default=None, help="run folder (default runs/<task>-<mode>-<time>)")
+  p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+  p.add_argument("--episode-length", type=int, default=0, help="RL steps per episode (0: 1120 high / 35 low)")
+  p.add_argument("--unroll-length", type=int, default=d.unroll_length)
+  p.add_argument("--batch-size", type=int, default=None, help=f"trajectories per minibatch (default {d.batch_size} "
+                 "at 4096 envs; adapted to the env count unless given)")
+  p.add_argument("--num-minibatches", type=int, default=None)
+  p.add_argument("--updates-per-batch", type=int, default=d.num_updates_per_batch)
+  p.add_argument("--learning-rate", type=float, default=d.learning_rate)
+  p.add_argument("--discounting", type=float, default=d.discounting)
+  p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
+  p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
+  p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
+  p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
+  return p.parse_args(argv)
+
+
+def resolve(args):
+  """Validate the arguments and fill in the defaults; returns a plain dict (what config.json stores)."""
+  from mjx_draco import tasks
+
+  out = pathlib.Path(args.out) if args.out else None
+  if args.resume:
+    if out is None:
+      _err("--resume needs --out RUN_FOLDER")
+    cfg_path = out / "config.json"
+    if not (out / "checkpoints").is_dir() or not any((out / "checkpoints").iterdir()) or not cfg_path.exists():
+      _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
+    run = json.loads(cfg_path.read_text())["run"]
+    if args.timesteps is not None:
+      if args.timesteps <= 0:
+        _err(f"--timesteps must be > 0, got {args.timesteps}")
+      run["timesteps"] = args.timesteps
+    run["resume"] = True
+    return run
+  cpu = jax.default_backend() == "cpu"
+  demo = cpu and args.envs is None and args.timesteps is None
+  envs = args.envs if args.envs is not None else (CPU_DEMO["envs"] if cpu else 4096)
+  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else 16_000_000)
+  if steps <= 0:
+    _err(f"--timesteps must be > 0, got {steps}")
+  if envs < 1:
+    _err(f"--envs must be >= 1, got {envs}")
+  if args.task not in tasks.TASKS:
+    _err(f"unknown task '{args.task}'; choose from {', '.join(tasks.TASKS)}")
+  if args.mode not in tasks.MODES:
+    _err(f"unknown mode '{args.mode}'; choose from {', '.join(tasks.MODES)}")
+  if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 1 or args.epoch_updates < 0:
+    _err("--unroll-length, --updates-per-batch and --ckpt-every must be >= 1, --epoch-updates >= 0")
+  if args.episode_length < 0:
+    _err(f"--episode-length must be >= 0, got {args.episode_length}")
+  if (args.batch_size is None) != (args.num_minibatches is None):
+    _err("give both --batch-size and --num-minibatches, or neither (then they adapt to --envs)")
+  if args.batch_size is None:
+    bs, nmb = tconfig.adapt_batch(envs, args.unroll_length, steps)
+  else:
+    bs, nmb = args.batch_size, args.num_minibatches
+    msg = tconfig.batch_error(envs, bs, nmb)
+    if msg:
+      _err(msg)
+  if out is None:
+    out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
+  if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
+    _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+  ppo = tconfig.ppo_config().to_dict()
+  ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
+             num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
+             discounting=args.discounting, entropy_cost=args.entropy_cost)
+  return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
+              out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
+              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False)
+
+
+# ----------------------------------------------------------------------------- the PPO loop
+
+
+class Trainer:
+  """brax PPO pieces, single device, with a jitted multi-update epoch."""
+
+  def __init__(self, run: dict, env=None):
+    from brax.envs.wrappers import training as wrappers
+    from brax.training import gradients
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import losses as ppo_losses
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as brax_ppo
+    import optax
+
+    from mjx_draco import env as env_mod
+    from mjx_draco import policy as pol
+
+    self.run, c = run, run["ppo"]
+    overrides = dict(episode_length=run["episode_length"])
+    if run["no_mpc"]:
+      overrides["prior"] = "none"
+    self.env = env or env_mod.make(run["task"], mode=run["mode"], **overrides)
+    self.episode_length = self.env.episode_length
+    self.wrapped = wrappers.wrap(self.env, episode_length=self.episode_length, action_repeat=1)
+    self.nets = pol.make_networks(self.env.observation_size, self.env.action_size,
+                                  preprocess_observations_fn=running_statistics.normalize,
+                                  init_noise_std=c["init_noise_std"], clip_obs=c["clip_obs"])
+    self.make_policy = ppo_networks.make_inference_fn(self.nets)
+    self.optimizer = optax.chain(optax.clip_by_global_norm(c["max_grad_norm"]), optax.adam(c["learning_rate"]))
+    loss_fn = functools.partial(
+        ppo_losses.compute_ppo_loss, ppo_network=self.nets, entropy_cost=c["entropy_cost"],
+        discounting=c["discounting"], reward_scaling=c["reward_scaling"], gae_lambda=c["gae_lambda"],
+        clipping_epsilon=c["clipping_epsilon"], normalize_advantage=c["normalize_advantage"],
+        vf_coefficient=c["vf_loss_coefficient"])
+    self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=None, has_aux=True)
+    self.rs = running_statistics
+    self.TrainingState, self.PPONetworkParams = brax_ppo.TrainingState, ppo_losses.PPONetworkParams
+    self.n_envs, self.unroll = c["num_envs"], c["unroll_length"]
+    self.bs, self.nmb, self.n_sgd = c["batch_size"], c["num_minibatches"], c["num_updates_per_batch"]
+    self.n_unrolls = self.bs * self.nmb // self.n_envs
+    self.steps_per_update = self.bs * self.nmb * self.unroll
+    n_updates = -(-run["timesteps"] // self.steps_per_update)
+    self.epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
+    self.n_epochs = -(-n_updates // self.epoch_updates)
+    self.metric_keys = ("sum_reward", "length") + tuple(self.env.metric_names)
+    self._epoch = jax.jit(self._epoch_fn, donate_argnums=(0, 1))
+    self._reset = jax.jit(self.wrapped.reset)
+
+  def init_state(self, key):
+    from brax.training import types
+
+    k_pol, k_val = jax.random.split(key)
+    params = self.PPONetworkParams(policy=self.nets.policy_network.init(k_pol),
+                                   value=self.nets.value_network.init(k_val))
+    obs_spec = jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32)
+    return self.TrainingState(optimizer_state=self.optimizer.init(params), params=params,
+                              normalizer_params=self.rs.init_state(obs_spec),
+                              env_steps=types.UInt64(hi=jnp.uint32(0), lo=jnp.uint32(0)))
+
+  def reset_envs(self, key):
+    return self._reset(jax.random.split(key, self.n_envs))
+
+  def _update(self, ts, env_state, key):
+    from brax.training import acting
+
+    k_unroll, k_sgd = jax.random.split(key)
+    policy = self.make_policy((ts.normalizer_params, ts.params.policy))
+    extra = ("truncation", "episode_metrics", "episode_done")
+
+    def collect(carry, _):
+      st, k = carry
+      k, k_next = jax.random.split(k)
+      st, data = acting.generate_unroll(self.wrapped, st, policy, k, self.unroll, extra_fields=extra)
+      return (st, k_next), data
+
+    (env_state, _), data = jax.lax.scan(collect, (env_state, k_unroll), (), length=self.n_unrolls)
+    # (n_unrolls, unroll, envs, ...) -> (n_unrolls * envs, unroll, ...)
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 1, 2), data)
+    data = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
+    norm = self.rs.update(ts.normalizer_params, data.observation, pmap_axis_name=None)
+
+    def minibatch(carry, mb):
+      opt, params, k = carry
+      k, k_loss = jax.random.split(k)
+      (_, m), g = self.grad_fn(params, norm, mb, k_loss)
+      upd, opt = self.optimizer.update(g, opt)
+      import optax
+
+      return (opt, optax.apply_updates(params, upd), k), m
+
+    def sgd(carry, _):
+      opt, params, k = carry
+      k, k_perm, k_mb = jax.random.split(k, 3)
+      shuf = jax.tree_util.tree_map(
+          lambda x: jnp.reshape(jax.random.permutation(k_perm, x), (self.nmb, -1) + x.shape[1:]), data)
+      (opt, params, _), m = jax.lax.scan(minibatch, (opt, params, k_mb), shuf)
+      return (opt, params, k), m
+
+    (opt, params, _), loss_m = jax.lax.scan(sgd, (ts.optimizer_state, ts.params, k_sgd), (), length=self.n_sgd)
+    ts = self.TrainingState(optimizer_state=opt, params=params, normalizer_params=norm,
+                            env_steps=ts.env_steps + self.steps_per_update)
+    ex = data.extras["state_extras"]
+    done = ex["episode_done"]
+    stats = {k: jnp.sum(ex["episode_metrics"][k] * done) for k in self.metric_keys}
+    stats["episodes"] = jnp.sum(done)
+    stats["reward_per_step"] = jnp.mean(data.reward)
+    stats.update({f"loss/{k}": jnp.mean(v) for k, v in loss_m.items()})
+    return ts, env_state, stats
+
+  def _epoch_fn(self, ts, env_state, key):
+    def body(carry, k):
+      ts, st = carry
+      ts, st, stats = self._update(ts, st, k)
+      return (ts, st), stats
+
+    (ts, env_state), stats = jax.lax.scan(body, (ts, env_state), jax.random.split(key, self.epoch_updates))
+    summed = {k: (jnp.sum(v) if not k.startswith(("loss/", "reward_per_step")) else jnp.mean(v))
+              for k, v in stats.items()}
+    return ts, env_state, summed
+
+  def epoch(self, ts, env_state, key):
+    ts, env_state = _strip_weak_type((ts, env_state))  # one compile whatever the arrays' origin
+    return self._epoch(ts, env_state, key)
+
+  def params(self, ts):
+    return (ts.normalizer_params, ts.params.policy, ts.params.value)
+
+
+def _strip_weak_type(tree):
+  return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype) if hasattr(x, "dtype") else x,
+                                tree)
+
+
+def epoch_metrics(stats: dict) -> dict:
+  """Host-side means over the episodes that ended in an epoch."""
+  s = {k: float(v) for k, v in stats.items()}
+  n = s.pop("episodes")
+  out = {"train/reward_per_step": s.pop("reward_per_step"), "train/episodes": n}
+  for k in list(s):
+    if k.startswith("loss/"):
+      out[f"train/{k}"] = s.pop(k)
+  if n > 0:
+    out["train/episode_reward"] = s.pop("sum_reward") / n
+    out["train/episode_length"] = s.pop("length") / n
+    for k, v in s.items():
+      out[f"episode/{k}" if not k.startswith("reward/") else k] = v / n
+  return out
+
+
+# ----------------------------------------------------------------------------- checkpoints and outputs
+
+
+def _manager(out: pathlib.Path):
+  import orbax.checkpoint as ocp
+
+  return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
+                               options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
+
+
+def save_checkpoint(mgr, epoch: int, ts, key):
+  import orbax.checkpoint as ocp
+
+  tree = dict(ts=ts, key=jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key,
+              epoch=np.int64(epoch))
+  mgr.save(epoch, args=ocp.args.StandardSave(tree))
+  mgr.wait_until_finished()
+
+
+def restore_checkpoint(mgr, ts_template, key_template):
+  import orbax.checkpoint as ocp
+
+  step = mgr.latest_step()
+  if step is None:
+    _err("--resume: the checkpoint folder holds no complete checkpoint")
+  abstract = jax.tree_util.tree_map(
+      lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype),
+      dict(ts=ts_template, key=key_template, epoch=np.int64(0)))
+  tree = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+  return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"])
+
+
+def env_steps(ts) -> int:
+  return int(np.asarray(ts.env_steps.hi, np.uint64) << np.uint64(32) | np.asarray(ts.env_steps.lo, np.uint64))
+
+
+def write_outputs(out: pathlib.Path, run: dict, trainer: Trainer, ts, history: list):
+  """policy.npz, config.json and learning_curve.png (atomic writes)."""
+  from mjx_draco import policy as pol
+
+  info = trainer.env.config_dict()
+  steps = env_steps(ts)
+  pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["ppo"]["clip_obs"],
+                 extra=dict(env_steps=steps, run=run["out"]))
+  cfg = dict(run=run, env=info, env_steps=steps, written=time.strftime("%Y-%m-%d %H:%M:%S"))
+  tmp = out / "config.json.tmp"
+  tmp.write_text(json.dumps(cfg, indent=1, default=str))
+  os.replace(tmp, out / "config.json")
+  plot_curve(history, out / "learning_curve.png")
+
+
+def plot_curve(history: list, path: pathlib.Path):
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  if not history:
+    return
+  x = np.array([h["env_steps"] for h in history])
+  fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+  ax[0].plot(x, [h.get("train/episode_reward", np.nan) for h in history], "o-", ms=3)
+  ax[0].set_ylabel("mean episode reward (episodes ended in the epoch)")
+  ax[1].plot(x, [h["train/reward_per_step"] for h in history], "o-", ms=3)
+  ax[1].set_ylabel("mean reward per env step")
+  for a in ax:
+    a.set_xlabel("env steps")
+    a.grid(alpha=0.3)
+  fig.tight_layout()
+  tmp = pathlib.Path(str(path) + ".tmp.png")
+  fig.savefig(tmp, dpi=100)
+  plt.close(fig)
+  os.replace(tmp, path)
+
+
+def load_history(out: pathlib.Path, upto_steps: int) -> list:
+  path = out / "metrics.jsonl"
+  if not path.exists():
+    return []
+  rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+  rows = [r for r in rows if r["env_steps"] <= upto_steps]
+  path.write_text("".join(json.dumps(r) + "\n" for r in rows))  # drop epochs after the checkpoint
+  return rows
+
+
+# ----------------------------------------------------------------------------- main
+
+
+def train(run: dict, progress: bool = True, env=None):
+  """Run (or resume) a training; returns (trainer, training state, history)."""
+  out = pathlib.Path(run["out"])
+  out.mkdir(parents=True, exist_ok=True)
+  t_start = time.time()
+  trainer = Trainer(run, env=env)
+  key = jax.random.PRNGKey(run["seed"])
+  k_init, key = jax.random.split(key)
+  ts = trainer.init_state(k_init)
+  mgr = _manager(out)
+  epoch0 = 0
+  if run.get("resume"):
+    ts, key, epoch0 = restore_checkpoint(mgr, ts, key)
+    print(f"resumed {out} at {env_steps(ts)} env steps (epoch {epoch0})", flush=True)
+  history = load_history(out, env_steps(ts))
+  key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
+  env_state = trainer.reset_envs(k_env)
+  from tensorboardX import SummaryWriter
+
+  tb = SummaryWriter(str(out / "tb"))
+  c = run["ppo"]
+  print(f"task {run['task']} mode {run['mode']}{' (no MPC prior)' if run['no_mpc'] else ''}: {c['num_envs']} envs, "
+        f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
+        f"unroll {c['unroll_length']}), {trainer.epoch_updates} updates/epoch, episode {trainer.episode_length} steps; "
+        f"target {run['timesteps']} env steps -> {out}", flush=True)
+  bar = None
+  if progress:
+    from tqdm import tqdm
+
+    bar = tqdm(total=run["timesteps"], initial=min(env_steps(ts), run["timesteps"]), unit="step", unit_scale=True,
+               dynamic_ncols=True)
+  epoch = epoch0
+  last = {}
+  while env_steps(ts) < run["timesteps"]:
+    key, k_ep = jax.random.split(key)
+    t0 = time.time()
+    ts, env_state, stats = trainer.epoch(ts, env_state, k_ep)
+    stats = jax.device_get(stats)
+    dt = time.time() - t0
+    epoch += 1
+    m = epoch_metrics(stats)
+    n = env_steps(ts)
+    m.update(env_steps=n, epoch=epoch, sps=trainer.epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
+    history.append(m)
+    with open(out / "metrics.jsonl", "a") as f:
+      f.write(json.dumps(m) + "\n")
+    for k, v in m.items():
+      if k not in ("env_steps", "epoch"):
+        tb.add_scalar(k, v, n)
+    tb.flush()
+    last = m
+    if bar is not None:
+      bar.update(min(n, run["timesteps"]) - bar.n)
+      bar.set_postfix_str(f"{m['sps']:.0f} steps/s, r/step {m['train/reward_per_step']:.3f}, "
+                          f"ep_len {m.get('train/episode_length', float('nan')):.0f}, "
+                          f"ep_r {m.get('train/episode_reward', float('nan')):.2f}")
+    else:
+      print(f"epoch {epoch}: {n} steps, {m['sps']:.0f} steps/s, r/step {m['train/reward_per_step']:.4f}, "
+            f"ep_len {m.get('train/episode_length', float('nan')):.1f}", flush=True)
+    final = env_steps(ts) >= run["timesteps"]
+    if epoch % run["ckpt_every"] == 0 or final:
+      save_checkpoint(mgr, epoch, ts, key)
+      write_outputs(out, run, trainer, ts, history)
+  if bar is not None:
+    bar.close()
+  if not last:  # nothing left to do (resumed a finished run)
+    write_outputs(out, run, trainer, ts, history)
+  tb.close()
+  print(f"done: {env_steps(ts)} env steps in {time.time() - t_start:.0f} s; wrote {out}/policy.npz, config.json, "
+        f"learning_curve.png, metrics.jsonl, checkpoints/", flush=True)
+  return trainer, ts, history
+
+
+def main(argv=None):
+  args = parse_args(argv)
+  run = resolve(args)
+  if run.get("demo"):
+    print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
+          f"({run['ppo']['num_envs']} envs, {run['timesteps']} env steps); pass --envs/--timesteps for a real run",
+          flush=True)
+  train(run, progress=not args.no_progress)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
