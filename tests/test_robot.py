@@ -83,9 +83,9 @@ def test_measurements_match_c_and_finite_differences(draco, forward):
   d = _random_state(m, 3)
   mujoco.mj_subtreeVel(m, d)
   dx = forward(mx, mjx.put_data(m, d))
-  np.testing.assert_allclose(np.asarray(robot.com(mx, dx)), d.subtree_com[1], atol=1e-6)
-  np.testing.assert_allclose(np.asarray(robot.com_vel(mx, dx)), d.subtree_linvel[1], atol=1e-5)
-  np.testing.assert_allclose(np.asarray(robot.centroidal_momentum(mx, dx)), d.subtree_angmom[1], atol=1e-4)
+  np.testing.assert_allclose(np.asarray(robot.com(mx, dx)), d.subtree_com[1], atol=5e-7)  # measured 1.1e-7
+  np.testing.assert_allclose(np.asarray(robot.com_vel(mx, dx)), d.subtree_linvel[1], atol=3e-7)  # 4.9e-8
+  np.testing.assert_allclose(np.asarray(robot.centroidal_momentum(mx, dx)), d.subtree_angmom[1], atol=2e-6)  # 3.5e-7
 
   # CoM velocity against a central finite difference of the CoM position along qvel.
   h = 1e-6
@@ -97,7 +97,7 @@ def test_measurements_match_c_and_finite_differences(draco, forward):
     mujoco.mj_comPos(m, d2)
     return d2.subtree_com[1].copy()
   vc_fd = (com_at(1) - com_at(-1)) / (2 * h)
-  np.testing.assert_allclose(np.asarray(robot.com_vel(mx, dx)), vc_fd, atol=1e-4)
+  np.testing.assert_allclose(np.asarray(robot.com_vel(mx, dx)), vc_fd, atol=3e-7)  # measured 4.9e-8
 
   # Momentum about a point: L_p = sum_b [spin_b + m_b (x_b - p) x v_b], built here from C MuJoCo's
   # per-body quantities and finite-difference body velocities (independent of robot.py's formula).
@@ -116,7 +116,7 @@ def test_measurements_match_c_and_finite_differences(draco, forward):
     mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, b, w, 0)
     L_ref += R @ (m.body_inertia[b] * (R.T @ w[:3])) + m.body_mass[b] * np.cross(d.xipos[b] - p, vb[b])
   L = np.asarray(robot.momentum_about(mx, dx, jnp.asarray(p, dtype=jnp.float32)))
-  np.testing.assert_allclose(L, L_ref, atol=2e-4)
+  np.testing.assert_allclose(L, L_ref, atol=1e-5)  # measured 2.3e-6 (|L| 9.6)
 
 
 def test_alip_state_and_euler(draco, forward):
@@ -127,17 +127,30 @@ def test_alip_state_and_euler(draco, forward):
   d.qvel[0] = 0.3  # base moving along world x
   mujoco.mj_forward(m, d)
   dx = forward(mx, mjx.put_data(m, d))
-  np.testing.assert_allclose(np.asarray(robot.torso_euler(idx, dx)), [0.0, 0.0, 0.7], atol=1e-5)
+  np.testing.assert_allclose(np.asarray(robot.torso_euler(idx, dx)), [0.0, 0.0, 0.7], atol=1e-6)  # 1.2e-8
   p_st = d.site_xpos[idx.foot_site[1]]
   x4, extra = robot.alip_state(mx, dx, jnp.asarray(p_st, jnp.float32), jnp.float32(0.7), z_h=0.69)
   Rz = np.array([[np.cos(0.7), -np.sin(0.7), 0], [np.sin(0.7), np.cos(0.7), 0], [0, 0, 1]])
   r = Rz.T @ (d.subtree_com[1] - p_st)
-  np.testing.assert_allclose(np.asarray(x4[:2]), r[:2], atol=1e-5)
-  assert float(extra[0]) == pytest.approx(r[2], abs=1e-5)
+  np.testing.assert_allclose(np.asarray(x4[:2]), r[:2], atol=1e-6)  # measured 5e-9
+  assert float(extra[0]) == pytest.approx(r[2], abs=5e-7)  # measured 6.8e-8
   # Pure translation at 0.3 m/s along world x: L_y ~ m z_H v_x' in the rotated frame.
   v = Rz.T @ np.array([0.3, 0, 0])
-  assert float(x4[3]) == pytest.approx(m.body_subtreemass[1] * 0.69 * v[0], rel=1e-3)
-  assert float(x4[2]) == pytest.approx(-m.body_subtreemass[1] * 0.69 * v[1], rel=1e-3)
+  assert float(x4[3]) == pytest.approx(m.body_subtreemass[1] * 0.69 * v[0], rel=3e-6)  # measured 3.5e-7
+  assert float(x4[2]) == pytest.approx(-m.body_subtreemass[1] * 0.69 * v[1], rel=3e-6)  # 1.8e-7
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_torso_euler_generic_orientation(draco, forward, seed):
+  """Torso (roll, pitch, yaw) at random base orientations vs scipy's ZYX decomposition of C MuJoCo's frame."""
+  from scipy.spatial.transform import Rotation  # pylint: disable=import-outside-toplevel
+
+  m, idx, mx = draco
+  d = _random_state(m, seed)
+  dx = forward(mx, mjx.put_data(m, d))
+  ref = Rotation.from_matrix(d.site_xmat[idx.torso_site].reshape(3, 3)).as_euler("ZYX")[::-1]
+  assert np.abs(ref[:2]).min() > 0.3  # roll and pitch far from zero
+  np.testing.assert_allclose(np.asarray(robot.torso_euler(idx, dx)), ref, atol=1e-6)  # measured 1.2e-7
 
 
 @pytest.mark.slow
