@@ -105,6 +105,11 @@ def build(args):
     cfg = dataclasses.replace(cfg, balance_time=float("inf"))
   mx = robot.put_model(m)
   ctrl = controller.Controller(m, idx, cfg)
+  policy_fn, policy_kw = (None, {})
+  if getattr(args, "policy", None):  # trained residual policy (.npz of train.ppo)
+    from mjx_draco import policy as policy_mod
+
+    policy_fn, policy_kw = policy_mod.rollout_residual(args.policy, args.once_per_step)
   ticks = cfg.plan_every
   push = parse_push(args.push)
   dt = float(m.opt.timestep)
@@ -123,7 +128,9 @@ def build(args):
         on = (t_plan >= t0 - 1e-6) & (t_plan < t0 + dur - 1e-6)
         fvec = f * jnp.array([np.cos(np.deg2rad(direction)), np.sin(np.deg2rad(direction)), 0.0])
         xfrc = d.xfrc_applied.at[idx.torso_body, :3].set(jnp.where(on, fvec, 0.0))
-      d_new, s_new, info = ctrl.control_step(mx_e, d, s, cmd, once_per_step=args.once_per_step, xfrc_applied=xfrc)
+      residual = None if policy_fn is None else policy_fn(mx_e, d, s, c)
+      d_new, s_new, info = ctrl.control_step(mx_e, d, s, cmd, residual=residual, once_per_step=args.once_per_step,
+                                             xfrc_applied=xfrc, **policy_kw)
       rpy = robot.torso_euler(idx, d_new)
       # Fall: CoM too low above the ground plane under it, too much tilt, or a non-finite state.
       com = robot.com(mx_e, d_new)
@@ -312,6 +319,8 @@ def parse_args(argv=None):
   p.add_argument("--plot", default=None)
   p.add_argument("--video", default=None)
   p.add_argument("--trace-envs", type=int, default=4)
+  p.add_argument("--policy", default=None,
+                 help="trained residual policy (policy.npz of train.ppo) added to the MPC footsteps")
   args = p.parse_args(argv)
   if args.envs < 1:
     raise SystemExit("--envs must be >= 1")

@@ -121,6 +121,24 @@ class NumpyPolicy:
     a = h @ self.head[0] + self.head[1]
     return np.clip(a, -1.0, 1.0)
 
+  def as_jax(self):
+    """The same deterministic policy as a jnp function (weights as constants), for jitted rollouts."""
+    import jax
+    import jax.numpy as jnp
+
+    hi = jax.lax.Precision.HIGHEST
+    layers = [(jnp.asarray(w), jnp.asarray(b)) for w, b in self.layers]
+    head = (jnp.asarray(self.head[0]), jnp.asarray(self.head[1]))
+    mean, std, clip = jnp.asarray(self.mean), jnp.asarray(self.std), self.clip_obs
+
+    def f(obs):
+      h = jnp.clip((obs - mean) / std, -clip, clip)
+      for w, b in layers:
+        h = jnp.tanh(jnp.matmul(h, w, precision=hi) + b)
+      return jnp.clip(jnp.matmul(h, head[0], precision=hi) + head[1], -1.0, 1.0)
+
+    return f
+
   def check_env(self, obs_layout, task=None, mode=None):
     """Raise ValueError with a clear message if an env does not match this policy."""
     if tuple(obs_layout) != self.obs_layout:
@@ -156,3 +174,28 @@ def jax_inference(networks, params, deterministic=True):
 
   fn = ppo_networks.make_inference_fn(networks)((params[0], params[1]), deterministic=deterministic)
   return lambda obs, key=jax.random.PRNGKey(0): fn(obs, key)[0]
+
+
+def rollout_residual(path, once_per_step: bool):
+  """For `eval.rollout --policy`: (fn(mx, d, s, cmd (3,)) -> residual, control_step kwargs), after
+  checking that the policy fits the rollout (clear one-line errors otherwise)."""
+  try:
+    p = load_policy(path)
+  except (FileNotFoundError, ValueError) as e:
+    raise SystemExit(f"--policy: {e}")
+  mode = "low" if once_per_step else "high"
+  if p.mode != mode:
+    hint = "pass --once-per-step" if p.mode == "low" else "drop --once-per-step"
+    raise SystemExit(f"--policy {path} was trained in mode '{p.mode}', the rollout runs mode '{mode}': {hint}")
+  from mjx_draco import env as env_mod
+  from mjx_draco import tasks
+
+  try:
+    env = env_mod.make(p.task, mode=p.mode)
+    p.check_env(env.obs_layout, mode=mode)
+  except (ValueError, NotImplementedError) as e:
+    raise SystemExit(f"--policy {path}: {e}")
+  fn = p.as_jax()
+  prior = tasks.get_task(p.task).prior
+  kw = {} if prior == "mpc" else {"prior": prior}
+  return (lambda mx, d, s, cmd: fn(env.observation(env.measure(mx, d, s, cmd)))), kw

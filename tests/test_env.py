@@ -77,7 +77,7 @@ def test_terminated_set():
 def hf_walk():
   """Forward at 0.3 m/s, right stance, zero residual: env states and the plain controller's rollout."""
   env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right")
-  n = 40
+  n = 52
   step = jax.jit(env.step)
   st = env.reset(jax.random.PRNGKey(0))
   states = [st]

@@ -11,6 +11,7 @@ import ml_collections
 
 SAMPLES_PER_UPDATE = 32768
 MINIBATCH_SAMPLES = 2048
+MIN_UPDATES = 8  # a short run gets smaller updates rather than one big one
 
 
 def ppo_config() -> ml_collections.ConfigDict:
@@ -52,10 +53,11 @@ def adapt_batch(num_envs: int, unroll_length: int, timesteps: int, samples_per_u
                 minibatch_samples: int = MINIBATCH_SAMPLES) -> tuple[int, int]:
   """(batch_size, num_minibatches) for num_envs: about samples_per_update per update (fewer when the
   whole run is shorter), minibatches of about minibatch_samples, and trajectories per update a
-  multiple of num_envs (the constraint of brax's PPO)."""
+  multiple of num_envs (the constraint of brax's PPO). Short runs get at least MIN_UPDATES updates
+  where the env count allows."""
   per_collect = num_envs * unroll_length
   k = max(1, round(samples_per_update / per_collect))
-  k = max(1, min(k, timesteps // per_collect))
+  k = max(1, min(k, timesteps // per_collect, timesteps // (per_collect * MIN_UPDATES)))
   traj = num_envs * k
   want = max(1, round(traj * unroll_length / minibatch_samples))
   nmb = min(range(1, traj + 1), key=lambda n: (traj % n != 0, abs(n - want)))

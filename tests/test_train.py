@@ -1,0 +1,87 @@
+"""train.ppo: argument errors (one line, no traceback), batch adaptation, and a smoke run that trains,
+checkpoints, resumes from the full training state, and exports a policy that NumPy runs like JAX."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train import config as tconfig
+from train import ppo
+
+
+def _cli_error(*argv, tmp_path):
+  r = subprocess.run([sys.executable, "-m", "train.ppo", *argv], capture_output=True, text=True, cwd=tmp_path.parent,
+                     env=dict(__import__("os").environ, PYTHONPATH=str(__import__("pathlib").Path(__file__).parents[1])))
+  assert r.returncode != 0
+  err = r.stderr.strip().splitlines()
+  assert "Traceback" not in r.stderr, r.stderr
+  return err[-1]
+
+
+def test_arguments_are_validated(tmp_path):
+  assert "unknown task 'flying'" in _cli_error("--task", "flying", tmp_path=tmp_path)
+  assert "unknown mode 'medium'" in _cli_error("--mode", "medium", tmp_path=tmp_path)
+  assert "--timesteps must be > 0" in _cli_error("--timesteps", "0", tmp_path=tmp_path)
+  assert "cannot be used with batch_size" in _cli_error("--envs", "3", "--batch-size", "4", "--num-minibatches", "2",
+                                                          tmp_path=tmp_path)
+  assert "no checkpoint in" in _cli_error("--resume", "--out", str(tmp_path / "empty"), tmp_path=tmp_path)
+
+
+def test_batch_adaptation():
+  assert tconfig.adapt_batch(4096, 8, 16_000_000) == (256, 16)  # the paper-sized default
+  for envs, steps in ((8, 2000), (3, 100), (1, 8), (1000, 10**7), (6, 50)):
+    bs, nmb = tconfig.adapt_batch(envs, 8, steps)
+    assert tconfig.batch_error(envs, bs, nmb) is None
+    assert bs * nmb * 8 <= max(steps, envs * 8)  # no more samples per update than the run asks for
+  assert tconfig.batch_error(3, 4, 2) is not None
+
+
+@pytest.mark.slow
+def test_train_resume_export(tmp_path):
+  out = tmp_path / "run"
+  base = ["--envs", "2", "--unroll-length", "4", "--episode-length", "20", "--epoch-updates", "1", "--no-progress",
+          "--out", str(out), "--seed", "1"]
+  assert ppo.main(base + ["--timesteps", "128"]) == 0  # 2 epochs of one 64-sample update
+  for f in ("policy.npz", "config.json", "learning_curve.png", "metrics.jsonl"):
+    assert (out / f).exists(), f
+  rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
+  assert [r["env_steps"] for r in rows] == [64, 128]
+  assert all(np.isfinite(r["train/reward_per_step"]) for r in rows)
+  assert any(k.startswith("reward/") for k in rows[-1])  # reward terms reach the logs
+  assert list((out / "tb").iterdir())
+
+  # The checkpoint holds the full training state: restore it into a fresh trainer and compare.
+  run = json.loads((out / "config.json").read_text())["run"]
+  trainer = ppo.Trainer(run)
+  template = trainer.init_state(jax.random.PRNGKey(0))
+  ts, key, epoch = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
+  assert epoch == 2 and ppo.env_steps(ts) == 128
+  adam = ts.optimizer_state[1][0]
+  assert int(adam.count) == 2 * run["ppo"]["num_updates_per_batch"] * run["ppo"]["num_minibatches"]
+  assert float(jnp.abs(adam.mu["policy"]["params"]["Dense_0"]["kernel"]).max()) > 0
+  assert ppo.env_steps(template) == 0
+
+  # NumPy inference of the exported policy == brax's JAX policy of the checkpointed params.
+  from mjx_draco import policy as pol
+
+  p = pol.load_policy(out / "policy.npz")
+  assert p.observation_size == trainer.env.observation_size and p.task == "forward" and p.mode == "high"
+  obs = np.asarray(jax.vmap(trainer.env.reset)(jax.random.split(jax.random.PRNGKey(5), 64)).obs)
+  obs = obs + np.random.default_rng(0).normal(size=obs.shape).astype(np.float32) * np.abs(obs).mean(0)
+  a_jax = np.clip(np.asarray(pol.jax_inference(trainer.nets, trainer.params(ts))(jnp.asarray(obs))), -1, 1)
+  np.testing.assert_allclose(p(obs), a_jax, atol=1e-5)
+  assert np.abs(a_jax).max() > 0  # trained: no longer the zero residual
+
+  # Resume continues from the checkpoint (step count, epoch) to the new target.
+  assert ppo.main(["--resume", "--out", str(out), "--timesteps", "192", "--no-progress"]) == 0
+  rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
+  assert [r["env_steps"] for r in rows] == [64, 128, 192] and rows[-1]["epoch"] == 3
+  ts2, _, epoch2 = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
+  assert epoch2 == 3 and int(ts2.optimizer_state[1][0].count) == 3 * 10 * run["ppo"]["num_minibatches"]
+  with pytest.raises(SystemExit, match="already holds a run"):
+    ppo.main(base + ["--timesteps", "128"])
