@@ -115,3 +115,16 @@ def test_robot_mass_and_motor_limits(draco):
     joint = name[2:] if name[:2] in ("l_", "r_") else name
     np.testing.assert_allclose(m.actuator_ctrlrange[i], [-_EFFORT[joint], _EFFORT[joint]],
                                err_msg=name)
+
+
+def test_qp_defaults_are_osqp():
+  """[A 3.1]: OSQP's defaults alpha 1.6, sigma 1e-6 (and rho 0.1, the start of the adaptive rule)."""
+  import inspect  # pylint: disable=import-outside-toplevel
+
+  from mjx_draco import qp  # pylint: disable=import-outside-toplevel
+
+  for fn in (qp.solve, qp.solve_factored):
+    assert inspect.signature(fn).parameters["alpha"].default == 1.6
+  for fn in (qp.solve, qp.factorize, qp.factorize_host):
+    assert inspect.signature(fn).parameters["sigma"].default == 1e-6
+  assert qp.RHO_INIT == 0.1 and qp.RHO_RANGE == (1e-6, 1e6) and qp.RHO_SEGMENT == 25

@@ -72,8 +72,11 @@ def _soft_objective(P, q, C, l, u, w, x):
   return obj + pen, np.max(np.where(hard, d, 0.0), 1)
 
 
-def _check(name, data, ref, sol, w=None, x_tol=2e-3, p95_tol=1e-4):
-  """Compare x, objective and violation of ADMM vs reference and print stats."""
+def _check(name, data, ref, sol, w=None, *, x_tol, p95_tol, gap_tol, viol_tol):
+  """Compare x, objective and violation of ADMM vs reference and print stats.
+
+  The bounds passed by the tests sit 3-4x above the values measured on CPU (in comments).
+  """
   P, q, C, l, u = data
   x = np.asarray(sol.x, np.float64)
   err = np.abs(x - ref).max(1)
@@ -87,8 +90,8 @@ def _check(name, data, ref, sol, w=None, x_tol=2e-3, p95_tol=1e-4):
   assert np.all(np.isfinite(x))
   assert np.percentile(err, 95) < p95_tol
   assert err.max() < x_tol
-  assert gap.max() < 1e-3
-  assert v_a.max() < 1e-3
+  assert gap.max() < gap_tol
+  assert v_a.max() < viol_tol
 
 
 @functools.cache
@@ -118,14 +121,16 @@ def test_feasible_active(plain_set):
   cx = np.einsum("bij,bj->bi", C, ref)
   active = (np.abs(cx - l) < 1e-6) | (np.abs(cx - u) < 1e-6)
   assert active.any(1).mean() > 0.9  # almost every instance has active rows
-  _check("feasible", (P, q, C, l, u), ref, _run(data))
+  # measured: |dx| p95 2.7e-6, max 8.3e-5, objective gap 2.1e-5, violation 6.8e-5
+  _check("feasible", (P, q, C, l, u), ref, _run(data), p95_tol=1e-5, x_tol=3e-4, gap_tol=8e-5,
+         viol_tol=2.5e-4)
 
 
 def test_inverse_factor_matches_cholesky(plain_set):
   data, _ = plain_set
   a = _run(data, iters=200)
   b = _run(data, iters=200, method="inv")
-  np.testing.assert_allclose(a.x, b.x, atol=2e-4)
+  np.testing.assert_allclose(a.x, b.x, atol=2e-5)  # measured 4.4e-6
 
 
 def test_infeasible_soft_rows():
@@ -135,7 +140,9 @@ def test_infeasible_soft_rows():
                  for i in range(5)]
   assert all("infeasible" in s for s in hard_status), hard_status
   ref = _reference(P, q, C, l, u, w)
-  _check("infeasible+soft", (P, q, C, l, u), ref, _run(data, soft=True), w=w)
+  # measured: p95 2.5e-6, max 3.9e-6, gap 9.1e-6, hard-row violation 3.4e-6
+  _check("infeasible+soft", (P, q, C, l, u), ref, _run(data, soft=True), w=w, p95_tol=1e-5,
+         x_tol=1.5e-5, gap_tol=3e-5, viol_tol=1.2e-5)
 
 
 def test_exact_equality():
@@ -143,11 +150,13 @@ def test_exact_equality():
   P, q, C, l, u, _, E, e = data
   ref = _reference(P, q, C, l, u, E=E, e=e)
   sol = _run(data, eq=True)
-  _check("equality", (P, q, C, l, u), ref, sol)
+  # measured: p95 1.0e-6, max 3.7e-6, gap 5.2e-6, violation 1.3e-6
+  _check("equality", (P, q, C, l, u), ref, sol, p95_tol=4e-6, x_tol=1.5e-5, gap_tol=2e-5,
+         viol_tol=5e-6)
   eq_res = np.abs(np.einsum("bij,bj->bi", E, np.asarray(sol.x)) - e).max()
-  assert eq_res < 1e-4, eq_res
+  assert eq_res < 5e-6, eq_res  # measured 1.3e-6
   # nu is the equality multiplier: KKT stationarity holds.
-  assert np.max(sol.dual_res) < 1e-2
+  assert np.max(sol.dual_res) < 1e-4  # measured 1.8e-5
 
 
 def test_exact_equality_wbc_size():
@@ -155,8 +164,9 @@ def test_exact_equality_wbc_size():
   data = _random_qps(np.random.default_rng(3), 100, n=43, m=50, p_eq=6)
   P, q, C, l, u, _, E, e = data
   ref = _reference(P, q, C, l, u, E=E, e=e)
+  # measured: p95 2.2e-5, max 7.4e-5, gap 2.8e-5, violation 2.3e-5
   _check("equality n=43", (P, q, C, l, u), ref, _run(data, iters=500, eq=True),
-         x_tol=5e-3, p95_tol=1e-3)
+         x_tol=3e-4, p95_tol=8e-5, gap_tol=1e-4, viol_tol=8e-5)
 
 
 def test_warm_start_and_residuals(plain_set):
@@ -170,7 +180,7 @@ def test_warm_start_and_residuals(plain_set):
   s2 = run(s1[:3], 50)
   s3 = run(cold, 100)
   # Warm-starting 50 + 50 iterations equals 100 cold iterations (same ADMM state).
-  np.testing.assert_allclose(s2.x, s3.x, atol=1e-5)
+  np.testing.assert_allclose(s2.x, s3.x, atol=1e-6)  # measured: identical
   assert float(s2.prim_res) <= float(s1.prim_res) + 1e-6
   assert s1.x.shape == (8,) and s1.z.shape == (16,) and s1.y.shape == (16,)
   assert s1.nu.shape == (0,)
@@ -199,7 +209,8 @@ def test_gradient_through_unrolled_loop(plain_set):
   for j in range(3):
     d = jnp.zeros_like(q).at[j].set(h)
     fd = (f(q + d) - f(q - d)) / (2 * h)
-    assert abs(float(fd) - float(g[j])) < 2e-2 * (1 + abs(float(g[j]))), (fd, g[j])
+    # measured relative differences 1.4e-4 .. 3.9e-4 (float32 central differences, h = 1e-2)
+    assert abs(float(fd) - float(g[j])) < 2e-3 * (1 + abs(float(g[j]))), (fd, g[j])
 
 
 def _rel_err(x, ref):
