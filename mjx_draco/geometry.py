@@ -29,13 +29,19 @@ def heading(mat: jnp.ndarray) -> jnp.ndarray:
 
 
 def rot_log(mat: jnp.ndarray) -> jnp.ndarray:
-  """Rotation vector (axis * angle) of a rotation matrix; safe near 0 and below pi."""
+  """Rotation vector (axis * angle) of a rotation matrix; safe near 0 and below pi.
+
+  Gradients are finite at the identity too: the angle comes from atan2(sin, cos) with sin from the
+  skew part (no arccos, whose derivative is infinite at cos = 1), and near zero the series
+  angle / (2 sin) = 1/2 + (1 - cos) / 6 is used, with the square root guarded ("double where").
+  """
+  w = jnp.stack([mat[2, 1] - mat[1, 2], mat[0, 2] - mat[2, 0], mat[1, 0] - mat[0, 1]])  # 2 sin(angle) axis
   cos = jnp.clip((jnp.trace(mat) - 1.0) * 0.5, -1.0, 1.0)
-  angle = jnp.arccos(cos)
-  w = jnp.stack([mat[2, 1] - mat[1, 2], mat[0, 2] - mat[2, 0], mat[1, 0] - mat[0, 1]])
-  sin = jnp.sin(angle)
-  small = sin < 1e-6
-  scale = jnp.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * jnp.where(small, 1.0, sin)))
+  s2 = jnp.sum(w * w)  # 4 sin^2
+  small = s2 < 1e-10
+  sin = 0.5 * jnp.sqrt(jnp.where(small, 1.0, s2))
+  angle = jnp.arctan2(sin, cos)
+  scale = jnp.where(small, 0.5 + (1.0 - cos) / 6.0, angle / (2.0 * sin))
   return scale * w
 
 

@@ -251,3 +251,15 @@ def test_gradient_matches_finite_differences():
   err = np.linalg.norm(g - fd) / np.linalg.norm(fd)
   print("gradient", g.tolist(), "finite differences", fd.tolist(), "relative error", err)
   assert err < 0.05
+
+
+def test_rot_log_gradient_at_identity():
+  """geometry.rot_log has a finite gradient at (and near) the identity, equal to finite differences."""
+  from mjx_draco import geometry
+
+  axis = jnp.array([0.3, -0.5, 0.8])
+  f = lambda t: jnp.sum(geometry.rot_log(jax.scipy.linalg.expm(t * geometry.skew(axis))) * jnp.array([1.0, 2.0, 3.0]))  # noqa: E731
+  for t0 in (0.0, 1e-6, 1e-3, 0.5):
+    g = float(jax.grad(f)(jnp.float32(t0)))
+    assert np.isfinite(g)
+    np.testing.assert_allclose(g, float(axis @ jnp.array([1.0, 2.0, 3.0])), rtol=2e-3)
