@@ -88,8 +88,8 @@ def test_z_matches_finite_differences_and_late_touchdown():
   zp, zm = np.asarray(ref_p.pos[:, 2]), np.asarray(ref_m.pos[:, 2])
   floor = 0.03 - CFG.late_depth
   smooth = np.asarray(ts) < T + (0.03 - floor) / -CFG.v_td - 2 * h  # away from the floor kink
-  np.testing.assert_allclose(((zp - zm) / (2 * h))[smooth], dz[smooth], atol=1e-6)
-  np.testing.assert_allclose(((zp - 2 * z + zm) / h**2)[smooth], ddz[smooth], atol=5e-3)
+  np.testing.assert_allclose(((zp - zm) / (2 * h))[smooth], dz[smooth], atol=1.5e-7)  # measured 2.8e-8
+  np.testing.assert_allclose(((zp - 2 * z + zm) / h**2)[smooth], ddz[smooth], atol=5e-3)  # 2.8e-3
   r0 = _np(swing.evaluate(st, 0.0, CFG))
   assert abs(r0[1][2]) < 1e-12 and abs(r0[2][2]) < 1e-9
   rT = _np(swing.evaluate(st, T, CFG))
@@ -117,11 +117,11 @@ def test_replan_continuity_c2(t_r):
   pm = np.asarray(swing.evaluate(st, t_r - h, CFG).pos)  # old segment
   p0 = np.asarray(swing.evaluate(new, t_r, CFG).pos)
   pp = np.asarray(swing.evaluate(new, t_r + h, CFG).pos)  # new segment
-  np.testing.assert_allclose((pp - pm) / (2 * h), after[1], atol=1e-6)
-  np.testing.assert_allclose((pp - 2 * p0 + pm) / h**2, after[2], atol=2e-2)
+  np.testing.assert_allclose((pp - pm) / (2 * h), after[1], atol=1e-8)  # measured 1.9e-9
+  np.testing.assert_allclose((pp - 2 * p0 + pm) / h**2, after[2], atol=1.5e-2)  # measured 3.7e-3
   ym = float(swing.evaluate(st, t_r - h, CFG).yaw)
   yp = float(swing.evaluate(new, t_r + h, CFG).yaw)
-  np.testing.assert_allclose((yp - ym) / (2 * h), after[4], atol=1e-6)
+  np.testing.assert_allclose((yp - ym) / (2 * h), after[4], atol=7e-8)  # measured 1.4e-8
   end = _np(swing.evaluate(new, T, CFG))
   np.testing.assert_allclose(end[0][:2], [0.38, 0.05], atol=1e-12)
   np.testing.assert_allclose(end[1][:2], 0.0, atol=1e-9)
@@ -147,8 +147,8 @@ def test_many_replans_are_c1_against_finite_differences():
     ref = _np(swing.evaluate(next(s for t0, s in reversed(segments) if t0 <= tq + 1e-12), tq, cfg))
     fd_v = (pos_of(tq + h) - pos_of(tq - h)) / (2 * h)
     fd_a = (pos_of(tq + h) - 2 * pos_of(tq) + pos_of(tq - h)) / h**2
-    np.testing.assert_allclose(fd_v, ref[1], atol=1e-5)
-    np.testing.assert_allclose(fd_a, ref[2], atol=2e-2)
+    np.testing.assert_allclose(fd_v, ref[1], atol=1e-8)  # measured 1.4e-9
+    np.testing.assert_allclose(fd_a, ref[2], atol=2e-2)  # measured 5.4e-3 (FD roundoff at h = 1e-6)
 
 
 def test_rpc_profile_jumps_on_replan_and_matches_formula():
