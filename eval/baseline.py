@@ -7,7 +7,8 @@ The `fixed` suite runs every case for --seconds (default 20) and judges it by th
 window (in-place and forward: the whole run; the others: the first 10 s). The `ramps` suite raises
 one command every 2 s (see eval.rollout.PROFILES) and reports the command in force when the robot
 fell: where the baseline starts to fail. The `pushes` suite applies the paper's long, medium and
-short pushes forward and sideways while stepping in place.
+short pushes forward and sideways while stepping in place. The `slopes` suite walks at 0.2 m/s for
+10 s on floors tilted up and down, sagittally and laterally, and reports the steepest walked.
 """
 
 import argparse
@@ -31,6 +32,12 @@ RAMPS = ("forward-ramp", "lateral-ramp", "turn-ramp")
 # The paper's push types on the torso while stepping in place: (force N, duration s); each is applied
 # forward (0 deg) and to the left (90 deg) at t = 3 s, then the run goes on to 7 s.
 PUSHES = {"long": (35.0, 1.0), "medium": (100.0, 0.1), "short": (350.0, 0.0175)}
+# Slopes walked at 0.2 m/s for 10 s: floor angles (degrees) in each of four ways (signed angle, rising
+# direction): uphill/downhill ahead (sagittal) and rising/falling to the left (lateral: the robot
+# walks along the contour). The paper's steepest is 11.5 degrees.
+SLOPE_ANGLES = (5.0, 10.0, 11.5, 15.0, 17.5, 20.0, 25.0)
+SLOPE_WAYS = {"uphill": (1.0, 0.0), "downhill": (-1.0, 0.0), "lateral, rising left": (1.0, 90.0),
+              "lateral, rising right": (-1.0, 90.0)}
 
 
 def run_fixed(seconds: float, out: pathlib.Path | None):
@@ -124,7 +131,35 @@ def run_pushes(seconds: float = 7.0, t_push: float = 3.0):
   return rows
 
 
-def table(fixed, ramps, pushes=()) -> str:
+def run_slopes(seconds: float = 10.0, vx: float = 0.2, out: pathlib.Path | None = None):
+  """Every (way, angle) of SLOPE_WAYS x SLOPE_ANGLES in one batched rollout; per way, the steepest
+  angle walked (no fall for `seconds`, mean speed >= half the command) with every gentler one walked too."""
+  cases = [(way, a) for way in SLOPE_WAYS for a in SLOPE_ANGLES]
+  args = rollout.parse_args(["--envs", str(len(cases)), "--seconds", str(seconds), "--stance", "right",
+                             "--vx", str(vx), "--trace-envs", "0"])
+  slopes = [(SLOPE_WAYS[w][0] * a, SLOPE_WAYS[w][1]) for w, a in cases]
+  res, _, _ = rollout.rollout(args, slopes=slopes)
+  rows = []
+  for way in SLOPE_WAYS:
+    per = []
+    for i, (w, a) in enumerate(cases):
+      if w == way:
+        per.append(dict(deg=a, survived=not res["fell"][i], time_alive_s=res["time_alive_s"][i],
+                        mean_vx=res["mean_vx"][i], mean_vy=res["mean_vy"][i], qp_fallbacks=res["qp_fallbacks"][i],
+                        max_abs_tau=res["max_abs_tau"][i]))
+    steepest = 0.0
+    for r in per:  # walked: no fall and at least half the commanded speed
+      r["walked"] = bool(r["survived"] and r["mean_vx"] >= 0.5 * vx)
+      if not r["walked"]:
+        break
+      steepest = r["deg"]
+    rows.append(dict(case=way, cmd_vx=vx, seconds=seconds, steepest_deg=steepest, per_angle=per))
+  if out:
+    (out / "slopes.json").write_text(json.dumps(dict(rows=rows, result=res)))
+  return rows
+
+
+def table(fixed, ramps, pushes=(), slopes=()) -> str:
   """Markdown tables of both suites."""
   lines = []
   if fixed:
@@ -147,12 +182,21 @@ def table(fixed, ramps, pushes=()) -> str:
     for r in pushes:
       lines.append(f"| {r['case']} | {'forward' if r['direction_deg'] == 0 else 'left'} | {r['impulse_Ns']:.2f} | "
                    f"{'yes' if r['survived'] else 'NO'} | {r['time_alive_s']:.2f} |")
+  if slopes:
+    angles = [p["deg"] for p in slopes[0]["per_angle"]]
+    lines += ["", "| slope, vx 0.2 m/s, 10 s (cell: mean vx) | steepest walked (deg) | " + " | ".join(f"{a:g} deg" for a in angles) + " |",
+              "|---|---|" + "---|" * len(angles)]
+    for r in slopes:
+      cells = " | ".join(f"{p['mean_vx']:.2f} m/s" + ("" if p["walked"] else " (too slow)") if p["survived"]
+                         else f"fell {p['time_alive_s']:.1f} s"
+                         for p in r["per_angle"])
+      lines.append(f"| {r['case']} | {r['steepest_deg']:g} | {cells} |")
   return "\n".join(lines)
 
 
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--suite", choices=["fixed", "ramps", "pushes", "all"], default="all")
+  p.add_argument("--suite", choices=["fixed", "ramps", "pushes", "slopes", "all"], default="all")
   p.add_argument("--seconds", type=float, default=20.0, help="length of the fixed-command run")
   p.add_argument("--ramp-seconds", type=float, default=10.0)
   p.add_argument("--out", default=None, help="folder for JSON, plots and table.md")
@@ -163,11 +207,13 @@ def main(argv=None):
   fixed = run_fixed(args.seconds, out) if args.suite in ("fixed", "all") else []
   ramps = run_ramps(args.ramp_seconds, out) if args.suite in ("ramps", "all") else []
   pushes = run_pushes() if args.suite in ("pushes", "all") else []
-  md = table(fixed, ramps, pushes)
+  slopes = run_slopes(out=out) if args.suite in ("slopes", "all") else []
+  md = table(fixed, ramps, pushes, slopes)
   print(md)
   if out:
     (out / "table.md").write_text(md + "\n")
-    (out / "summary.json").write_text(json.dumps(dict(fixed=fixed, ramps=ramps, pushes=pushes), indent=1))
+    (out / "summary.json").write_text(json.dumps(dict(fixed=fixed, ramps=ramps, pushes=pushes, slopes=slopes),
+                                                 indent=1))
   return fixed, ramps
 
 

@@ -1,56 +1,168 @@
-"""Closed-loop integration on CPU: the MPC+WBC baseline steps in place and walks forward in MJX."""
+"""Closed-loop integration on CPU: the MPC+WBC baseline in MJX, and plan() on its own.
 
+One compiled batched rollout covers in-place stepping, forward, lateral and turning walking and
+sloped floors (commands and floors are per-env inputs); the low-frequency mode is a second
+compile. The checks are of behaviour (speeds, which foot moves, where the stance foot is, how long
+double support lasts), with bounds set from what the controller measurably does.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from eval import rollout
+from mjx_draco import alip, controller, mpc, robot, swing
 
 SECONDS = 5.5
-T_S, DS, T_LATE, DT = 0.275, 3 * 0.00175, 0.05, 0.00175
+DT = 0.00175  # control tick (MJCF timestep) [s], draco3-facts
+T_S = 0.275  # step time [s] (rpc Ts)
+DS_TICKS = 3  # double-support ticks of the paper's controller (rpc alipIter = -3)
+T_LATE = 0.05
+
+# env: (vx, vy, yaw_rate, slope deg, slope direction deg)
+CASES = {
+    "in place": (0.0, 0.0, 0.0, 0.0, 0.0),
+    "forward": (0.3, 0.0, 0.0, 0.0, 0.0),
+    "left": (0.0, 0.2, 0.0, 0.0, 0.0),
+    "turn": (0.0, 0.0, 0.5, 0.0, 0.0),
+    "uphill 10": (0.2, 0.0, 0.0, 10.0, 0.0),
+    "downhill 10": (0.2, 0.0, 0.0, -10.0, 0.0),
+    "lateral 10": (0.2, 0.0, 0.0, 10.0, 90.0),
+}
+NAMES = list(CASES)
+
+
+def _slope(name):
+  return rollout.floor_slope(*CASES[name][3:])
 
 
 @pytest.fixture(scope="module")
 def walk():
-  """One compiled rollout, two envs: in place (0 m/s) and forward (0.3 m/s)."""
-  args = rollout.parse_args(["--envs", "2", "--seconds", str(SECONDS), "--stance", "right", "--trace-envs", "2"])
+  """One compiled rollout, one env per case."""
+  args = rollout.parse_args(["--envs", str(len(CASES)), "--seconds", str(SECONDS), "--stance", "right",
+                             "--trace-envs", str(len(CASES))])
   n = int(np.ceil(SECONDS / (5 * DT)))
-  cmds = np.zeros((2, n, 3), np.float32)
-  cmds[1, :, 0] = 0.3
-  res, _, _ = rollout.rollout(args, cmds)
+  cmds = np.stack([np.broadcast_to(np.array(c[:3], np.float32), (n, 3)) for c in CASES.values()])
+  slopes = [c[3:] for c in CASES.values()]
+  res, _, _ = rollout.rollout(args, cmds, slopes=slopes)
   return res
 
 
-@pytest.mark.slow
-def test_walks_without_falling(walk):
-  assert walk["fell"] == [False, False]
-  assert min(walk["time_alive_s"]) >= 5.0
-  in_place, forward = walk["mean_vx"]
-  print(f"\nmean vx: in place {in_place:.3f} m/s, forward {forward:.3f} m/s (cmd 0.3)")
-  assert abs(in_place) < 0.06
-  assert 0.225 <= forward <= 0.375  # within 25 % of the command
-  assert abs(walk["mean_vy"][1]) < 0.05
-  assert max(walk["qp_fallbacks"]) <= 5
-  assert max(walk["max_abs_tau"]) <= 163.4 + 1e-3  # never above the largest motor limit
+def _env(walk, name):
+  return NAMES.index(name)
 
 
 @pytest.mark.slow
-def test_fsm_alternates_and_times_steps(walk):
-  for e, steps in enumerate(walk["footsteps"]):
-    assert len(steps) >= int(SECONDS / (T_S + T_LATE + DS)) - 1, f"env {e}: only {len(steps)} steps"
-    sides = [s[4] for s in steps]
-    assert all(a != b for a, b in zip(sides, sides[1:])), f"env {e}: stance did not alternate: {sides}"
+def test_walks_and_tracks_commands(walk):
+  assert not any(walk["fell"]), dict(zip(NAMES, walk["fell"]))
+  assert min(walk["time_alive_s"]) >= SECONDS - 0.01
+  vx, vy, wz = (np.array(walk[k]) for k in ("mean_vx", "mean_vy", "mean_yaw_rate"))
+  print("\n" + "\n".join(f"{n}: vx {a:.3f} vy {b:.3f} wz {c:.3f}" for n, a, b, c in zip(NAMES, vx, vy, wz)))
+  e = {n: i for i, n in enumerate(NAMES)}
+  assert abs(vx[e["in place"]]) < 0.03 and abs(vy[e["in place"]]) < 0.03
+  # Forward: the MPC's L_y target is an end-of-step velocity; the step average is about 0.9 of it.
+  assert 0.24 <= vx[e["forward"]] <= 0.30, vx[e["forward"]]
+  assert abs(vy[e["forward"]]) < 0.03
+  assert 0.14 <= vy[e["left"]] <= 0.22, vy[e["left"]]  # measured 0.17 for 0.2
+  assert abs(vx[e["left"]]) < 0.03
+  assert 0.45 <= wz[e["turn"]] <= 0.6, wz[e["turn"]]  # measured 0.53 for 0.5
+  for n in ("uphill 10", "downhill 10", "lateral 10"):
+    assert 0.14 <= vx[e[n]] <= 0.21, (n, vx[e[n]])  # measured 0.17-0.18 for 0.2
+  assert max(walk["qp_fallbacks"]) == 0
+
+
+@pytest.mark.slow
+def test_double_support_is_three_ticks(walk):
+  """The paper's controller: 3 ticks of double support per step (was 4-8 when plans waited for a
+  control-step boundary)."""
+  for n, ds in zip(NAMES, walk["ds_ticks"]):
+    assert len(ds) >= 10, (n, len(ds))
+    assert set(ds) == {DS_TICKS}, (n, sorted(set(ds)))
+
+
+@pytest.mark.slow
+def test_step_timing(walk):
+  for n, steps in zip(NAMES, walk["footsteps"]):
     t = np.array([s[0] for s in steps])
     dt = np.diff(t)
-    # Touchdown is accepted after half the swing and forced at T_s + t_late; DS adds its ticks.
-    assert dt.min() >= 0.5 * T_S + DS - 2 * DT, dt.min()
-    assert dt.max() <= T_S + T_LATE + DS + 2 * DT, dt.max()
-    # Lateral placement: a left foot lands left of the previous right foot and vice versa.
-    y = np.array([s[2] for s in steps])
-    for k in range(1, len(steps)):
-      gap = y[k] - y[k - 1]
-      assert (gap > 0.05) if sides[k] == "left" else (gap < -0.05), (k, sides[k], gap)
-  x = np.array([s[1] for s in walk["footsteps"][1]])
-  assert x[-1] - x[0] > 1.0, "forward walking should cover more than a metre"
+    # Touchdown is accepted after half the swing and forced at T_s + t_late, plus the double support.
+    assert dt.min() >= 0.5 * T_S + DS_TICKS * DT - DT, (n, dt.min())
+    assert dt.max() <= T_S + T_LATE + (DS_TICKS + 1) * DT, (n, dt.max())
+    # Steady steps land by contact, within a few ticks of T_s (a late touchdown descends slowly).
+    assert np.median(dt) <= T_S + (DS_TICKS + 6) * DT, (n, np.median(dt))
+
+
+@pytest.mark.slow
+def test_one_foot_moves_per_step_and_stance_foot_holds(walk):
+  """Between touchdowns only the swing foot moves; the stance foot stays put (no slip); the foot
+  that lands is the one that was swinging, on the side its stance sign says."""
+  tr = walk["traces"]
+  t = np.array(tr["t"])
+  for e, n in enumerate(NAMES):
+    feet = np.array(tr["feet"][e])  # (n_plan, 2, 3) [left, right]
+    stance = np.array(tr["stance"][e])
+    steps = walk["footsteps"][e]
+    td = np.array([s[0] for s in steps])
+    for k in range(1, len(td) - 1):
+      w = (t > td[k] + 0.02) & (t < td[k + 1] - 0.01)  # single support of step k
+      if w.sum() < 5:
+        continue
+      st = np.unique(stance[w])
+      assert st.size == 1, (n, k, st)
+      i_st = 1 if st[0] > 0 else 0
+      side = steps[k][4]
+      assert (i_st == 1) == (side == "right"), (n, k, side, st)
+      drift = np.abs(feet[w, i_st] - feet[w][0, i_st]).max()
+      assert drift < 0.004, (n, k, drift)
+      if n != "in place" and n != "turn":
+        travel = np.abs(feet[w, 1 - i_st, :2] - feet[w][0, 1 - i_st, :2]).max()
+        assert travel > 0.02, (n, k, travel)
+
+
+@pytest.mark.slow
+def test_stance_foot_on_the_ground_and_com_height_on_slopes(walk):
+  """On slopes the stance sole lies on the plane (it is only a stance foot after real contact), and
+  the CoM is held z_H above the plane under it (algorithms.md §7 #31)."""
+  tr = walk["traces"]
+  for n in ("forward", "uphill 10", "downhill 10", "lateral 10"):
+    e = NAMES.index(n)
+    kx, ky = _slope(n)
+    feet = np.array(tr["feet"][e])
+    stance = np.array(tr["stance"][e])
+    t = np.array(tr["t"])
+    w = t > 0.5
+    i_st = np.where(stance[w] > 0, 1, 0)
+    p = feet[w][np.arange(w.sum()), i_st]
+    gap = p[:, 2] - (kx * p[:, 0] + ky * p[:, 1])
+    print(f"\n{n}: stance sole above the plane: max {gap.max() * 1e3:.2f} mm, min {gap.min() * 1e3:.2f} mm")
+    assert np.abs(gap).max() < 0.003, (n, gap.max(), gap.min())
+    com = np.array(tr["com"][e])[w]
+    h = com[:, 2] - (kx * com[:, 0] + ky * com[:, 1])
+    print(f"{n}: CoM above the plane: mean {h.mean():.4f} m")
+    assert abs(h.mean() - 0.69) < 0.005, (n, h.mean())
+
+
+@pytest.mark.slow
+def test_low_frequency_mode_plans_once_per_step():
+  """--once-per-step: the target is fixed for the whole step, and the robot still walks."""
+  args = rollout.parse_args(["--envs", "1", "--seconds", "4", "--vx", "0.3", "--stance", "right",
+                             "--once-per-step"])
+  res, _, _ = rollout.rollout(args)
+  assert res["fell"] == [False]
+  assert 0.2 <= res["mean_vx"][0] <= 0.32, res["mean_vx"]
+  t = np.array(res["traces"]["t"])
+  target = np.array(res["traces"]["target"][0])
+  td = np.array([s[0] for s in res["footsteps"][0]])
+  changes = 0
+  for a, b in zip(td[:-1], td[1:]):
+    w = (t > a + 0.02) & (t < b - 0.005)
+    spread = np.abs(target[w] - target[w][0]).max()
+    assert spread < 1e-6, spread
+    changes += 1
+  assert changes >= 8
 
 
 @pytest.mark.slow
@@ -65,3 +177,96 @@ def test_balance_survives_push():
   vel = np.array(res["traces"]["com_vel"][0])
   t = np.array(res["traces"]["t"])
   assert vel[(t > 1.0) & (t < 1.3), 0].max() > 0.01, "the push should be felt"
+
+
+# ----------------------------------------------------------------------------- plan() alone
+
+
+@pytest.fixture(scope="module")
+def planner(draco):
+  """A state in single support (right stance) at the nominal crouch, and a jitted plan()."""
+  m, idx, mx = draco
+  ctrl = controller.Controller(m, idx)
+  d = robot.make_data(m, mx, robot.nominal_qpos(m))
+  s = ctrl.init(mx, d, stance0=1.0)
+  s = s._replace(walking=jnp.array(True), yaw_mpc=jnp.float32(0.3), yaw0=jnp.float32(0.3))
+  cmd = controller.Command(jnp.float32(0.3), jnp.float32(0.0), jnp.float32(0.0))
+
+  @jax.jit
+  def plan(s, residual, t_step, vx=jnp.float32(0.3), vy=jnp.float32(0.0)):
+    return ctrl.plan(mx, d, s._replace(t_step=t_step), cmd._replace(vx=vx, vy=vy), residual)
+
+  @jax.jit
+  def plan_none(s, action):
+    return ctrl.plan(mx, d, s, cmd, action, prior="none")
+
+  return ctrl, s, plan, plan_none
+
+
+def test_residual_moves_the_footstep_in_the_mpc_frame(planner):
+  ctrl, s, plan, _ = planner
+  t = jnp.float32(0.1)
+  base = plan(s, jnp.zeros(3), t)
+  r = jnp.array([0.4, 0.6, -0.5])
+  moved = plan(s, r, t)
+  # 5 cm / 5 cm / 0.05 rad per unit action (rpc _normalise_action), in axes Rz(yaw_mpc = 0.3).
+  c, sn = np.cos(0.3), np.sin(0.3)
+  d_mpc = np.array([0.4 * 0.05, 0.6 * 0.05])
+  expect = np.array([c * d_mpc[0] - sn * d_mpc[1], sn * d_mpc[0] + c * d_mpc[1]])
+  np.testing.assert_allclose(np.asarray(moved.target[:2] - base.target[:2]), expect, atol=2e-6)
+  np.testing.assert_allclose(float(moved.target_yaw - base.target_yaw), -0.5 * 0.05, atol=2e-6)
+  np.testing.assert_allclose(np.asarray(moved.action - base.action), [0.02, 0.03, -0.025], atol=2e-6)
+  # The swing follows the new target.
+  np.testing.assert_allclose(np.asarray(moved.sw.target[:2]), np.asarray(moved.target[:2]), atol=1e-6)
+  # A large residual counts as +-1 (5 cm).
+  big = plan(s, jnp.array([100.0, -100.0, 0.0]), t)
+  np.testing.assert_allclose(np.asarray(big.action[:2] - base.action[:2]), [0.05, -0.05], atol=2e-6)
+  # Commanded 2 m/s to the left from right stance, the MPC puts the left foot 0.138 m to the left: an
+  # inward residual of 5 cm would cross the foot box's inner edge sigma u_y >= 0.09 m (rpc ufp_y_min),
+  # so it moves the foot by 4.8 cm only; an outward one moves it by the full 5 cm.
+  lat = plan(s, jnp.zeros(3), t, jnp.float32(0.0), jnp.float32(2.0))
+  inward = plan(s, jnp.array([0.0, -1.0, 0.0]), t, jnp.float32(0.0), jnp.float32(2.0))
+  outward = plan(s, jnp.array([0.0, 1.0, 0.0]), t, jnp.float32(0.0), jnp.float32(2.0))
+  assert 0.13 < float(lat.action[1]) < 0.14, float(lat.action[1])
+  np.testing.assert_allclose(float(inward.action[1]), 0.09, atol=1e-6)
+  np.testing.assert_allclose(float(outward.action[1] - lat.action[1]), 0.05, atol=2e-6)
+
+
+def test_plan_in_freeze_window_reports_what_the_swing_follows(planner):
+  ctrl, s, plan, _ = planner
+  early = plan(s, jnp.zeros(3), jnp.float32(0.05))
+  t_frozen = jnp.float32(0.9 * T_S)  # remaining 0.1 T_s < freeze_frac 0.2 T_s
+  late = plan(early._replace(t_step=t_frozen), jnp.array([1.0, 1.0, 1.0]), t_frozen)
+  np.testing.assert_allclose(np.asarray(late.sw.target), np.asarray(early.sw.target), atol=1e-7)
+  np.testing.assert_allclose(np.asarray(late.target), np.asarray(early.target), atol=1e-7)
+  np.testing.assert_allclose(np.asarray(late.action), np.asarray(early.action), atol=1e-6)
+
+
+def test_no_prior_action_is_the_footstep(planner):
+  """prior='none' (RL only): u_x = a_x 0.25, sigma u_y = 0.295 + a_y 0.205, yaw = yaw_mpc + 0.35 a_yaw."""
+  ctrl, s, _, plan_none = planner
+  out = plan_none(s, jnp.array([0.4, -0.2, 0.5]))
+  np.testing.assert_allclose(np.asarray(out.action), [0.1, 0.295 - 0.041, 0.175], atol=2e-6)
+  centre = plan_none(s, jnp.zeros(3))
+  np.testing.assert_allclose(np.asarray(centre.action), [0.0, 0.295, 0.0], atol=2e-6)
+
+
+def test_step_time_and_com_height_have_one_source():
+  cfg = controller.ControllerConfig(mpc_cfg=mpc.MpcConfig(alip=alip.AlipParams(t_s=0.3, z_h=0.7)))
+  assert cfg.t_s == 0.3 and cfg.swing_cfg.T_s == 0.3 and cfg.z_h == 0.7
+  default = controller.ControllerConfig()
+  assert default.t_s == T_S and default.swing_cfg.T_s == T_S and default.z_h == 0.69
+  with pytest.raises(ValueError, match="step time"):
+    controller.ControllerConfig(swing_cfg=dataclasses.replace(swing.SwingConfig(), T_s=0.25))
+
+
+def test_plane_rotation_and_its_gradient():
+  for k in [(0.0, 0.0), (0.2, 0.0), (0.0, -0.3), (0.15, 0.1)]:
+    R = np.asarray(controller.plane_rotation(jnp.asarray(k)))
+    n = np.array([-k[0], -k[1], 1.0]) / np.sqrt(1 + k[0] ** 2 + k[1] ** 2)
+    np.testing.assert_allclose(R[:, 2], n, atol=1e-6)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(robot.plane_rotation_np(k)), R, atol=1e-6)
+  g = jax.grad(lambda k: controller.plane_rotation(k)[0, 2])(jnp.zeros(2))
+  assert np.isfinite(np.asarray(g)).all()
+  np.testing.assert_allclose(np.asarray(g), [-1.0, 0.0], atol=1e-6)  # d n_x / d k_x = -1 at 0

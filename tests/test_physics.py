@@ -1,0 +1,37 @@
+"""robot.physics_step: the same trajectory as mjx.step, with kinematics fresh for the new state."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from mjx_draco import robot
+
+
+def test_physics_step_matches_mjx_step_and_is_fresh(draco):
+  m, idx, mx = draco
+  q0 = robot.nominal_qpos(m)
+  d0 = robot.make_data(m, mx, q0)
+  kp, kd = robot.pd_gains(idx)
+  q_des = jnp.asarray(q0)
+  # A torque pattern that makes the robot move (so that a one-step lag is visible).
+  bias = 20.0 * jnp.sin(jnp.arange(idx.nu, dtype=jnp.float32))
+
+  def run(step):
+    def body(d, _):
+      d = d.replace(ctrl=robot.joint_pd(idx, d, q_des, kp, kd) + bias)
+      return step(mx, d), None
+    return jax.lax.scan(body, d0, None, length=40)[0]
+
+  a, b = jax.jit(lambda: (run(mjx.step), run(robot.physics_step)))()
+  # Same operations in the same order: the trajectories agree to float32 rounding.
+  np.testing.assert_allclose(np.asarray(b.qpos), np.asarray(a.qpos), atol=1e-6)
+  np.testing.assert_allclose(np.asarray(b.qvel), np.asarray(a.qvel), atol=2e-5)
+  fresh = jax.jit(mjx.forward)(mx, b)
+  for name in ("xpos", "site_xpos", "cdof", "subtree_com"):
+    err_split = np.abs(np.asarray(getattr(b, name)) - np.asarray(getattr(fresh, name))).max()
+    err_step = np.abs(np.asarray(getattr(a, name)) - np.asarray(getattr(fresh, name))).max()
+    assert err_split < 1e-5, (name, err_split)
+    assert err_step > 20 * max(err_split, 1e-6), (name, err_step, err_split)  # mjx.step lags a step
+  np.testing.assert_allclose(np.asarray(mjx.full_m(mx, b)), np.asarray(mjx.full_m(mx, fresh)), atol=1e-4)
+  np.testing.assert_allclose(np.asarray(b.qfrc_bias), np.asarray(fresh.qfrc_bias), atol=1e-3)
