@@ -63,16 +63,18 @@ def _set_command(env, state, cmd):
   return state.replace(info=info, obs=obs)
 
 
-def make_runner(env, policy_fn, n_steps):
-  """jitted (keys (B,), cmds (B, 3), use_policy (B,)) -> per-episode sums and velocity stats."""
+def make_runner(env, n_steps):
+  """jitted (policy params, keys (B,), cmds (B, 3), use_policy (B,)) -> per-step records (B, n_steps)."""
+  from mjx_draco import policy as pol
+
   idx = env.idx
 
-  def one(key, cmd, use):
+  def one(params, key, cmd, use):
     st = _set_command(env, env.reset(key), cmd)
 
     def body(carry, k):
       st, alive = carry
-      a = jnp.where(use, policy_fn(st.obs), 0.0)
+      a = jnp.where(use, pol.jax_apply(params, st.obs), 0.0)
       nxt = env.step(st, a)
       d = nxt.pipeline_state
       yaw = geometry.heading(d.site_xmat[idx.torso_site].reshape(3, 3))
@@ -85,7 +87,7 @@ def make_runner(env, policy_fn, n_steps):
     (_, alive), rec = jax.lax.scan(body, (st, jnp.array(True)), jnp.arange(n_steps))
     return rec
 
-  return jax.jit(jax.vmap(one))
+  return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
 
 
 def summarize(rec, cmds, comp: int, settle: int):
@@ -144,13 +146,20 @@ def compare(args):
   keys = jax.random.split(jax.random.PRNGKey(args.seed), len(values) * n)  # same keys for both runs
   steps = env.episode_length
   settle = int(round(SETTLE_S / env.dt_plan)) if env.high else 3
-  fn = p.as_jax()
+  params = p.jax_params()
   t0 = time.time()
   out = {}
-  for name, e, use in (("policy", env, True), ("zero_residual", base_env, False)):
-    run = make_runner(e, fn, steps)
-    rec = run(keys, jnp.asarray(cmds), jnp.full(len(cmds), use))
-    out[name] = summarize(jax.device_get(rec), cmds, comp, settle)
+  B = len(cmds)
+  if base_env is env:  # one batch: the first half with the policy, the second with zero residual
+    rec = make_runner(env, steps)(params, jnp.concatenate([keys, keys]), jnp.asarray(np.concatenate([cmds, cmds])),
+                                      jnp.arange(2 * B) < B)
+    rec = jax.device_get(rec)
+    for name, sl in (("policy", slice(0, B)), ("zero_residual", slice(B, 2 * B))):
+      out[name] = summarize({k: v[sl] for k, v in rec.items()}, cmds, comp, settle)
+  else:
+    for name, e, use in (("policy", env, True), ("zero_residual", base_env, False)):
+      rec = make_runner(e, steps)(params, keys, jnp.asarray(cmds), jnp.full(B, use))
+      out[name] = summarize(jax.device_get(rec), cmds, comp, settle)
   rows = []
   for i, v in enumerate(values):
     sl = slice(i * n, (i + 1) * n)

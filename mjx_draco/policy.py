@@ -121,23 +121,30 @@ class NumpyPolicy:
     a = h @ self.head[0] + self.head[1]
     return np.clip(a, -1.0, 1.0)
 
-  def as_jax(self):
-    """The same deterministic policy as a jnp function (weights as constants), for jitted rollouts."""
-    import jax
+  def jax_params(self) -> dict:
+    """The weights as jnp arrays, for `jax_apply` (pass them as jit arguments: one compile for any policy)."""
     import jax.numpy as jnp
 
-    hi = jax.lax.Precision.HIGHEST
-    layers = [(jnp.asarray(w), jnp.asarray(b)) for w, b in self.layers]
-    head = (jnp.asarray(self.head[0]), jnp.asarray(self.head[1]))
-    mean, std, clip = jnp.asarray(self.mean), jnp.asarray(self.std), self.clip_obs
+    return dict(layers=[(jnp.asarray(w), jnp.asarray(b)) for w, b in self.layers],
+                head=(jnp.asarray(self.head[0]), jnp.asarray(self.head[1])), mean=jnp.asarray(self.mean),
+                std=jnp.asarray(self.std), clip=jnp.float32(self.clip_obs))
 
-    def f(obs):
-      h = jnp.clip((obs - mean) / std, -clip, clip)
-      for w, b in layers:
-        h = jnp.tanh(jnp.matmul(h, w, precision=hi) + b)
-      return jnp.clip(jnp.matmul(h, head[0], precision=hi) + head[1], -1.0, 1.0)
+  def as_jax(self):
+    """The same deterministic policy as a jnp function of obs (weights as constants)."""
+    params = self.jax_params()
+    return lambda obs: jax_apply(params, obs)
 
-    return f
+
+def jax_apply(params: dict, obs):
+  """NumpyPolicy.__call__ in jnp (full-precision matmuls)."""
+  import jax
+  import jax.numpy as jnp
+
+  hi = jax.lax.Precision.HIGHEST
+  h = jnp.clip((obs - params["mean"]) / params["std"], -params["clip"], params["clip"])
+  for w, b in params["layers"]:
+    h = jnp.tanh(jnp.matmul(h, w, precision=hi) + b)
+  return jnp.clip(jnp.matmul(h, params["head"][0], precision=hi) + params["head"][1], -1.0, 1.0)
 
   def check_env(self, obs_layout, task=None, mode=None):
     """Raise ValueError with a clear message if an env does not match this policy."""

@@ -216,8 +216,9 @@ def test_lf_steps_are_footsteps():
     for k in NEG:
       assert (np.asarray(s.metrics[f"reward/{k}"]) <= 0).all()
   # the steps after the balance step are footsteps of about T_s
-  t = [float(s.pipeline_state.time[0]) for s in states[1:5]]
-  assert all(0.2 < b - a < 0.4 for a, b in zip(t[1:], t[2:]))
+  t = np.array([np.asarray(s.pipeline_state.time) for s in states[1:4]])  # states[4] is the auto-reset one
+  dt = np.diff(t, axis=0)
+  assert ((dt > 0.5 * env.ctrl.cfg.t_s) & (dt < env.ctrl.cfg.t_s + 0.1)).all(), t
 
 
 @pytest.mark.slow
