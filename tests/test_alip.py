@@ -130,3 +130,6 @@ def test_turning_guard():
   tgt = p_st + r @ jnp.array([0.0, -0.01, 0.0])
   g = alip.turning_guard(tgt, p_st, yaw, -1.0)
   np.testing.assert_allclose(r.T @ (g - p_st), [0.0, -alip.U_Y_MIN, 0.0], atol=1e-6)
+  # ... and leaves a safe left-stance target (well to the right) alone.
+  ok = p_st + r @ jnp.array([0.05, -0.3, 0.0])
+  np.testing.assert_allclose(alip.turning_guard(ok, p_st, yaw, -1.0), ok, atol=1e-6)

@@ -253,3 +253,12 @@ def test_no_nan_as_tau_to_zero(dtype):
       assert np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g)))
       ref = swing.evaluate(swing.replan(st, t_r, jnp.asarray([0.4, 0.0, 0.0], dt), 1.0, cfg), t_q, cfg)
       assert np.all(np.abs(np.asarray(ref.acc)) <= cfg.a_max) and np.all(np.abs(np.asarray(ref.vel)) <= cfg.v_max)
+
+
+@pytest.mark.parametrize("frac, follows", [(0.0, True), (0.3, True), (0.49, True), (0.52, False), (0.7, False)])
+def test_landing_height_follows_the_plan_only_while_rising(frac, follows):
+  """replan(z_f=...) moves the touchdown height only before mid-swing (t < T_s / 2), the apex only at t <= 0."""
+  st = _start()
+  new = swing.replan(st, frac * T, jnp.asarray(TARGET), 0.4, CFG, z_f=0.02)
+  assert float(new.z_f) == pytest.approx(0.02 if follows else 0.0, abs=1e-15)
+  assert float(new.z_apex) == pytest.approx(0.02 + CFG.apex if frac <= 0.0 else CFG.apex, abs=1e-15)
