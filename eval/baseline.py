@@ -127,7 +127,11 @@ def run_pushes(seconds: float = 7.0, t_push: float = 3.0):
       res, _, _ = rollout.rollout(args)
       rows.append(dict(case=f"{name} {force:g} N x {dur:g} s", direction_deg=direction, impulse_Ns=force * dur,
                        survived=not res["fell"][0], time_alive_s=res["time_alive_s"][0],
-                       qp_fallbacks=res["qp_fallbacks"][0]))
+                       qp_fallbacks=res["qp_fallbacks"][0],
+                       # WBC solve kinds (rollout reports them where the controller counts them): unconverged
+                       # solves apply their own clipped torque; fallbacks (non-finite) replay the previous one.
+                       **{k: res[k][0] for k in ("qp_unconverged", "qp_torque_limited", "qp_contact_limited")
+                          if k in res}))
   return rows
 
 
@@ -177,11 +181,14 @@ def table(fixed, ramps, pushes=(), slopes=()) -> str:
       lines.append(f"| {r['case']} | {'yes' if r['fell'] else 'no'} | {r['time_alive_s']:.2f} | "
                    f"{r['cmd_at_fall']} | {r['last_survived_cmd']} | {reached} |")
   if pushes:
-    lines += ["", "| push while stepping in place (at t = 3 s) | direction | impulse N s | survived | alive s |",
-              "|---|---|---|---|---|"]
+    lines += ["", "| push while stepping in place (at t = 3 s) | direction | impulse N s | survived | alive s "
+              "| QP fallbacks | unconverged | torque-limited | contact-limited |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in pushes:
       lines.append(f"| {r['case']} | {'forward' if r['direction_deg'] == 0 else 'left'} | {r['impulse_Ns']:.2f} | "
-                   f"{'yes' if r['survived'] else 'NO'} | {r['time_alive_s']:.2f} |")
+                   f"{'yes' if r['survived'] else 'NO'} | {r['time_alive_s']:.2f} | {r['qp_fallbacks']} | "
+                   + " | ".join(str(r.get(k, "–")) for k in ("qp_unconverged", "qp_torque_limited", "qp_contact_limited"))
+                   + " |")
   if slopes:
     angles = [p["deg"] for p in slopes[0]["per_angle"]]
     lines += ["", "| slope, vx 0.2 m/s, 10 s (cell: mean vx) | steepest walked (deg) | " + " | ".join(f"{a:g} deg" for a in angles) + " |",

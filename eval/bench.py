@@ -98,7 +98,7 @@ def parse_variant(text: str) -> dict:
   """'reduced+carry+seg2+it30+u5' -> WbcConfig overrides (+ 'precision': 'default' for tf32).
 
   Tokens: chol | inv | reduced (WbcConfig.qp_method), carry (rho_carry), segN (rho_segments), itN (iters),
-  uN (unroll), ew (reduced: M w as an elementwise product + sum), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST).
+  uN (unroll), ew (reduced: M w as an elementwise product + sum), pallas (reduced: the loop as one Pallas kernel), rmaxX (upper end of rho_range), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST).
   """
   out = {}
   for tok in text.split("+"):
@@ -109,6 +109,10 @@ def parse_variant(text: str) -> dict:
       out["rho_carry"] = True
     elif tok == "ew":
       out["matvec"] = "reduce"
+    elif tok == "pallas":
+      out["matvec"] = "pallas"
+    elif tok[:4] == "rmax":
+      out["rho_range"] = (controller.wbc.WbcConfig().rho_range[0], float(tok[4:]))
     elif tok == "tf32":
       out["precision"] = "default"
     elif tok[:3] == "seg" and tok[3:].isdigit():
@@ -118,7 +122,7 @@ def parse_variant(text: str) -> dict:
     elif tok[:1] == "u" and tok[1:].isdigit():
       out["unroll"] = int(tok[1:])
     else:
-      raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} (chol, inv, reduced, carry, segN, itN, uN, ew, tf32)")
+      raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} (chol, inv, reduced, carry, segN, itN, uN, ew, pallas, rmaxX, tf32)")
   return out
 
 
@@ -140,7 +144,7 @@ def parse_args(argv=None):
                  help="WBC ADMM linear algebra (WbcConfig.qp_method)")
   p.add_argument("--variants", default=None,
                  help="comma-separated WBC variants for the wbc/full stages, e.g. chol,reduced+carry+seg2 "
-                      "(tokens: chol inv reduced carry segN itN uN ew tf32); default: --wbc-method alone")
+                      "(tokens: chol inv reduced carry segN itN uN ew pallas rmaxX tf32); default: --wbc-method alone")
   p.add_argument("--profile", default=None,
                  help="directory: after timing, trace one call of every wbc/full stage with jax.profiler and "
                       "write the per-scope breakdown (wbc_build, wbc_solve, mpc, fsm_swing, physics, other)")
