@@ -356,8 +356,13 @@ def solve_reduced(
     P: ArrayLike, q: ArrayLike, G: ArrayLike, l: ArrayLike, u: ArrayLike, E: ArrayLike, e: ArrayLike, *,
     rho: ArrayLike, sigma: float = 1e-6, alpha: float = 1.6, iters: int = 50,
     warm: QPSolution | tuple | None = None, soft_weight: ArrayLike | None = None, unroll: int = 1,
+    matvec: str = "dot",
 ) -> QPSolution:
   """Exact-equality ADMM (as solve(..., E=E) with method "chol") iterated on the m inequality rows.
+
+  matvec: "dot" (M w as a matmul at PRECISION), "reduce" (sum(M * w, axis=1) in float32, which XLA
+  can fuse with the projections into one kernel per iteration) or "pallas" (all iterations in one
+  Pallas kernel per problem, _reduced_loop_pallas).
 
   One difference: the proximal term sigma/2 |x - x0|^2 is anchored at the warm start x0 for the whole
   call instead of the previous iterate, so that x drops out of the loop; the fixed point is then the
@@ -380,10 +385,13 @@ def solve_reduced(
     x0, z0, y0 = (jnp.asarray(a, dt) for a in tuple(warm)[:3])
   op = reduced_operator(P, q, G, E, e, rho, jnp.asarray(sigma, dt), x0)
 
+  if matvec not in ("dot", "reduce", "pallas"):
+    raise ValueError(f"unknown matvec {matvec!r} (use 'dot', 'reduce' or 'pallas')")
+
   def body(_, carry):
     z, y, om = carry
     w = rho * z - y
-    zt = _mm(op.M, w) + op.g
+    zt = (_mm(op.M, w) if matvec == "dot" else jnp.sum(op.M * w[None, :], axis=1)) + op.g
     zh = alpha * zt + (1.0 - alpha) * z
     v = zh + y / rho
     proj = jnp.clip(v, l, u)
@@ -391,7 +399,10 @@ def solve_reduced(
     y_new = y + rho * (zh - z_new)
     return z_new, y_new, alpha * w + (1.0 - alpha) * om
 
-  z, y, om = jax.lax.fori_loop(0, iters, body, (z0, y0, jnp.zeros(m, dt)), unroll=unroll)
+  if matvec == "pallas":
+    z, y, om = _reduced_loop_pallas(op.M, op.g, rho, l, u, z0, y0, iters=iters, alpha=alpha, soft=soft)
+  else:
+    z, y, om = jax.lax.fori_loop(0, iters, body, (z0, y0, jnp.zeros(m, dt)), unroll=unroll)
   beta = (1.0 - alpha)**iters
   hw = _mm(op.HG, om)
   hw = hw - _mm(op.HE, jsl.cho_solve((op.s_chol, True), _mm(op.HE.T, hw)))
@@ -402,3 +413,46 @@ def solve_reduced(
   nu = -jnp.linalg.solve(EEt + 1e-12 * jnp.eye(E.shape[0], dtype=dt), _mm(E, grad))
   dual = jnp.max(jnp.abs(grad + _mm(E.T, nu)), initial=0.0)
   return QPSolution(x, z, y, prim, dual, nu)
+
+
+def _reduced_loop_pallas(M, g, rho, l, u, z0, y0, *, iters: int, alpha: float, soft=None):
+  """The solve_reduced iterations as one Pallas kernel per problem (M stays on chip for all iterations).
+
+  Rows are padded to a power of two (Triton block shapes); padded rows have M = g = 0, rho = 1,
+  l = u = 0 and stay at zero. Under vmap the batch becomes the kernel grid. Interpreted on CPU.
+  """
+  from jax.experimental import pallas as pl  # pylint: disable=import-outside-toplevel
+
+  m = M.shape[0]
+  mp = max(16, 1 << (m - 1).bit_length())
+  pad = mp - m
+  dt = M.dtype
+  Mp = jnp.pad(M, ((0, pad), (0, pad)))
+  vec = lambda a, c=0.0: jnp.pad(jnp.broadcast_to(jnp.asarray(a, dt), (m,)), (0, pad), constant_values=c)
+  sf = vec(0.0 if soft is None else soft)
+  args = (Mp, vec(g), vec(rho, 1.0), vec(l), vec(u), vec(z0), vec(y0), sf)
+  use_soft = soft is not None
+
+  def kernel(M_ref, g_ref, rho_ref, l_ref, u_ref, z_ref, y_ref, s_ref, zo_ref, yo_ref, om_ref):
+    Mk, gk, rk, lk, uk, sk = M_ref[...], g_ref[...], rho_ref[...], l_ref[...], u_ref[...], s_ref[...]
+
+    def body(_, c):
+      z, y, om = c
+      w = rk * z - y
+      zt = jnp.sum(Mk * w[None, :], axis=1) + gk
+      zh = alpha * zt + (1.0 - alpha) * z
+      v = zh + y / rk
+      proj = jnp.minimum(jnp.maximum(v, lk), uk)
+      z_new = v - sk * (v - proj) if use_soft else proj
+      y_new = y + rk * (zh - z_new)
+      return z_new, y_new, alpha * w + (1.0 - alpha) * om
+
+    z, y, om = jax.lax.fori_loop(0, iters, body, (z_ref[...], y_ref[...], jnp.zeros((mp,), dt)))
+    zo_ref[...] = z
+    yo_ref[...] = y
+    om_ref[...] = om
+
+  shp = jax.ShapeDtypeStruct((mp,), dt)
+  z, y, om = pl.pallas_call(kernel, out_shape=(shp, shp, shp),
+                            interpret=jax.default_backend() == "cpu")(*args)
+  return z[:m], y[:m], om[:m]

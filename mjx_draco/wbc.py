@@ -86,7 +86,7 @@ class WbcConfig:
   # the last one included, instead of starting each tick at `rho`.
   rho_carry: bool = False
   unroll: int = 1  # ADMM iterations per loop step (qp.solve_factored / solve_reduced)
-  matvec: str = "dot"  # "reduced" only: "dot" or "reduce" (qp.solve_reduced)
+  matvec: str = "dot"  # "reduced" only: "dot", "reduce" or "pallas" (qp.solve_reduced)
   rho_range: tuple = (1e-3, 10.0)
   # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
   # more than active_violation get rho * rho_inactive_factor:
