@@ -110,7 +110,7 @@ def setup(draco):
   upper_q = jnp.asarray(q0[idx.upper_qadr], jnp.float32)
   fwd = jax.jit(mjx.forward)
   build = jax.jit(W.build_qp)
-  solve_qp = jax.jit(W.solve_qp)
+  solve_qp = jax.jit(W.solve_qp_warm)
   return m, idx, mx, W, upper_q, fwd, build, solve_qp
 
 
@@ -126,8 +126,8 @@ def test_admm_matches_float64_reference(setup, single):
     x_ref = _reference(pb)
     warm = W.init_warm()
     for _ in range(4):
-      sol = solve_qp(pb, warm)
-      warm = (sol.x, sol.z, sol.y)
+      sol, rho = solve_qp(pb, warm)
+      warm = (sol.x, sol.z, sol.y, rho)
     e, g, v = _compare(pb, sol.x, x_ref)
     tau_err.append(e)
     obj_gap.append(g)
@@ -192,6 +192,46 @@ def test_fallback_keeps_previous_torque(setup):
   assert bool(out.fallback)
   np.testing.assert_array_equal(np.asarray(out.tau), np.asarray(tau_prev))
   assert all(np.isfinite(np.asarray(a)).all() for a in out.warm)
+
+
+@pytest.mark.parametrize("mode", ["iterate", "previous"])
+def test_unconverged_solve(setup, mode):
+  """A finite solve above max_residual is flagged unconverged; by default it applies its own (clipped) torque
+  and keeps its iterates as the warm start, with unconverged="previous" it replays the previous torque."""
+  m, idx, mx, W, upper_q, fwd, *_ = setup
+  import dataclasses  # pylint: disable=import-outside-toplevel
+  W2 = wbc.Wbc(m, idx, dataclasses.replace(W.cfg, iters=2, rho_segments=1, max_residual=1e-12, unconverged=mode))
+  d, rng = _state(m, idx, 3)
+  dx = fwd(mx, mjx.put_data(m, d))
+  refs = _refs(idx, dx, rng, False, upper_q)
+  tau_prev = jnp.linspace(-1.0, 1.0, idx.nu)
+  out = jax.jit(W2.solve)(mx, dx, refs, W2.init_warm(), tau_prev)
+  assert bool(out.unconverged)
+  tau_own = np.clip(np.asarray(out.problem.A_tau @ out.warm[0] + out.problem.h_tau) if mode == "iterate" else 0,
+                    idx.ctrl_lo, idx.ctrl_hi)
+  if mode == "iterate":
+    assert not bool(out.fallback)
+    np.testing.assert_allclose(np.asarray(out.tau), tau_own, rtol=1e-5, atol=1e-3)
+    assert np.abs(np.asarray(out.warm[0])).max() > 0  # the warm start is kept
+  else:
+    assert bool(out.fallback)
+    np.testing.assert_array_equal(np.asarray(out.tau), np.asarray(tau_prev))
+
+
+def test_gradient_is_finite(setup):
+  """Reverse mode through the WBC solve (for differentiable rollouts): the adaptive-rho update is under
+  stop_gradient, so d(tau)/d(task references) has no NaN from its sqrt."""
+  m, idx, mx, W, upper_q, fwd, build, _ = setup
+  d, rng = _state(m, idx, 5)
+  dx = fwd(mx, mjx.put_data(m, d))
+  refs = _refs(idx, dx, rng, True, upper_q)
+
+  def f(com_z):
+    out = W.solve(mx, dx, refs._replace(com_z=com_z), W.init_warm(), jnp.zeros(idx.nu))
+    return out.tau.sum()
+
+  g = jax.jit(jax.grad(f))(refs.com_z)
+  assert np.isfinite(np.asarray(g)).all()
 
 
 def test_torque_reproduces_commanded_acceleration(setup):
