@@ -555,7 +555,7 @@ def accuracy(su: Setup, path: str, resolves: int = 4) -> dict:
     warm = W.init_warm()
     for _ in range(resolves):
       sol, rb = W.solve_qp_warm(pb, warm)
-      warm = (sol.x, sol.z, sol.y, rb)
+      warm = (sol.x, sol.z, sol.y, rb, W.contact_signature(pb))
     return sol.x
 
   prec = qp.PRECISION

@@ -126,7 +126,7 @@ class WbcOut(NamedTuple):
   tau: jnp.ndarray  # (25,) motor torques
   forces: jnp.ndarray  # (2, 6) sole wrenches (local axes; tau then f)
   qdd: jnp.ndarray  # (nv,) commanded accelerations (full coordinates)
-  warm: tuple  # (x, z, y, rho) for the next tick
+  warm: tuple  # (x, z, y, rho, contact signature) for the next tick
   fallback: jnp.ndarray  # () bool, the previous torque was used (non-finite solve; or unconverged, see WbcConfig)
   prim_res: jnp.ndarray
   dual_res: jnp.ndarray
@@ -344,9 +344,13 @@ class Wbc:
       bad = ~finite | (unconverged if cfg.unconverged == "previous" else False)
       tau = jnp.where(bad, tau_prev, jnp.clip(tau, self.tau_lo, self.tau_hi))
       new_warm = (jnp.where(bad, 0.0, x), jnp.where(bad, 0.0, sol.z), jnp.where(bad, 0.0, sol.y),
-                  jnp.where(bad, cfg.rho, rb))
+                  jnp.where(bad, cfg.rho, rb), self.contact_signature(pb))
       torque_lim, cone_lim = self.limits(pb, sol)
     return WbcOut(tau, F, qdd, new_warm, bad, sol.prim_res, sol.dual_res, pb, unconverged, torque_lim, cone_lim)
+
+  def contact_signature(self, pb: "WbcQP"):
+    """(2,) scaled F_z^max rows of the two feet: they change exactly at contact switches."""
+    return pb.hi[jnp.array([0, self.n_cone])]
 
   def limits(self, pb: "WbcQP", sol: qp.QPSolution):
     """(torque-limited, contact-limited) flags of a solution: some motor row, or some cone row of a loaded
@@ -361,7 +365,8 @@ class Wbc:
   def solve_qp(self, pb: "WbcQP", warm) -> qp.QPSolution:
     """ADMM on one tick's QP: `iters` iterations in `rho_segments` segments with adaptive rho (see WbcConfig).
 
-    warm: (x, z, y) or (x, z, y, rho_bar) (rho_bar is read only with rho_carry).
+    warm: (x, z, y) or (x, z, y, rho_bar, contact signature) as returned in WbcOut.warm (rho_bar is read
+    only with rho_carry, and replaced by cfg.rho after a contact switch).
     """
     return self.solve_qp_warm(pb, warm)[0]
 
@@ -374,7 +379,9 @@ class Wbc:
     w = tuple(warm)
     rb = jnp.asarray(cfg.rho, pb.P.dtype)
     if cfg.rho_carry and len(w) > 3:
-      rb = jnp.clip(jnp.asarray(w[3], pb.P.dtype), *cfg.rho_range)
+      # A contact switch (F_z^max of a foot changed) changes the active set: start again from cfg.rho.
+      same = jnp.all(jnp.abs(self.contact_signature(pb) - w[4]) < 1e-6) if len(w) > 4 else True
+      rb = jnp.where(same, jnp.clip(jnp.asarray(w[3], pb.P.dtype), *cfg.rho_range), rb)
     w = w[:3]
     sol = None
     n_upd = nseg if cfg.rho_carry else nseg - 1
@@ -418,7 +425,7 @@ class Wbc:
     """Zero warm start of the right size."""
     m_rows = 2 * self.n_cone + (self.nr - 6 if self.cfg.torque_limits else 0)
     z = jnp.zeros(m_rows)
-    return (jnp.zeros(self.n), z, z, jnp.asarray(self.cfg.rho, jnp.float32))
+    return (jnp.zeros(self.n), z, z, jnp.asarray(self.cfg.rho, jnp.float32), jnp.full(2, -1.0, jnp.float32))
 
 
 def _mm(a, b):

@@ -127,7 +127,7 @@ def test_admm_matches_float64_reference(setup, single):
     warm = W.init_warm()
     for _ in range(4):
       sol, rho = solve_qp(pb, warm)
-      warm = (sol.x, sol.z, sol.y, rho)
+      warm = (sol.x, sol.z, sol.y, rho, W.contact_signature(pb))
     e, g, v = _compare(pb, sol.x, x_ref)
     tau_err.append(e)
     obj_gap.append(g)
