@@ -152,58 +152,58 @@ class DracoEnv(brax_base.Env):
 
   # ------------------------------------------------------------------ episode draws
 
+  def spec(self) -> dict:
+    """The task's draw ranges as arrays. They travel in `info` (not as trace-time constants), so every
+    task of a mode compiles to the same XLA program (one compile, then the persistent cache)."""
+    t, f32 = self.task, jnp.float32
+    gap = t.cmd_change or (jnp.inf, jnp.inf)
+    p_right = {"random": 0.5, "right": 1.0, "left": 0.0}[self.cfg.stance]
+    return dict(lo=jnp.array([t.vx[0], t.vy[0], t.yaw_rate[0]], f32), hi=jnp.array([t.vx[1], t.vy[1], t.yaw_rate[1]], f32),
+                gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
+                slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right))
+
   def model(self, pitch):
-    """The MJX model with the floor pitched by `pitch` (rad), or the plain model without slopes."""
-    if not self.task.slope_deg:
-      return self.mx
+    """The MJX model with the floor pitched by `pitch` (rad) about the world y axis (0: flat)."""
     half = -0.5 * pitch
     q = jnp.stack([jnp.cos(half), 0.0 * half, jnp.sin(half), 0.0 * half])
     return self.mx.replace(geom_quat=self.mx.geom_quat.at[self.floor_id].set(q))
 
-  def _draw_cmd(self, rng):
-    t = self.task
-    lo = jnp.array([t.vx[0], t.vy[0], t.yaw_rate[0]], jnp.float32)
-    hi = jnp.array([t.vx[1], t.vy[1], t.yaw_rate[1]], jnp.float32)
-    return jax.random.uniform(rng, (3,), jnp.float32, lo, hi)
+  def _draw_cmd(self, rng, sp):
+    return jax.random.uniform(rng, (3,), jnp.float32, sp["lo"], sp["hi"])
 
-  def _draw_gap(self, rng):
-    """Time to the next command change (never without command changes)."""
-    if not self.task.cmd_change:
-      return jnp.float32(jnp.inf)
-    return jax.random.uniform(rng, (), jnp.float32, *self.task.cmd_change)
+  def _draw_gap(self, rng, sp):
+    """Time to the next command change (inf without command changes)."""
+    u = jax.random.uniform(rng, (), jnp.float32)
+    ok = jnp.isfinite(sp["gap"][0])
+    g = jnp.where(ok, sp["gap"], 0.0)
+    return jnp.where(ok, g[0] + u * (g[1] - g[0]), jnp.inf)
 
-  def _draw_push(self, rng, t_from):
-    """Next push: (start time, duration, force (3,)) after t_from, or never without pushes."""
-    if not self.task.push:
-      return jnp.float32(jnp.inf), jnp.float32(0.0), jnp.zeros(3)
+  def _draw_push(self, rng, t_from, sp):
+    """Next push: (start time, duration, force (3,)) after t_from; never (t0 = inf) without pushes."""
     k1, k2, k3 = jax.random.split(rng, 3)
-    t0 = t_from + jax.random.uniform(k1, (), jnp.float32, *self.task.push_gap)
+    t0 = t_from + jax.random.uniform(k1, (), jnp.float32, sp["push_gap"][0], sp["push_gap"][1])
     long = jax.random.bernoulli(k2)
     f = jnp.where(long, tasks.PUSH_LONG[0], tasks.PUSH_SHORT[0])
     dur = jnp.where(long, tasks.PUSH_LONG[1], tasks.PUSH_SHORT[1])
     ang = jax.random.randint(k3, (), 0, 4).astype(jnp.float32) * (0.5 * jnp.pi)  # +x, +y, -x, -y
-    return t0, dur, f * jnp.stack([jnp.cos(ang), jnp.sin(ang), 0.0])
+    on = sp["push"] > 0
+    return (jnp.where(on, t0, jnp.inf), jnp.where(on, dur, 0.0),
+            jnp.where(on, f, 0.0) * jnp.stack([jnp.cos(ang), jnp.sin(ang), 0.0]))
 
-  def _draw_episode(self, rng, d) -> dict:
+  def _draw_episode(self, rng, d, sp) -> dict:
     """Per-episode draws and a fresh controller state (warm starts and counters zero)."""
     k_cmd, k_gap, k_push, k_slope, k_st = jax.random.split(rng, 5)
-    a = math.radians(self.task.slope_deg)
-    pitch = jax.random.uniform(k_slope, (), jnp.float32, -a, a) if a else jnp.float32(0.0)
-    if self.cfg.stance == "random":
-      stance = jnp.where(jax.random.bernoulli(k_st), 1.0, -1.0)
-    else:
-      stance = jnp.float32(1.0 if self.cfg.stance == "right" else -1.0)
+    pitch = jax.random.uniform(k_slope, (), jnp.float32, -1.0, 1.0) * sp["slope"]
+    stance = jnp.where(jax.random.bernoulli(k_st, sp["p_right"]), 1.0, -1.0)
     s = self.ctrl.init(self.model(pitch), d, stance, jnp.stack([jnp.tan(pitch), 0.0]))
-    t0, dur, f = self._draw_push(k_push, jnp.float32(self.ctrl.cfg.balance_time))
-    return dict(ctrl=s, cmd=self._draw_cmd(k_cmd), cmd_t=self._draw_gap(k_gap), push_t0=t0, push_dur=dur,
+    t0, dur, f = self._draw_push(k_push, jnp.float32(self.ctrl.cfg.balance_time), sp)
+    return dict(ctrl=s, cmd=self._draw_cmd(k_cmd, sp), cmd_t=self._draw_gap(k_gap, sp), push_t0=t0, push_dur=dur,
                 push_f=f, pitch=pitch, lx_end=jnp.float32(0.0))
 
   def _command(self, cmd):
     return controller.Command(cmd[0], cmd[1], cmd[2])
 
   def _xfrc(self, d, info):
-    if not self.task.push:
-      return None
     on = (d.time >= info["push_t0"] - 1e-6) & (d.time < info["push_t0"] + info["push_dur"] - 1e-6)
     return jnp.zeros_like(d.xfrc_applied).at[self.idx.torso_body, :3].set(jnp.where(on, info["push_f"], 0.0))
 
@@ -278,9 +278,10 @@ class DracoEnv(brax_base.Env):
   def reset(self, rng: jax.Array) -> brax_base.State:
     rng, k = jax.random.split(rng)
     d = self.d0
-    ep = self._draw_episode(k, d)
+    sp = self.spec()
+    ep = self._draw_episode(k, d, sp)
     meas = self.measure(self.model(ep["pitch"]), d, ep["ctrl"], ep["cmd"])
-    info = dict(ep, rng=rng, k=jnp.int32(0), a_prev=meas["act"])
+    info = dict(ep, spec=sp, rng=rng, k=jnp.int32(0), a_prev=meas["act"])
     zero = jnp.float32(0.0)
     metrics = {n: zero for n in self.metric_names}
     return brax_base.State(pipeline_state=d, obs=self.observation(meas), reward=zero, done=zero, metrics=metrics,
@@ -300,7 +301,8 @@ class DracoEnv(brax_base.Env):
     rng, k_ep, k_cmd, k_gap, k_push = jax.random.split(info["rng"], 5)
     # A first state restored by brax's AutoResetWrapper: new episode draws, fresh controller.
     fresh = (d.time <= 0.0) & (info["k"] > 0)
-    ep = self._draw_episode(k_ep, d)
+    sp = info["spec"]
+    ep = self._draw_episode(k_ep, d, sp)
     keep = {k: info[k] for k in ep}
     info.update(_tree_where(fresh, ep, keep))
     info["k"] = jnp.where(fresh, 0, info["k"])
@@ -312,8 +314,9 @@ class DracoEnv(brax_base.Env):
     a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
     n_bad0 = s.n_mpc_bad
     if self.high:
-      used = self.ctrl.should_plan(s).astype(jnp.float32)
       d2, s2, switched, n_fb = self._control(mx, d, s, cmd, info, a, False)
+      # the residual acted: a plan at the control step's start, or the step's first plan inside it
+      used = (self.ctrl.should_plan(s) | (~s.planned & s2.planned)).astype(jnp.float32)
       finite = robot.is_finite(d2)
       d2, s2 = _tree_where(finite, d2, d), _tree_where(finite, s2, s)
     else:
@@ -343,14 +346,14 @@ class DracoEnv(brax_base.Env):
     # Command changes and the push schedule advance after the step (the next observation shows them).
     t = d2.time
     change = t >= info["cmd_t"]
-    cmd_new = jnp.where(change, self._draw_cmd(k_cmd), cmd)
-    cmd_t = jnp.where(change, info["cmd_t"] + self._draw_gap(k_gap), info["cmd_t"])
+    cmd_new = jnp.where(change, self._draw_cmd(k_cmd, sp), cmd)
+    cmd_t = jnp.where(change, info["cmd_t"] + self._draw_gap(k_gap, sp), info["cmd_t"])
     push_over = t >= info["push_t0"] + info["push_dur"]
-    nxt = self._draw_push(k_push, t)
+    nxt = self._draw_push(k_push, t, sp)
     info.update(push_t0=jnp.where(push_over, nxt[0], info["push_t0"]),
                 push_dur=jnp.where(push_over, nxt[1], info["push_dur"]),
                 push_f=jnp.where(push_over, nxt[2], info["push_f"]))
-    meas_obs = self.measure(mx, d2, s2, cmd_new) if self.task.cmd_change else meas
+    meas_obs = self.measure(mx, d2, s2, cmd_new)
     obs = jnp.where(finite, self.observation(meas_obs), 0.0)
     info.update(ctrl=s2, cmd=cmd_new, cmd_t=cmd_t, rng=rng, k=info["k"] + 1,
                 a_prev=jnp.where(finite, meas["act"], info["a_prev"]),

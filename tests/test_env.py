@@ -27,6 +27,7 @@ def _rollout(env, n_envs, n_steps, episode_length, seed=0, action_fn=None):
     a = jax.random.uniform(k, (n_envs, 3), minval=-1.0, maxval=1.0) if action_fn is None else action_fn(i)
     st = step(st, a)
     out.append(st)
+  _rollout.step = step  # the compiled step, for tests that continue from these states
   return out
 
 
@@ -73,30 +74,38 @@ def test_terminated_set():
   assert not t(0.69) and t(0.40) and t(1.05) and t(0.69, False)
 
 
+_HF = {}  # the compiled wrapped step and the last batch state of hf_walk
+HF_EPISODE = 60  # the HF tests share one compiled program: 2 envs, this episode length, brax's wrappers
+
+
 @pytest.fixture(scope="module")
 def hf_walk():
-  """Forward at 0.3 m/s, right stance, zero residual: env states and the plain controller's rollout."""
+  """Forward at 0.3 m/s, right stance, zero residual (env 0 of a brax-wrapped batch of 2), and the plain
+  controller's rollout from the same start."""
   env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right")
   n = 52
-  step = jax.jit(env.step)
-  st = env.reset(jax.random.PRNGKey(0))
-  states = [st]
-  for _ in range(n):
-    st = step(st, jnp.zeros(3))
-    states.append(st)
+  batch = _rollout(env, 2, n, HF_EPISODE, action_fn=lambda i: jnp.zeros((2, 3)))
+  _HF.update(step=_rollout.step, last=batch[-1])
+  states = [jax.tree_util.tree_map(lambda x: x[0], st) for st in batch]
   m, idx, mx, ctrl = env.m, env.idx, env.mx, env.ctrl
   cmd = controller.Command(jnp.float32(0.3), jnp.float32(0.0), jnp.float32(0.0))
 
-  @jax.jit
+  # The plain controller, batched like the env (2 envs, the floor quaternion and a zero torso force as
+  # per-env inputs), so that float rounding is the same and "exactly" can mean bit for bit.
   def run(d, s):
+    mx_e = mx.replace(geom_quat=mx.geom_quat.at[env.floor_id].set(jnp.array([1.0, 0.0, 0.0, 0.0])))
+
     def body(c, _):
-      d, s, _ = ctrl.control_step(mx, *c, cmd)
+      d, s = c
+      d, s, _ = ctrl.control_step(mx_e, d, s, cmd, xfrc_applied=jnp.zeros_like(d.xfrc_applied))
       return (d, s), (d.qpos, s.stance)
     return jax.lax.scan(body, (d, s), None, length=n)
 
   d0 = robot.make_data(m, mx, robot.nominal_qpos(m))
-  _, (qpos, stance) = run(d0, ctrl.init(mx, d0, stance0=1.0))
-  return env, states, np.asarray(qpos), np.asarray(stance)
+  s0 = ctrl.init(mx, d0, stance0=1.0)
+  two = lambda x: jnp.stack([x, x])  # noqa: E731
+  _, (qpos, stance) = jax.jit(jax.vmap(run))(jax.tree_util.tree_map(two, d0), jax.tree_util.tree_map(two, s0))
+  return env, states, np.asarray(qpos[0]), np.asarray(stance[0])
 
 
 def test_zero_residual_is_the_mpc_controller(hf_walk):
@@ -165,13 +174,16 @@ def test_prev_action_is_the_swing_target(hf_walk):
 
 
 def test_nonfinite_state_terminates(hf_walk):
-  env, states, _, _ = hf_walk
-  st = states[-1]
-  bad = st.replace(pipeline_state=st.pipeline_state.replace(qvel=st.pipeline_state.qvel.at[0].set(jnp.nan)))
-  out = jax.jit(env.step)(bad, jnp.zeros(3))
-  assert float(out.done) == 1.0 and float(out.reward) == 0.0
-  assert np.isfinite(np.asarray(out.obs)).all()
-  assert all(float(v) == 0.0 for k, v in out.metrics.items() if k.startswith("reward/"))
+  """A non-finite state ends the episode with reward 0 and finite outputs (then brax auto-resets it)."""
+  st = _HF["last"]
+  d = st.pipeline_state
+  bad = st.replace(pipeline_state=d.replace(qvel=d.qvel.at[0, 0].set(jnp.nan)))
+  out = _HF["step"](bad, jnp.zeros((2, 3)))
+  assert np.asarray(out.done).tolist() == [1.0, 0.0] and float(out.reward[0]) == 0.0
+  assert np.isfinite(np.asarray(out.obs)).all() and robot.is_finite(jax.tree_util.tree_map(lambda x: x[0],
+                                                                                           out.pipeline_state))
+  assert all(float(v[0]) == 0.0 for k, v in out.metrics.items() if k.startswith("reward/"))
+  assert float(out.reward[1]) != 0.0
 
 
 def _check_batch(env, states):
@@ -186,7 +198,7 @@ def _check_batch(env, states):
 def test_hf_push_slope_commands_and_redraw():
   """Pushes, a random slope and command changes together; brax's auto-reset re-draws the episode."""
   env = env_mod.make("push", slope_deg=11.5, cmd_change=(0.1, 0.2), push_gap=(0.0, 0.1), stance="random")
-  ep = 30
+  ep = HF_EPISODE
   states = _rollout(env, 2, ep + 4, ep)
   _check_batch(env, states)
   pushed = [float(np.abs(np.asarray(s.info["push_f"])).max()) for s in states]
@@ -223,35 +235,42 @@ def test_lf_steps_are_footsteps():
 
 @pytest.mark.slow
 def test_gradient_matches_finite_differences():
-  """d(sum of rewards of 2 HF steps)/d(residuals) is finite and agrees with central differences."""
+  """d(sum of rewards of 3 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
+  is finite and agrees with central finite differences."""
   env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True)
   step = jax.jit(env.step)
   st = env.reset(jax.random.PRNGKey(0))
   for _ in range(16):
     st = step(st, jnp.zeros(3))
   assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
-  n = 2
+  n = 3
 
-  def total(a):
-    s, tot = st, 0.0
-    for i in range(n):
-      s = env.step(s, a[i])
-      tot = tot + s.reward
-    return tot
+  def total(a):  # a scan: the step is compiled (and differentiated) once for any n
+    def body(s, ai):
+      s = env.step(s, ai)
+      return s, s.reward
+    return jnp.sum(jax.lax.scan(body, st, a)[1])
 
   a0 = jnp.full((n, 3), 0.1)
   g = np.asarray(jax.jit(jax.grad(total))(a0))
   assert np.isfinite(g).all() and np.abs(g).max() > 0
-  f = jax.jit(total)
-  eps = 1e-2
+
+  def f(a):  # the same sum with the compiled forward step
+    s, tot = st, 0.0
+    for i in range(n):
+      s = step(s, a[i])
+      tot += float(s.reward)
+    return tot
+
+  eps = 1e-3  # the smoothness kernel is 0.9 mm wide (0.018 action units): larger steps see its curvature
   fd = np.zeros_like(g)
   for i in range(n):
     for j in range(3):
       e = jnp.zeros((n, 3)).at[i, j].set(eps)
-      fd[i, j] = (float(f(a0 + e)) - float(f(a0 - e))) / (2 * eps)
+      fd[i, j] = (f(a0 + e) - f(a0 - e)) / (2 * eps)
   err = np.linalg.norm(g - fd) / np.linalg.norm(fd)
   print("gradient", g.tolist(), "finite differences", fd.tolist(), "relative error", err)
-  assert err < 0.05
+  assert err < 0.02
 
 
 def test_rot_log_gradient_at_identity():

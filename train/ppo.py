@@ -439,7 +439,14 @@ def main(argv=None):
     print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
           f"({run['ppo']['num_envs']} envs, {run['timesteps']} env steps); pass --envs/--timesteps for a real run",
           flush=True)
-  train(run, progress=not args.no_progress)
+  try:
+    from mjx_draco import env as env_mod
+
+    overrides = dict(episode_length=run["episode_length"], **({"prior": "none"} if run["no_mpc"] else {}))
+    env = env_mod.make(run["task"], mode=run["mode"], **overrides)
+  except (ValueError, NotImplementedError) as e:
+    _err(str(e))
+  train(run, progress=not args.no_progress, env=env)
   return 0
 
 
