@@ -73,11 +73,17 @@ def bench_mpc(planner: mpc.AlipMpc, batches: list[int], iters: int,
 
 def accuracy_mpc(planner: mpc.AlipMpc, n: int, iters: int, seed: int = 123) -> dict:
   """p95 / max first-footstep error (mm) vs the float64 OSQP soft-QP reference."""
+  # The float64 OSQP reference lives with the tests (it needs osqp, the [test] extra).
+  sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+  try:
+    from reference import reference_plan  # pylint: disable=import-outside-toplevel
+  except ImportError as e:
+    raise SystemExit(f"the accuracy check needs the [test] extra (osqp): {e}")
   cfg = planner.cfg
   inp = mpc.sample_inputs(np.random.default_rng(seed), n, cfg, slope=0.1)
   with _quiet_stdout():
-    u_ref, ok, _ = mpc.reference_plan(cfg, inp)
-    _, hard_ok, _ = mpc.reference_plan(cfg, inp, soft=False, eps=1e-6)
+    u_ref, ok, _ = reference_plan(cfg, inp)
+    _, hard_ok, _ = reference_plan(cfg, inp, soft=False, eps=1e-6)
   out = jax.jit(jax.vmap(lambda *a: planner.solve(*a, iters=iters)))(
       *(jnp.asarray(inp[k], jnp.float32) for k in mpc.INPUT_KEYS))
   err = np.abs(np.asarray(out.u_fp, np.float64) - u_ref[:, :2]).max(1)[ok] * 1e3

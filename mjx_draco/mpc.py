@@ -333,31 +333,6 @@ def sample_inputs(
               k_x=rng.uniform(-slope, slope, n), k_y=rng.uniform(-slope, slope, n))
 
 
-def reference_plan(cfg: MpcConfig, inputs: dict[str, np.ndarray],
-                   soft: bool = True,
-                   eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray, dict]:
-  """Float64 OSQP solution U (n, 2 Ns), solved flags (n,), float64 QP data."""
-  with jax.enable_x64(True):
-    m64 = AlipMpc(cfg, jnp.float64)
-    f = jax.vmap(lambda x, t, s, ly, lx, kx, ky: m64.qp_data(x, t, s, ly, lx,
-                                                             kx, ky))
-    q, l, u = (np.asarray(a) for a in f(*(np.asarray(inputs[k], np.float64)
-                                          for k in ("x_cm", "t_r", "sigma0",
-                                                    "ly_des", "lx_offset",
-                                                    "k_x", "k_y"))))
-  w = np.full(m64.mats.C.shape[0], np.inf)
-  if soft and cfg.soft_weight is not None:
-    w[:cfg.n_state_rows] = cfg.soft_weight
-  H, C = m64.mats.H, m64.mats.C
-  U, ok = [], []
-  for i in range(q.shape[0]):
-    x, status = qp.reference_solve(H, q[i], C, l[i], u[i], soft_weight=w,
-                                   eps=eps)
-    U.append(x if x is not None and status == "solved" else np.full(H.shape[0], np.nan))
-    ok.append(status == "solved")
-  return np.array(U), np.array(ok), dict(H=H, C=C, q=q, l=l, u=u, w=w)
-
-
 def evaluate_plan(cfg: MpcConfig, inputs: dict[str, np.ndarray],
                   U: np.ndarray) -> dict[str, np.ndarray]:
   """Float64 cost (tracking + soft penalty) and row violations of plans U (n, 2 Ns)."""
