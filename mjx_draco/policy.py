@@ -135,17 +135,6 @@ class NumpyPolicy:
     return lambda obs: jax_apply(params, obs)
 
 
-def jax_apply(params: dict, obs):
-  """NumpyPolicy.__call__ in jnp (full-precision matmuls)."""
-  import jax
-  import jax.numpy as jnp
-
-  hi = jax.lax.Precision.HIGHEST
-  h = jnp.clip((obs - params["mean"]) / params["std"], -params["clip"], params["clip"])
-  for w, b in params["layers"]:
-    h = jnp.tanh(jnp.matmul(h, w, precision=hi) + b)
-  return jnp.clip(jnp.matmul(h, params["head"][0], precision=hi) + params["head"][1], -1.0, 1.0)
-
   def check_env(self, obs_layout, task=None, mode=None):
     """Raise ValueError with a clear message if an env does not match this policy."""
     if tuple(obs_layout) != self.obs_layout:
@@ -206,3 +195,15 @@ def rollout_residual(path, once_per_step: bool):
   prior = tasks.get_task(p.task).prior
   kw = {} if prior == "mpc" else {"prior": prior}
   return (lambda mx, d, s, cmd: fn(env.observation(env.measure(mx, d, s, cmd)))), kw
+
+
+def jax_apply(params: dict, obs):
+  """NumpyPolicy.__call__ in jnp (full-precision matmuls)."""
+  import jax
+  import jax.numpy as jnp
+
+  hi = jax.lax.Precision.HIGHEST
+  h = jnp.clip((obs - params["mean"]) / params["std"], -params["clip"], params["clip"])
+  for w, b in params["layers"]:
+    h = jnp.tanh(jnp.matmul(h, w, precision=hi) + b)
+  return jnp.clip(jnp.matmul(h, params["head"][0], precision=hi) + params["head"][1], -1.0, 1.0)

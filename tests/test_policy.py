@@ -72,6 +72,7 @@ def test_export_and_numpy_inference(tmp_path):
   assert np.abs(a_jax).max() > 0.1 and (np.abs(a_jax) < 1.0).mean() > 0.2  # not all zero, not all clipped
   np.testing.assert_allclose(a_np, a_jax, atol=1e-5)
   np.testing.assert_allclose(p(obs[0]), a_np[0], atol=1e-6)  # a single observation works too
+  np.testing.assert_allclose(np.asarray(p.as_jax()(jnp.asarray(obs))), a_np, atol=1e-5)  # jnp twin (rollouts)
 
 
 def test_policy_file_errors(tmp_path):

@@ -44,8 +44,8 @@ def test_batch_adaptation():
 @pytest.mark.slow
 def test_train_resume_export(tmp_path):
   out = tmp_path / "run"
-  base = ["--envs", "2", "--unroll-length", "4", "--episode-length", "20", "--epoch-updates", "1", "--no-progress",
-          "--out", str(out), "--seed", "1"]
+  base = ["--envs", "2", "--unroll-length", "4", "--batch-size", "8", "--num-minibatches", "2", "--episode-length",
+          "20", "--epoch-updates", "1", "--no-progress", "--out", str(out), "--seed", "1"]
   assert ppo.main(base + ["--timesteps", "128"]) == 0  # 2 epochs of one 64-sample update
   for f in ("policy.npz", "config.json", "learning_curve.png", "metrics.jsonl"):
     assert (out / f).exists(), f
@@ -85,3 +85,41 @@ def test_train_resume_export(tmp_path):
   assert epoch2 == 3 and int(ts2.optimizer_state[1][0].count) == 3 * 10 * run["ppo"]["num_minibatches"]
   with pytest.raises(SystemExit, match="already holds a run"):
     ppo.main(base + ["--timesteps", "128"])
+
+
+@pytest.mark.slow
+def test_compare_zero_policy_equals_baseline(tmp_path):
+  """eval.compare runs policy and zero residual on the same held-out episodes: a zero-weight policy
+  gives the baseline's numbers exactly; a non-zero one runs and reports every field."""
+  from brax.training.acme import running_statistics
+
+  from eval import compare
+  from mjx_draco import env as env_mod
+  from mjx_draco import policy as pol
+
+  env = env_mod.make("forward", episode_length=24)
+  nets = pol.make_networks(env.observation_size, 3, preprocess_observations_fn=running_statistics.normalize)
+  k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+  params = (running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32)),
+            nets.policy_network.init(k1), nets.value_network.init(k2))
+  zero = pol.export_npz(tmp_path / "zero.npz", params, env.config_dict())
+  common = ["--episodes", "2", "--commands", "0.0,0.4", "--episode-length", "24"]
+  assert compare.main(["--policy", str(zero), "--out", str(tmp_path / "c0")] + common) == 0
+  res = json.loads((tmp_path / "c0" / "compare.json").read_text())
+  assert [r["command"] for r in res["rows"]] == [0.0, 0.4]
+  for r in res["rows"]:
+    assert r["policy"] == r["zero_residual"]
+    assert 0.0 <= r["policy"]["survival"] <= 1.0 and r["policy"]["mean_episode_reward"] != 0.0
+  assert "| +0.40 |" in (tmp_path / "c0" / "compare.md").read_text()
+  # a policy that always steps 5 cm further forward: same episodes, different numbers
+  pushed = jax.tree_util.tree_map_with_path(
+      lambda path, x: jnp.array([1.0, 0.0, 0.0]) if "Dense_0" in jax.tree_util.keystr(path) and
+      "bias" in jax.tree_util.keystr(path) else x, params[1])
+  fwd = pol.export_npz(tmp_path / "fwd.npz", (params[0], pushed, params[2]), env.config_dict())
+  assert compare.main(["--policy", str(fwd), "--out", str(tmp_path / "c1")] + common) == 0
+  res1 = json.loads((tmp_path / "c1" / "compare.json").read_text())
+  for r0, r1 in zip(res["rows"], res1["rows"]):
+    assert r1["zero_residual"] == r0["zero_residual"]  # the same held-out episodes
+    assert r1["policy"]["mean_episode_reward"] != r0["policy"]["mean_episode_reward"]
+  with pytest.raises(SystemExit, match="task mismatch"):
+    compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
