@@ -94,25 +94,43 @@ def parse_stages(text: str) -> list[str]:
   return [s for s in STAGES if s in names]
 
 
-def parse_variant(text: str) -> dict:
-  """'reduced+carry+seg2+it30+u5' -> WbcConfig overrides (+ 'precision': 'default' for tf32).
+# The WBC solver settings before 2026-12-14 (the "before" of docs/PERF.md): Cholesky x-update, 5 fresh
+# adaptive-rho segments a tick, rho clipped to [1e-3, 10], unconverged solves replay the previous torque.
+LEGACY_WBC = dict(qp_method="chol", rho_carry=False, rho_segments=5, rho_range=(1e-3, 10.0), switch_dual_reset=False,
+                  unconverged="previous")
 
-  Tokens: chol | inv | reduced (WbcConfig.qp_method), carry (rho_carry), segN (rho_segments), itN (iters),
-  uN (unroll), ew (reduced: M w as an elementwise product + sum), pallas (reduced: the loop as one Pallas kernel), rmaxX (upper end of rho_range), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST).
+
+def parse_variant(text: str) -> dict:
+  """'reduced+carry+seg2+it30+u5' -> WbcConfig overrides of the defaults (+ 'precision': 'default' for tf32).
+
+  default (no override), legacy (the settings before 2026-12-14, LEGACY_WBC; later tokens apply on top),
+  nocarry (rho_carry and switch_dual_reset off),
+  chol | inv | reduced (WbcConfig.qp_method), carry (rho_carry), segN (rho_segments), itN (iters),
+  uN (unroll), ew (reduced: M w as an elementwise product + sum), pallas (reduced: the loop as one Pallas kernel), rmaxX (upper end of rho_range), stepX (rho_step_max), swreset (switch_dual_reset), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST).
   """
   out = {}
   for tok in text.split("+"):
     tok = tok.strip()
-    if tok in ("chol", "inv", "reduced"):
+    if tok == "default":
+      continue
+    if tok == "legacy":
+      out.update(LEGACY_WBC)
+    elif tok == "nocarry":
+      out.update(rho_carry=False, switch_dual_reset=False)
+    elif tok in ("chol", "inv", "reduced"):
       out["qp_method"] = tok
     elif tok == "carry":
       out["rho_carry"] = True
+    elif tok == "swreset":
+      out["switch_dual_reset"] = True
     elif tok == "ew":
       out["matvec"] = "reduce"
     elif tok == "pallas":
       out["matvec"] = "pallas"
     elif tok[:4] == "rmax":
       out["rho_range"] = (controller.wbc.WbcConfig().rho_range[0], float(tok[4:]))
+    elif tok[:4] == "step":
+      out["rho_step_max"] = float(tok[4:])
     elif tok == "tf32":
       out["precision"] = "default"
     elif tok[:3] == "seg" and tok[3:].isdigit():
@@ -122,7 +140,8 @@ def parse_variant(text: str) -> dict:
     elif tok[:1] == "u" and tok[1:].isdigit():
       out["unroll"] = int(tok[1:])
     else:
-      raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} (chol, inv, reduced, carry, segN, itN, uN, ew, pallas, rmaxX, tf32)")
+      raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} (default, legacy, nocarry, chol, inv, reduced, "
+                       "carry, segN, itN, uN, ew, pallas, rmaxX, stepX, swreset, tf32)")
   return out
 
 
@@ -140,11 +159,12 @@ def parse_args(argv=None):
   p.add_argument("--yaw-rate", type=float, default=0.0)
   p.add_argument("--no-cache", action="store_true",
                  help="disable the persistent compilation cache (true compile times on a repeat run)")
-  p.add_argument("--wbc-method", choices=["chol", "inv"], default="chol",
+  p.add_argument("--wbc-method", choices=["chol", "inv", "reduced"], default="reduced",
                  help="WBC ADMM linear algebra (WbcConfig.qp_method)")
   p.add_argument("--variants", default=None,
-                 help="comma-separated WBC variants for the wbc/full stages, e.g. chol,reduced+carry+seg2 "
-                      "(tokens: chol inv reduced carry segN itN uN ew pallas rmaxX tf32); default: --wbc-method alone")
+                 help="comma-separated WBC variants for the wbc/full stages, e.g. legacy,default,default+u10 "
+                      "(tokens: default legacy nocarry chol inv reduced carry segN itN uN ew pallas rmaxX stepX "
+                      "swreset tf32; see parse_variant); default: --wbc-method alone")
   p.add_argument("--profile", default=None,
                  help="directory: after timing, trace one call of every wbc/full stage with jax.profiler and "
                       "write the per-scope breakdown (wbc_build, wbc_solve, mpc, fsm_swing, physics, other)")
@@ -587,19 +607,20 @@ def dump_closed_loop(su: Setup, path: str, ticks: int = 500, every: int = 5, vx:
     s = jax.lax.cond(ctrl.should_plan(s), lambda s: ctrl.plan(mx, d, s, cmd), lambda s: s, s)
     s, tau, info = ctrl.tick(mx, d, s, cmd)
     d = mjx.step(mx, d.replace(ctrl=tau))
-    return (d, s), (tau, info.wbc.problem, s.ds_left, info.fallback)
+    return (d, s), (tau, info.wbc.problem, s.ds_left, info.fallback, info.wbc.warm[3], info.wbc.prim_res)
 
   prec = qp.PRECISION
   if su.precision == "default":
     qp.PRECISION = jax.lax.Precision.DEFAULT
   try:
-    _, (tau, pbs, ds, fb) = jax.jit(lambda c: jax.lax.scan(tick, c, None, length=ticks))((dx, ctrl.init(mx, dx, 1.0)))
+    _, (tau, pbs, ds, fb, rho, pres) = jax.jit(lambda c: jax.lax.scan(tick, c, None, length=ticks))(
+        (dx, ctrl.init(mx, dx, 1.0)))
   finally:
     qp.PRECISION = prec
   sel = np.arange(60, ticks, every)
   rows = {k: np.asarray(getattr(pbs, k))[sel] for k in PB_FIELDS}
   np.savez_compressed(path, tau=np.asarray(tau)[sel], ds=np.asarray(ds)[sel], fallbacks=int(np.sum(np.asarray(fb))),
-                      **rows)
+                      rho_all=np.asarray(rho), prim_res_all=np.asarray(pres), ds_all=np.asarray(ds), **rows)
   return dict(ticks=ticks, saved=int(sel.size), fallbacks=int(np.sum(np.asarray(fb))))
 
 

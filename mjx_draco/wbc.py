@@ -76,18 +76,20 @@ class WbcConfig:
   # Adaptive rho: `iters` are run in `rho_segments` segments; after each one the scalar rho is updated
   # by OSQP's rule rho * sqrt(rel. primal / rel. dual residual) (clipped to rho_range) and K is
   # refactorised (43x43 Cholesky, about 3 iterations' cost). 1 = fixed rho.
-  rho_segments: int = 5
+  rho_segments: int = 2
   # Linear algebra of the ADMM x-update: "chol" (triangular solves every iteration) or "inv"
   # (explicit K^-1 from the Cholesky factor once per segment, then matrix-vector products).
   # "reduced": per segment form M = G W G' (W: K^-1 with the equality Schur complement folded in, see
   # qp.solve_reduced), so that an iteration is one 59 x 59 matrix-vector product plus the projections.
-  qp_method: str = "chol"
+  qp_method: str = "reduced"
   # Carry the scalar rho across ticks in the warm start (x, z, y, rho) and update it after every segment,
   # the last one included, instead of starting each tick at `rho`.
-  rho_carry: bool = False
+  rho_carry: bool = True
   unroll: int = 1  # ADMM iterations per loop step (qp.solve_factored / solve_reduced)
   matvec: str = "dot"  # "reduced" only: "dot", "reduce" or "pallas" (qp.solve_reduced)
-  rho_range: tuple = (1e-3, 10.0)
+  rho_range: tuple = (1e-3, 1e3)
+  switch_dual_reset: bool = True  # with rho_carry: also restart z, y at a contact switch
+  rho_step_max: float = float("inf")  # largest factor of one rho update (damping; inf = OSQP's rule as is)
   # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
   # more than active_violation get rho * rho_inactive_factor:
   # an inactive row then hardly stiffens K, which otherwise slows the flat directions by rho / curvature.
@@ -382,6 +384,9 @@ class Wbc:
       # A contact switch (F_z^max of a foot changed) changes the active set: start again from cfg.rho.
       same = jnp.all(jnp.abs(self.contact_signature(pb) - w[4]) < 1e-6) if len(w) > 4 else True
       rb = jnp.where(same, jnp.clip(jnp.asarray(w[3], pb.P.dtype), *cfg.rho_range), rb)
+      if cfg.switch_dual_reset:  # and the duals of the old active set: y = 0, z = the projection of G x
+        z_sw = jnp.clip(_mm(pb.G, w[0]), pb.lo, pb.hi)
+        w = (w[0], jnp.where(same, w[1], z_sw), jnp.where(same, w[2], 0.0))
     w = w[:3]
     sol = None
     n_upd = nseg if cfg.rho_carry else nseg - 1
@@ -412,7 +417,8 @@ class Wbc:
     rp = jnp.max(jnp.abs(gx - sol.z)) / (jnp.maximum(jnp.max(jnp.abs(gx)), jnp.max(jnp.abs(sol.z))) + tiny)
     rd = sol.dual_res / (jnp.maximum(jnp.maximum(jnp.max(jnp.abs(px)), jnp.max(jnp.abs(gty))),
                                      jnp.max(jnp.abs(pb.q))) + tiny)
-    rb_new = jnp.clip(rb * jnp.sqrt(rp / (rd + 1e-12)), *cfg.rho_range)
+    step = jnp.clip(jnp.sqrt(rp / (rd + 1e-12)), 1.0 / cfg.rho_step_max, cfg.rho_step_max)
+    rb_new = jnp.clip(rb * step, *cfg.rho_range)
     return jax.lax.stop_gradient(jnp.where(jnp.isfinite(rb_new), rb_new, rb))
 
   def outputs(self, pb: "WbcQP", x: jnp.ndarray):
