@@ -1,13 +1,16 @@
 """WBC: the float32 adaptive-rho ADMM against a float64 OSQP reference of the same QP; torques vs C MuJoCo.
 
-Numbers measured with the defaults of WbcConfig (50 iterations in 5 adaptive-rho segments, small rho on
-inactive rows, lambda_torque 1e-1, lambda_force 1e-3), max |tau - tau_ref| in N m:
-  * stress set (random perturbed crouch, random task offsets, cold start + 4 warm-started solves of the
-    same problem, 10 seeds): double support median 0.01, max 1.3; single support median 0.3, max 2.1.
-    (The previous fixed-rho solver: 12-57 / 11-44; the same at 200 iterations in float64: 9 / 35.)
-  * closed-loop 0.3 m/s walk (1200 ticks, every 23rd): median 0.003, p95 0.25, max 10.7 (one tick just
-    after a contact switch; the old defaults gave 2.4 / 5.9 / 19).
-The bounds below sit above these with some margin; they are not loosened beyond that.
+Numbers measured on CPU (2026-12-14) with the defaults of WbcConfig (reduced-operator ADMM, 50 iterations in
+2 adaptive-rho segments, rho carried across ticks in [1e-3, 1e3], small rho on inactive rows, lambda_torque
+1e-1, lambda_force 1e-3), max |tau - tau_ref| in N m:
+  * stress set (random perturbed crouch, random task offsets, cold start + 3 warm-started solves of the
+    same problem, 6 seeds): double support median 0.0026, max 0.96; single support median 0.0002, max 0.022;
+    objective gap <= 2e-7, violation <= 2.3e-5.
+    (Before, Cholesky ADMM with 5 fresh segments a tick: 0.003 / 1.3 and 0.18 / 2.0; the fixed-rho solver
+    before that: 12-57 / 11-44.)
+  * closed-loop 0.3 m/s walk (88 ticks of the first 500): median 0.0019, p95 0.11, max 4.0 (before: 0.0045 /
+    1.5 / 3.3).
+The bounds below sit 2.5-8x above these, so a 10x regression fails.
 """
 
 import copy
@@ -135,13 +138,12 @@ def test_admm_matches_float64_reference(setup, single):
   print(f"\nWBC stress {'single' if single else 'double'} support, 4 x {W.cfg.iters} it float32: torque err "
         f"median {np.median(tau_err):.3g} max {max(tau_err):.3g} N m, rel objective gap "
         f"[{min(obj_gap):.1e}, {max(obj_gap):.1e}], violation max {max(viol):.1e}")
-  # Measured (10 seeds a case): torque err max 1.3 N m double, 2.1 N m single (medians 0.01 / 0.3); violation
-  # up to 2.7e-2 on active torque/cone rows (unit-norm rows, scaled variables: < 0.3 N m / 3 N), hence
-  # objective gaps down to -2e-3 (slightly infeasible points lie below the optimum).
-  assert max(tau_err) < 3.0
-  assert np.median(tau_err) < (1.0 if single else 0.1)
-  assert max(np.abs(obj_gap)) < 5e-3
-  assert max(viol) < 5e-2
+  # Measured (6 seeds a case): torque err max 0.96 N m double, 0.022 N m single (medians 0.0026 / 0.0002);
+  # violation up to 2.3e-5 (unit-norm rows, scaled variables), objective gaps up to 2e-7.
+  assert max(tau_err) < (0.2 if single else 3.0)
+  assert np.median(tau_err) < (0.002 if single else 0.02)
+  assert max(np.abs(obj_gap)) < 1e-6
+  assert max(viol) < 2e-4
 
 
 def test_operating_regime(setup):
@@ -174,11 +176,11 @@ def test_operating_regime(setup):
         f"{np.median(errs):.3g} p95 {np.percentile(errs, 95):.3g} max {errs.max():.3g} N m, "
         f"fallbacks {int(np.sum(fb))}")
   assert int(np.sum(fb)) == 0
-  # Measured here (88 ticks of the first 500, incl. the start of walking): median 0.004, p95 1.5, max 11.6 N m;
-  # over 1200 ticks (every 23rd): 0.003 / 0.25 / 10.7. The worst ticks follow contact switches.
-  assert np.median(errs) < 0.05
-  assert np.percentile(errs, 95) < 3.0
-  assert errs.max() < 15.0
+  # Measured here (88 ticks of the first 500, incl. the start of walking): median 0.0019, p95 0.11, max 4.0 N m
+  # (the Cholesky solver with 5 fresh segments a tick: 0.0045 / 1.5 / 3.3).
+  assert np.median(errs) < 0.01
+  assert np.percentile(errs, 95) < 0.5
+  assert errs.max() < 10.0
 
 
 def test_fallback_keeps_previous_torque(setup):
