@@ -12,11 +12,14 @@ state: a swing foot only gets F_z^max = 0, which forces its whole wrench to zero
 
 Torques: tau = [M_r nu_dd + h_r - J_c' F]_{6:}; reduced coordinates 6..30 are exactly the 25
 motors in actuator order (checked in Wbc.__init__). Forces are scaled (x holds F / force_scale) so that
-a float32 ADMM sees numbers of similar size. Solved by the exact-equality ADMM of qp.py, warm-started
-from the previous tick, in a few segments with OSQP's adaptive-rho rule in between and a small rho on
-rows that look inactive (Wbc.solve_qp); a non-finite or badly converged result falls back to the previous
-torque. Against a float64 optimum this gives ~0.003 N m median / 0.25 p95 torque error along a walk
-(fixed rho: 2.4 / 5.9) at about the same cost; see tests/test_wbc.py for the measured numbers.
+a float32 ADMM sees numbers of similar size. Solved by the exact-equality ADMM of qp.py in its reduced-operator
+form (qp.solve_reduced: per rho segment one 59 x 59 operator, then one matrix-vector product per iteration),
+warm-started from the previous tick, in 2 segments with OSQP's adaptive-rho rule after each and the scalar
+rho carried to the next tick (restarted, with the duals, at a contact switch), and a small rho on rows that
+look inactive (Wbc.solve_qp). A solve whose primal residual stays above max_residual is flagged unconverged
+and still applies its own torque (clipped to the motor limits); only a non-finite one falls back to the
+previous torque. Against a float64 optimum this gives 0.002 N m median / 0.11 p95 torque error along a walk;
+see tests/test_wbc.py and docs/PERF.md for the measured numbers.
 """
 
 import dataclasses
