@@ -46,7 +46,8 @@ def test_train_resume_export(tmp_path):
   out = tmp_path / "run"
   base = ["--envs", "2", "--unroll-length", "4", "--batch-size", "8", "--num-minibatches", "2", "--episode-length",
           "20", "--epoch-updates", "1", "--no-progress", "--out", str(out), "--seed", "1"]
-  assert ppo.main(base + ["--timesteps", "128"]) == 0  # 2 epochs of one 64-sample update
+  trainer, _, _ = ppo.train(ppo.resolve(ppo.parse_args(base + ["--timesteps", "128"])), progress=False)
+  assert trainer._epoch._cache_size() == 1  # 2 epochs of one 64-sample update, one compile
   for f in ("policy.npz", "config.json", "learning_curve.png", "metrics.jsonl"):
     assert (out / f).exists(), f
   rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
@@ -63,7 +64,7 @@ def test_train_resume_export(tmp_path):
   assert epoch == 2 and ppo.env_steps(ts) == 128
   adam = ts.optimizer_state[1][0]
   assert int(adam.count) == 2 * run["ppo"]["num_updates_per_batch"] * run["ppo"]["num_minibatches"]
-  assert float(jnp.abs(adam.mu["policy"]["params"]["Dense_0"]["kernel"]).max()) > 0
+  assert float(jnp.abs(adam.mu.policy["params"]["Dense_0"]["kernel"]).max()) > 0
   assert ppo.env_steps(template) == 0
 
   # NumPy inference of the exported policy == brax's JAX policy of the checkpointed params.

@@ -251,8 +251,9 @@ class Trainer:
 
 
 def _strip_weak_type(tree):
-  return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype) if hasattr(x, "dtype") else x,
-                                tree)
+  """Every leaf a strongly typed array (Python scalars too, e.g. the normaliser's std_eps), so that the
+  epoch's inputs have the same types as its outputs: one compile, also after a resume."""
+  return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
 
 
 def epoch_metrics(stats: dict) -> dict:
