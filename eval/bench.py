@@ -173,6 +173,8 @@ def parse_args(argv=None):
                       "solve them with each variant on this device and report the torque errors")
   p.add_argument("--accuracy-variants", default=None,
                  help="comma-separated variants for --accuracy / --dump-closed-loop (default: --variants)")
+  p.add_argument("--closed-loop-variants", default=None,
+                 help="comma-separated variants for --dump-closed-loop (default: --accuracy-variants)")
   p.add_argument("--dump-problems", default=None, help="host with osqp: write the --accuracy npz here and exit")
   p.add_argument("--dump-closed-loop", default=None,
                  help="npz: run the 0.3 m/s closed-loop walk of the WBC test with each variant here, save its QPs")
@@ -185,7 +187,9 @@ def parse_args(argv=None):
   args.variant_list = [v.strip() for v in (args.variants or args.wbc_method).split(",") if v.strip()]
   args.acc_variant_list = [v.strip() for v in (args.accuracy_variants or ",".join(args.variant_list)).split(",")
                            if v.strip()]
-  for v in args.variant_list + args.acc_variant_list:
+  args.cl_variant_list = [v.strip() for v in (args.closed_loop_variants or ",".join(args.acc_variant_list)).split(",")
+                          if v.strip()]
+  for v in args.variant_list + args.acc_variant_list + args.cl_variant_list:
     parse_variant(v)
   if args.ticks < 1:
     raise SystemExit("--ticks must be >= 1")
@@ -693,7 +697,7 @@ def main(argv=None):
   t_start = time.perf_counter()
   cmd = (args.vx, args.vy, args.yaw_rate)
   setups = {v: Setup(cmd, v, args.mjx_iterations, args.mjx_ls_iterations)
-            for v in dict.fromkeys(args.variant_list + args.acc_variant_list)}
+            for v in dict.fromkeys(args.variant_list + args.acc_variant_list + args.cl_variant_list)}
   su0 = setups[args.variant_list[0]]
   res = dict(meta=metadata(su0, args), results={}, ratios={})
   res["meta"]["variants"] = {v: parse_variant(v) for v in args.variant_list}
@@ -727,7 +731,7 @@ def main(argv=None):
       save()
   if args.dump_closed_loop:
     res["closed_loop"] = {}
-    for v in args.acc_variant_list:
+    for v in args.cl_variant_list:
       su = setups[v]
       path = args.dump_closed_loop.replace(".npz", f"_{v}.npz")
       try:
