@@ -115,7 +115,6 @@ def summarize(rec, cmds, comp: int, settle: int):
 def compare(args):
   from mjx_draco import env as env_mod
   from mjx_draco import policy as pol
-  from mjx_draco import tasks
 
   try:
     p = pol.load_policy(args.policy)
