@@ -137,7 +137,8 @@ def run_pushes(seconds: float = 7.0, t_push: float = 3.0):
 
 def run_slopes(seconds: float = 10.0, vx: float = 0.2, out: pathlib.Path | None = None):
   """Every (way, angle) of SLOPE_WAYS x SLOPE_ANGLES in one batched rollout; per way, the steepest
-  angle walked (no fall for `seconds`, mean speed >= half the command) with every gentler one walked too."""
+  angle walked (no fall for `seconds`, mean speed within +-50 % of the command) with every gentler one
+  walked too."""
   cases = [(way, a) for way in SLOPE_WAYS for a in SLOPE_ANGLES]
   args = rollout.parse_args(["--envs", str(len(cases)), "--seconds", str(seconds), "--stance", "right",
                              "--vx", str(vx), "--trace-envs", "0"])
@@ -152,8 +153,8 @@ def run_slopes(seconds: float = 10.0, vx: float = 0.2, out: pathlib.Path | None 
                         mean_vx=res["mean_vx"][i], mean_vy=res["mean_vy"][i], qp_fallbacks=res["qp_fallbacks"][i],
                         max_abs_tau=res["max_abs_tau"][i]))
     steepest = 0.0
-    for r in per:  # walked: no fall and at least half the commanded speed
-      r["walked"] = bool(r["survived"] and r["mean_vx"] >= 0.5 * vx)
+    for r in per:  # walked: no fall, and the mean speed within half the command of it (not running away)
+      r["walked"] = bool(r["survived"] and 0.5 * vx <= r["mean_vx"] <= 1.5 * vx)
       if not r["walked"]:
         break
       steepest = r["deg"]
@@ -194,7 +195,7 @@ def table(fixed, ramps, pushes=(), slopes=()) -> str:
     lines += ["", "| slope, vx 0.2 m/s, 10 s (cell: mean vx) | steepest walked (deg) | " + " | ".join(f"{a:g} deg" for a in angles) + " |",
               "|---|---|" + "---|" * len(angles)]
     for r in slopes:
-      cells = " | ".join(f"{p['mean_vx']:.2f} m/s" + ("" if p["walked"] else " (too slow)") if p["survived"]
+      cells = " | ".join(f"{p['mean_vx']:.2f} m/s" + ("" if p["walked"] else " (off the command)") if p["survived"]
                          else f"fell {p['time_alive_s']:.1f} s"
                          for p in r["per_angle"])
       lines.append(f"| {r['case']} | {r['steepest_deg']:g} | {cells} |")

@@ -8,7 +8,9 @@ Result JSON keys: fell, time_alive_s, mean_vx, mean_vy, mean_yaw_rate (per env, 
 measured from the first touchdown to the end or the fall), cmd_vx, cmd_vy, cmd_yaw_rate (time
 averages of the command over the same window), traces (per plan step, first --trace-envs envs),
 footsteps (touchdowns per env: t, x, y, yaw, side), qp_fallbacks, mpc_fallbacks, max_abs_tau,
-steps, ds_ticks (double-support ticks of each step), wall_s.
+steps, ds_ticks (double-support ticks of each step), qp_unconverged / qp_torque_limited /
+qp_contact_limited (ticks whose WBC solve was unconverged / had a motor-limit / a wrench-cone row of a
+loaded foot active), wall_s.
 """
 
 import argparse
@@ -119,7 +121,7 @@ def build(args):
     mx_e = mx.replace(geom_quat=mx.geom_quat.at[floor_id].set(fquat))
 
     def plan_step(carry, xs):
-      d, s, alive, tmax = carry
+      d, s, alive, tmax, kinds = carry
       c, t_plan = xs
       cmd = controller.Command(c[0], c[1], c[2])
       xfrc = None
@@ -141,6 +143,9 @@ def build(args):
       d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), d_new, d)
       s = jax.tree_util.tree_map(lambda a, b: jnp.where(alive_new, a, b), s_new, s)
       tmax = jnp.maximum(tmax, jnp.where(alive_new, jnp.abs(info.wbc.tau).max(), 0.0))
+      # WBC solve kinds while alive: unconverged, torque-limited, contact-limited ticks.
+      kinds = kinds + alive_new * jnp.stack([info.wbc.unconverged.sum(), info.wbc.torque_limited.sum(),
+                                             info.wbc.contact_limited.sum()]).astype(jnp.int32)
       t_tick = t_plan + jnp.arange(ticks) * dt
       land = info.switched & alive_new
       side = jnp.where(info.stance > 0, 1.0, 0.0)  # the foot that landed is the new stance foot
@@ -153,13 +158,13 @@ def build(args):
           target=s.target, cmd=c, alive=alive_new, t_r=ctrl.remaining_time(s))
       if args.video:
         rec["qpos"] = d.qpos
-      return (d, s, alive_new, tmax), (rec, steps)
+      return (d, s, alive_new, tmax, kinds), (rec, steps)
 
     xs = (cmds, plan_t0)
-    init = (d, s, jnp.array(True), jnp.zeros(()))
-    (d, s, alive, tmax), (rec, steps) = jax.lax.scan(plan_step, init, xs)
+    init = (d, s, jnp.array(True), jnp.zeros(()), jnp.zeros(3, jnp.int32))
+    (d, s, alive, tmax, kinds), (rec, steps) = jax.lax.scan(plan_step, init, xs)
     return dict(rec=rec, steps=steps, qp_fallbacks=s.n_fallback, mpc_fallbacks=s.n_mpc_bad,
-                max_abs_tau=tmax, n_steps=s.step_count)
+                max_abs_tau=tmax, n_steps=s.step_count, qp_kinds=kinds)
 
   run = jax.jit(jax.vmap(one_env, in_axes=(0, 0, 0, None, 0)))
   return m, idx, mx, ctrl, run, floor_id
@@ -223,7 +228,10 @@ def summarize(out, args, dt_plan: float) -> dict:
              qp_fallbacks=np.asarray(out["qp_fallbacks"]).tolist(),
              mpc_fallbacks=np.asarray(out["mpc_fallbacks"]).tolist(),
              max_abs_tau=np.asarray(out["max_abs_tau"]).round(2).tolist(),
-             steps=np.asarray(out["n_steps"]).tolist(), ds_ticks=ds_ticks)
+             steps=np.asarray(out["n_steps"]).tolist(), ds_ticks=ds_ticks,
+             qp_unconverged=np.asarray(out["qp_kinds"])[:, 0].tolist(),
+             qp_torque_limited=np.asarray(out["qp_kinds"])[:, 1].tolist(),
+             qp_contact_limited=np.asarray(out["qp_kinds"])[:, 2].tolist())
   k = min(args.trace_envs, n_env)
   res["traces"] = {key: (val[:k] if val.dtype == bool else np.round(val[:k], 5)).tolist()
                    for key, val in rec.items() if key not in ("t", "qpos")}
