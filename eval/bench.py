@@ -52,7 +52,8 @@ from mujoco import mjx
 
 from mjx_draco import controller, mpc as mpc_lib, qp, robot
 
-STAGES = ("physics", "wbc", "full", "mpc")
+STAGES = ("physics", "wbc", "full", "mpc", "env_high", "env_low", "ppo")
+ENV_STAGES = ("env_high", "env_low", "ppo")  # mjx_draco.env / train.ppo, measured by measure_env / measure_ppo
 # Scopes of a trace breakdown (--profile), matched in this order against each kernel's HLO op_name path;
 # MJX's own scopes (step, fwd_*, solve ...) count as physics.
 SCOPES = ("wbc_solve", "wbc_build", "mpc", "fsm_swing", "physics")
@@ -527,7 +528,7 @@ def ratios(results: dict, batches: list[int]) -> dict:
       continue
     rr = {}
     for st in results:
-      if st.split("@")[0] not in ("wbc", "full"):
+      if st.split("@")[0] not in ("wbc", "full") + ENV_STAGES:
         continue
       r = results.get(st, {}).get(str(n), {})
       if r.get("status") == "ok":
@@ -672,6 +673,91 @@ def write_json(path, res):
   tmp.replace(p)
 
 
+def _env_counters(states) -> dict:
+  d = states.pipeline_state
+  finite = np.isfinite(np.asarray(d.qpos)).all(1) & np.isfinite(np.asarray(d.qvel)).all(1)
+  return dict(finite=int(finite.sum()), sim_time=float(np.asarray(d.time).sum()),
+              done=int(np.asarray(states.done).sum()))
+
+
+def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int) -> dict:
+  """RL env steps/s of mjx_draco.env (forward task, zero residual), `ticks` control ticks' worth of RL
+  steps per call (high: ticks / plan_every steps; low: at least 2 footsteps). ticks_per_s counts the
+  simulated ticks (the low mode's masked control steps after the switch do not advance time)."""
+  from brax.envs.wrappers import training as wrappers  # pylint: disable=import-outside-toplevel
+
+  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+
+  mode = "high" if stage == "env_high" else "low"
+  env = env_mod.make("forward", mode=mode)
+  wrapped = wrappers.wrap(env, episode_length=env.episode_length, action_repeat=1)  # vmap + auto-reset
+  n_rl = max(1, ticks // su.plan_every) if mode == "high" else max(2, ticks // 160)
+  act = jnp.zeros((n, env.action_size), jnp.float32)
+
+  def run(states):
+    return jax.lax.scan(lambda st, _: (wrapped.step(st, act), None), states, None, length=n_rl)[0]
+
+  states = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+  t0 = time.perf_counter()
+  compiled = jax.jit(run).lower(states).compile()
+  compile_s = time.perf_counter() - t0
+  print(f" compiled in {compile_s:.1f} s", end="", flush=True)
+  for _ in range(max(warmup, 1)):  # past the initial balance
+    states = compiled(states)
+  jax.block_until_ready(states)
+  before = _env_counters(states)
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    states = compiled(states)
+    jax.block_until_ready(states)
+    times.append(time.perf_counter() - t0)
+  after = _env_counters(states)
+  med = statistics.median(times)
+  sim_ticks = (after["sim_time"] - before["sim_time"]) / su.dt / repeats
+  return dict(status="ok", batch=n, rl_steps_per_call=n_rl, repeats=repeats, compile_s=round(compile_s, 3),
+              times_s=[round(t, 6) for t in times], median_s=round(med, 6), rl_steps_per_s=n * n_rl / med,
+              ticks_per_s=max(sim_ticks, 0.0) / med, finite=after["finite"], done_at_end=after["done"],
+              loadavg_1min=loadavg(), mode=mode)
+
+
+def measure_ppo(su: Setup, n: int, repeats: int) -> dict:
+  """PPO end to end (collection + learning) env steps/s of train.ppo's Trainer at n envs (forward,
+  high mode, one update of n envs x unroll 8 per epoch, the shipped minibatch size)."""
+  from train import config as tconfig  # pylint: disable=import-outside-toplevel
+  from train import ppo as tppo  # pylint: disable=import-outside-toplevel
+
+  unroll = 8
+  steps = n * unroll * 8 * (repeats + 2)
+  bs, nmb = tconfig.adapt_batch(n, unroll, n * unroll * 8)
+  ppo = tconfig.ppo_config().to_dict()
+  ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
+  run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
+             episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False)
+  trainer = tppo.Trainer(run)
+  key = jax.random.PRNGKey(0)
+  ts = trainer.init_state(key)
+  st = trainer.reset_envs(key)
+  t0 = time.perf_counter()
+  ts, st, _ = trainer.epoch(ts, st, key)
+  jax.block_until_ready(ts)
+  compile_s = time.perf_counter() - t0
+  print(f" first epoch (compile) {compile_s:.1f} s", end="", flush=True)
+  times = []
+  for i in range(repeats):
+    k = jax.random.fold_in(key, i)
+    t0 = time.perf_counter()
+    ts, st, stats = trainer.epoch(ts, st, k)
+    jax.block_until_ready(stats)
+    times.append(time.perf_counter() - t0)
+  med = statistics.median(times)
+  rate = trainer.steps_per_update / med
+  return dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, batch_size=bs,
+              num_minibatches=nmb, updates_per_batch=ppo["num_updates_per_batch"], compile_s=round(compile_s, 3),
+              times_s=[round(t, 6) for t in times], median_s=round(med, 6), rl_steps_per_s=rate,
+              ticks_per_s=rate * su.plan_every, finite=n, loadavg_1min=loadavg())
+
+
 def main(argv=None):
   args = parse_args(argv)
   if args.dump_problems:
@@ -704,7 +790,7 @@ def main(argv=None):
   multi = len(args.variant_list) > 1
   keys = []  # (result key, stage, setup)
   for st in args.stage_list:
-    if st in ("physics", "mpc"):
+    if st in ("physics", "mpc") + ENV_STAGES:
       keys.append((st, st, su0))
     else:
       keys += [(f"{st}@{v}" if multi else st, st, setups[v]) for v in args.variant_list]
@@ -746,7 +832,12 @@ def main(argv=None):
       print(f"  [{time.perf_counter() - t_start:6.0f} s] {key:24} B={n:<6} ...", end="", flush=True)
       try:
         prof = args.profile if (args.profile and st in ("wbc", "full")) else None
-        rec = measure(su, st, n, args.ticks, args.repeats, args.warmup, donate, prof)
+        if st == "ppo":
+          rec = measure_ppo(su, n, args.repeats)
+        elif st in ENV_STAGES:
+          rec = measure_env(su, st, n, args.ticks, args.repeats, args.warmup)
+        else:
+          rec = measure(su, st, n, args.ticks, args.repeats, args.warmup, donate, prof)
         rate = rec["solves_per_s"] if st == "mpc" else rec["ticks_per_s"]
         extra = f", fallbacks {rec['fallback_timed']}" if "fallback_timed" in rec else ""
         if "steps_mean" in rec:
