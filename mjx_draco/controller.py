@@ -215,8 +215,7 @@ class Controller:
       yaw_t = jnp.where(ok, yaw_t, s.target_yaw)
       sw = swing.replan(s.sw, s.t_step, target, yaw_t, cfg.swing_cfg, z_f=target[2])
       # What the swing follows (the replan is ignored in the freeze window): report that, not the plan.
-      frozen = swing.is_frozen(s.sw, s.t_step, cfg.swing_cfg)
-      followed = jnp.concatenate([sw.target[:2], jnp.where(frozen, s.target[2], target[2])[None]])
+      followed = jnp.concatenate([sw.target[:2], sw.z_f[None]])
       act = _rel_pose(followed, sw.target[2], p_st, frame_yaw, s.yaw0)
     return s._replace(sw=sw, target=followed, target_yaw=geometry.wrap_angle(sw.target[2]), mpc_u=u_fp,
                       action=act, planned=jnp.array(True), n_mpc_bad=s.n_mpc_bad + (bad | ~ok).astype(jnp.int32))
@@ -302,7 +301,7 @@ class Controller:
 
     # References.
     ref = swing.evaluate(s.sw, s.t_step, cfg.swing_cfg)
-    R_plane = plane_rotation(s.slope)
+    R_plane = geometry.plane_rotation(s.slope)
     st_pos, st_R = s.foot_pos, jax.vmap(lambda y: R_plane @ geometry.rot_z(y))(s.foot_yaw)
     swing_R = R_plane @ geometry.rot_z(ref.yaw)
     swing_mask = jnp.where(in_ds, 0.0, 1.0)
@@ -344,15 +343,3 @@ def _rel_pose(p, yaw, p_st, frame_yaw, yaw0):
   """(x, y) of p relative to p_st in the frame Rz(frame_yaw), and yaw - yaw0 (the `action` encoding)."""
   rel = geometry.rot_z(frame_yaw).T @ (p - p_st)
   return jnp.stack([rel[0], rel[1], geometry.wrap_angle(yaw - yaw0)])
-
-
-def plane_rotation(slope: jnp.ndarray) -> jnp.ndarray:
-  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (identity when flat).
-
-  Rodrigues' formula with the unnormalised axis v = z x n: R = I + [v]x + [v]x^2 / (1 + n_z), which is
-  smooth (finite gradients) at zero slope.
-  """
-  slope = jnp.asarray(slope)
-  n = jnp.array([-slope[0], -slope[1], 1.0]) / jnp.sqrt(1.0 + slope @ slope)
-  K = geometry.skew(jnp.array([-n[1], n[0], 0.0]))
-  return jnp.eye(3) + K + (K @ K) / (1.0 + n[2])

@@ -48,3 +48,15 @@ def rot_log(mat: jnp.ndarray) -> jnp.ndarray:
 def skew(v: jnp.ndarray) -> jnp.ndarray:
   """Cross-product matrix [v]x."""
   return jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def plane_rotation(slope: jnp.ndarray) -> jnp.ndarray:
+  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (identity when flat).
+
+  Rodrigues' formula with the unnormalised axis v = z x n: R = I + [v]x + [v]x^2 / (1 + n_z), which is
+  smooth (finite gradients) at zero slope.
+  """
+  slope = jnp.asarray(slope, jnp.float32)
+  n = jnp.array([-slope[0], -slope[1], 1.0]) / jnp.sqrt(1.0 + slope @ slope)
+  K = skew(jnp.array([-n[1], n[0], 0.0]))
+  return jnp.eye(3) + K + (K @ K) / (1.0 + n[2])

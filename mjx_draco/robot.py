@@ -145,15 +145,6 @@ def nominal_qpos(m: mujoco.MjModel, bend: float = NOMINAL_BEND, xy=(0.0, 0.0), y
   return q
 
 
-def plane_rotation_np(slope) -> np.ndarray:
-  """Rotation taking world z onto the normal of the plane z = k_x x + k_y y (NumPy, host side)."""
-  kx, ky = (float(v) for v in slope)
-  n = np.array([-kx, -ky, 1.0]) / np.sqrt(1.0 + kx * kx + ky * ky)
-  v = np.array([-n[1], n[0], 0.0])
-  K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-  return np.eye(3) + K + K @ K / (1.0 + n[2])
-
-
 def qpos_on_plane(m: mujoco.MjModel, q: np.ndarray, slope=(0.0, 0.0), iters: int = 30) -> np.ndarray:
   """Move each sole of pose `q` onto the plane z = k_x x + k_y y through the origin, flat on it.
 
@@ -168,7 +159,7 @@ def qpos_on_plane(m: mujoco.MjModel, q: np.ndarray, slope=(0.0, 0.0), iters: int
   q[2] += kx * q[0] + ky * q[1]
   d.qpos[:] = q
   mujoco.mj_kinematics(m, d)
-  R_plane = plane_rotation_np((kx, ky))
+  R_plane = np.asarray(geometry.plane_rotation(np.array([kx, ky])), np.float64)
   for s in SIDES:
     site = _id(m, mujoco.mjtObj.mjOBJ_SITE, f"{s}_foot_contact")
     p0 = d.site_xpos[site].copy()

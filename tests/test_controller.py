@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from eval import rollout
-from mjx_draco import alip, controller, mpc, robot, swing
+from mjx_draco import alip, controller, geometry, mpc, robot, swing
 
 SECONDS = 5.5
 DT = 0.00175  # control tick (MJCF timestep) [s], draco3-facts
@@ -262,11 +262,11 @@ def test_step_time_and_com_height_have_one_source():
 
 def test_plane_rotation_and_its_gradient():
   for k in [(0.0, 0.0), (0.2, 0.0), (0.0, -0.3), (0.15, 0.1)]:
-    R = np.asarray(controller.plane_rotation(jnp.asarray(k)))
+    R = np.asarray(geometry.plane_rotation(jnp.asarray(k)))
     n = np.array([-k[0], -k[1], 1.0]) / np.sqrt(1 + k[0] ** 2 + k[1] ** 2)
     np.testing.assert_allclose(R[:, 2], n, atol=1e-6)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(robot.plane_rotation_np(k)), R, atol=1e-6)
-  g = jax.grad(lambda k: controller.plane_rotation(k)[0, 2])(jnp.zeros(2))
+    np.testing.assert_allclose(R[2, :2], -R[:2, 2], atol=1e-6)  # a pure tilt: no rotation about z
+  g = jax.grad(lambda k: geometry.plane_rotation(k)[0, 2])(jnp.zeros(2))
   assert np.isfinite(np.asarray(g)).all()
   np.testing.assert_allclose(np.asarray(g), [-1.0, 0.0], atol=1e-6)  # d n_x / d k_x = -1 at 0
