@@ -354,6 +354,17 @@ def is_oom(e: BaseException) -> bool:
 # ----------------------------------------------------------------------------- measurement
 
 
+def timed_calls(fn, carry, repeats: int):
+  """`repeats` calls carry = fn(carry), each timed to block_until_ready; (carry, seconds per call)."""
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    carry = fn(carry)
+    jax.block_until_ready(carry)
+    times.append(time.perf_counter() - t0)
+  return carry, times
+
+
 def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int, donate: bool,
             profile_dir: str | None = None) -> dict:
   """Compile, warm up and time one (stage, batch); returns the result record."""
@@ -376,12 +387,7 @@ def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int
     jax.block_until_ready(carry)
   warmup_s = time.perf_counter() - t0
   before = counters(stage, carry)
-  times = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    carry = compiled(carry)
-    jax.block_until_ready(carry)
-    times.append(time.perf_counter() - t0)
+  carry, times = timed_calls(compiled, carry, repeats)
   after = counters(stage, carry)
   med = statistics.median(times)
   rate = n * ticks / med
@@ -706,12 +712,7 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
     states = compiled(states)
   jax.block_until_ready(states)
   before = _env_counters(states)
-  times = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    states = compiled(states)
-    jax.block_until_ready(states)
-    times.append(time.perf_counter() - t0)
+  states, times = timed_calls(compiled, states, repeats)
   after = _env_counters(states)
   med = statistics.median(times)
   sim_ticks = (after["sim_time"] - before["sim_time"]) / su.dt / repeats
