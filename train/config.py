@@ -3,6 +3,11 @@
 Defaults follow algorithms.md §7 #26-29 (the authors' SB3 settings): lr 3e-4, gamma 0.99,
 lambda 0.95, clip 0.2, 10 epochs per batch, entropy 0, value coefficient 0.5, gradient norm 0.5,
 running observation normalisation (clip 60), 32768 samples per update in minibatches of 2048.
+One departure: the initial exploration std is 0.3 (x 0.05 m / rad), not the authors' 1. In the
+high-frequency env the noise is drawn afresh every 8.75 ms and the swing replans towards it; zero-mean
+noise alone cut the forward task's mean return from 125 (std 0) to 106 / 67 / 63 at std 0.3 / 0.6 / 1.0
+(16 episodes each, `python docs/perf/explore_noise.py`, CPU, 2026-12-14), and a 1.25 M-step CPU run at
+std 1 ended below the zero residual (docs/runs/forward_hf_cpu).
 With 4096 envs: unroll_length 8, batch_size 256, num_minibatches 16 (256 x 8 = 2048 samples per
 minibatch, 4096 x 8 = 32768 per update).
 """
@@ -32,7 +37,7 @@ def ppo_config() -> ml_collections.ConfigDict:
       normalize_advantage=True,
       normalize_observations=True,
       reward_scaling=1.0,
-      init_noise_std=1.0,
+      init_noise_std=0.3,
       clip_obs=60.0,
   ))
 
