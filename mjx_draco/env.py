@@ -36,7 +36,10 @@ the controller ignores it.
 
 Slopes: the floor is tilted about the world y axis through the origin per episode (the model's
 floor quaternion is replaced inside the single-env step, so the model stays one static-shaped
-pytree and every env can have its own slope); the controller is told k_x = tan(pitch).
+pytree and every env can have its own slope); the controller is told k_x = tan(pitch). Each episode
+starts from the crouch standing flat on its floor: a table of initial MJX states on a 0.5 deg pitch
+grid (+-20 deg) is built once, the drawn pitch is rounded to it, and `step` swaps the table's state in
+for the one the auto-reset restored. Pushes start at a random phase of a swing.
 
 `differentiable=True` runs MJX's constraint solver with one Newton iteration (a plain call instead
 of a `lax.while_loop`, so reverse mode works) and rematerialises each control step
@@ -51,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs import base as brax_base
+from mujoco import mjx
 
 from mjx_draco import alip, controller, geometry, robot, tasks
 
@@ -59,6 +63,8 @@ HIGH_OBS = ("sigma", "T_r", "x_c", "y_c", "z_c", "L_x", "L_y", "L_z", "torso_rol
             "gamma_des", "prev_u_x", "prev_u_y", "prev_yaw")
 LOW_OBS = tuple(n for n in HIGH_OBS if n not in ("T_r", "prev_u_x", "prev_u_y", "prev_yaw"))
 EPISODE_STEPS = {"high": 1120, "low": 35}
+SLOPE_TABLE_DEG = 20.0  # initial states are tabulated for floor pitches in +-this
+SLOPE_TABLE_STEP_DEG = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,9 +116,12 @@ class DracoEnv(brax_base.Env):
     self.mx = robot.put_model(m)
     self.ctrl = controller.Controller(m, self.idx, ctrl_cfg)
     self.ap = self.ctrl.ap
-    self.d0 = robot.make_data(m, self.mx, robot.nominal_qpos(m))
     self.dt_plan = ctrl_cfg.plan_every * self.ctrl.dt
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
+    if abs(task.slope_deg) > SLOPE_TABLE_DEG:
+      raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
+    self.pitch_grid, self.d0_table = self._initial_states(m)
+    self.d0 = jax.tree_util.tree_map(lambda x: x[len(self.pitch_grid) // 2], self.d0_table)  # flat floor
     self.high = cfg.mode == "high"
     self.obs_layout = HIGH_OBS if self.high else LOW_OBS
     self.episode_length = cfg.episode_length or EPISODE_STEPS[cfg.mode]
@@ -168,6 +177,17 @@ class DracoEnv(brax_base.Env):
     q = jnp.stack([jnp.cos(half), 0.0 * half, jnp.sin(half), 0.0 * half])
     return self.mx.replace(geom_quat=self.mx.geom_quat.at[self.floor_id].set(q))
 
+  def _initial_states(self, m):
+    """The nominal crouch standing flat on each floor pitch of a 0.5 deg grid (host-side leg IK,
+    `robot.qpos_on_plane`, then one batched `mjx.forward`): (pitches (G,), stacked mjx.Data)."""
+    deg = np.arange(-SLOPE_TABLE_DEG, SLOPE_TABLE_DEG + 1e-9, SLOPE_TABLE_STEP_DEG)
+    pitch = np.radians(deg).astype(np.float32)
+    q0 = robot.nominal_qpos(m)
+    qs = np.stack([q0 if p == 0.0 else robot.qpos_on_plane(m, q0, (np.tan(p), 0.0)) for p in pitch])
+    dx = mjx.make_data(m, impl="jax")
+    fwd = jax.jit(jax.vmap(lambda p, q: mjx.forward(self.model(p), dx.replace(qpos=q.astype(dx.qpos.dtype)))))
+    return jnp.asarray(pitch), fwd(jnp.asarray(pitch), jnp.asarray(qs))
+
   def _draw_cmd(self, rng, sp):
     return jax.random.uniform(rng, (3,), jnp.float32, sp["lo"], sp["hi"])
 
@@ -178,33 +198,47 @@ class DracoEnv(brax_base.Env):
     g = jnp.where(ok, sp["gap"], 0.0)
     return jnp.where(ok, g[0] + u * (g[1] - g[0]), jnp.inf)
 
-  def _draw_push(self, rng, t_from, sp):
-    """Next push: (start time, duration, force (3,)) after t_from; never (t0 = inf) without pushes."""
-    k1, k2, k3 = jax.random.split(rng, 3)
+  def _draw_push(self, rng, t_from, sp) -> dict:
+    """Next push after t_from: earliest time, swing phase, duration, force (3,), and start time (inf
+    until it starts). It starts at the first control step from push_t0 on that is in single support
+    with t_step >= push_ph T_s (a random moment of a swing, as in the paper); never without pushes."""
+    k1, k2, k3, k4 = jax.random.split(rng, 4)
     t0 = t_from + jax.random.uniform(k1, (), jnp.float32, sp["push_gap"][0], sp["push_gap"][1])
     long = jax.random.bernoulli(k2)
     f = jnp.where(long, tasks.PUSH_LONG[0], tasks.PUSH_SHORT[0])
     dur = jnp.where(long, tasks.PUSH_LONG[1], tasks.PUSH_SHORT[1])
     ang = jax.random.randint(k3, (), 0, 4).astype(jnp.float32) * (0.5 * jnp.pi)  # +x, +y, -x, -y
+    ph = jax.random.uniform(k4, (), jnp.float32, 0.0, tasks.PUSH_PHASE_MAX)
     on = sp["push"] > 0
-    return (jnp.where(on, t0, jnp.inf), jnp.where(on, dur, 0.0),
-            jnp.where(on, f, 0.0) * jnp.stack([jnp.cos(ang), jnp.sin(ang), 0.0]))
+    return dict(push_t0=jnp.where(on, t0, jnp.inf), push_ph=ph, push_dur=jnp.where(on, dur, 0.0),
+                push_f=jnp.where(on, f, 0.0) * jnp.stack([jnp.cos(ang), jnp.sin(ang), 0.0]),
+                push_go=jnp.float32(jnp.inf))
 
-  def _draw_episode(self, rng, d, sp) -> dict:
-    """Per-episode draws and a fresh controller state (warm starts and counters zero)."""
+  def _arm_push(self, d, s, go, info):
+    """Start time of the scheduled push once it is due and the swing has reached its phase."""
+    due = (d.time >= info["push_t0"] - 1e-6) & s.walking & (s.ds_left == 0) & (
+        s.t_step >= info["push_ph"] * self.ctrl.cfg.t_s - 1e-6)
+    return jnp.where(jnp.isinf(go) & due, d.time, go)
+
+  def _draw_episode(self, rng, sp):
+    """Per-episode draws, the initial MJX data (the crouch on the drawn floor) and a fresh controller
+    state (warm starts and counters zero). The pitch is drawn uniformly, then rounded to the table."""
     k_cmd, k_gap, k_push, k_slope, k_st = jax.random.split(rng, 5)
     pitch = jax.random.uniform(k_slope, (), jnp.float32, -1.0, 1.0) * sp["slope"]
+    i = jnp.argmin(jnp.abs(self.pitch_grid - pitch))
+    pitch = self.pitch_grid[i]
+    d = jax.tree_util.tree_map(lambda x: x[i], self.d0_table)
     stance = jnp.where(jax.random.bernoulli(k_st, sp["p_right"]), 1.0, -1.0)
     s = self.ctrl.init(self.model(pitch), d, stance, jnp.stack([jnp.tan(pitch), 0.0]))
-    t0, dur, f = self._draw_push(k_push, jnp.float32(self.ctrl.cfg.balance_time), sp)
-    return dict(ctrl=s, cmd=self._draw_cmd(k_cmd, sp), cmd_t=self._draw_gap(k_gap, sp), push_t0=t0, push_dur=dur,
-                push_f=f, pitch=pitch, lx_end=jnp.float32(0.0))
+    push = self._draw_push(k_push, jnp.float32(self.ctrl.cfg.balance_time), sp)
+    return dict(ctrl=s, cmd=self._draw_cmd(k_cmd, sp), cmd_t=self._draw_gap(k_gap, sp), pitch=pitch,
+                lx_end=jnp.float32(0.0), **push), d
 
   def _command(self, cmd):
     return controller.Command(cmd[0], cmd[1], cmd[2])
 
-  def _xfrc(self, d, info):
-    on = (d.time >= info["push_t0"] - 1e-6) & (d.time < info["push_t0"] + info["push_dur"] - 1e-6)
+  def _xfrc(self, d, go, info):
+    on = (d.time >= go - 1e-6) & (d.time < go + info["push_dur"] - 1e-6)
     return jnp.zeros_like(d.xfrc_applied).at[self.idx.torso_body, :3].set(jnp.where(on, info["push_f"], 0.0))
 
   # ------------------------------------------------------------------ measurements
@@ -277,9 +311,8 @@ class DracoEnv(brax_base.Env):
 
   def reset(self, rng: jax.Array) -> brax_base.State:
     rng, k = jax.random.split(rng)
-    d = self.d0
     sp = self.spec()
-    ep = self._draw_episode(k, d, sp)
+    ep, d = self._draw_episode(k, sp)
     meas = self.measure(self.model(ep["pitch"]), d, ep["ctrl"], ep["cmd"])
     info = dict(ep, spec=sp, rng=rng, k=jnp.int32(0), a_prev=meas["act"])
     zero = jnp.float32(0.0)
@@ -287,14 +320,15 @@ class DracoEnv(brax_base.Env):
     return brax_base.State(pipeline_state=d, obs=self.observation(meas), reward=zero, done=zero, metrics=metrics,
                            info=info)
 
-  def _control(self, mx, d, s, cmd, info, action, once_per_step):
+  def _control(self, mx, d, s, cmd, info, go, action, once_per_step):
+    go = self._arm_push(d, s, go, info)
     fn = lambda d, s: self.ctrl.control_step(  # noqa: E731
         mx, d, s, self._command(cmd), residual=action, once_per_step=once_per_step,
-        xfrc_applied=self._xfrc(d, info), **self._prior_kw)
+        xfrc_applied=self._xfrc(d, go, info), **self._prior_kw)
     if self.cfg.differentiable:
       fn = jax.checkpoint(fn)
     d2, s2, ti = fn(d, s)
-    return d2, s2, ti.switched.any(), ti.fallback.sum()
+    return d2, s2, ti.switched.any(), ti.fallback.sum(), go
 
   def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
     d, info = state.pipeline_state, dict(state.info)
@@ -302,9 +336,10 @@ class DracoEnv(brax_base.Env):
     # A first state restored by brax's AutoResetWrapper: new episode draws, fresh controller.
     fresh = (d.time <= 0.0) & (info["k"] > 0)
     sp = info["spec"]
-    ep = self._draw_episode(k_ep, d, sp)
+    ep, d_ep = self._draw_episode(k_ep, sp)
     keep = {k: info[k] for k in ep}
     info.update(_tree_where(fresh, ep, keep))
+    d = _tree_where(fresh, d_ep, d)  # the crouch on the new episode's floor
     info["k"] = jnp.where(fresh, 0, info["k"])
     meas0 = self.measure(self.model(info["pitch"]), d, info["ctrl"], info["cmd"])
     info["a_prev"] = jnp.where(fresh, meas0["act"], info["a_prev"])
@@ -314,7 +349,7 @@ class DracoEnv(brax_base.Env):
     a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
     n_bad0 = s.n_mpc_bad
     if self.high:
-      d2, s2, switched, n_fb = self._control(mx, d, s, cmd, info, a, False)
+      d2, s2, switched, n_fb, go = self._control(mx, d, s, cmd, info, info["push_go"], a, False)
       # the residual acted: a plan at the control step's start, or the step's first plan inside it
       used = (self.ctrl.should_plan(s) | (~s.planned & s2.planned)).astype(jnp.float32)
       finite = robot.is_finite(d2)
@@ -323,16 +358,16 @@ class DracoEnv(brax_base.Env):
       used = jnp.float32(1.0)
 
       def body(carry, _):
-        d, s, ended, finite, n_fb = carry
-        d2, s2, sw, fb = self._control(mx, d, s, cmd, info, a, True)
+        d, s, ended, finite, n_fb, go = carry
+        d2, s2, sw, fb, go2 = self._control(mx, d, s, cmd, info, go, a, True)
         ok = robot.is_finite(d2)
         adv = ~ended & ok
         boundary = sw | (s2.walking & ~s.walking)
         return (_tree_where(adv, d2, d), _tree_where(adv, s2, s), ended | boundary | ~ok, finite & (ended | ok),
-                n_fb + jnp.where(adv, fb, 0)), None
+                n_fb + jnp.where(adv, fb, 0), jnp.where(adv, go2, go)), None
 
-      init = (d, s, jnp.array(False), jnp.array(True), jnp.int32(0))
-      (d2, s2, _, finite, n_fb), _ = jax.lax.scan(body, init, None, length=self.lf_steps)
+      init = (d, s, jnp.array(False), jnp.array(True), jnp.int32(0), info["push_go"])
+      (d2, s2, _, finite, n_fb, go), _ = jax.lax.scan(body, init, None, length=self.lf_steps)
       switched = jnp.array(True)
 
     meas = self.measure(mx, d2, s2, cmd)
@@ -348,11 +383,10 @@ class DracoEnv(brax_base.Env):
     change = t >= info["cmd_t"]
     cmd_new = jnp.where(change, self._draw_cmd(k_cmd, sp), cmd)
     cmd_t = jnp.where(change, info["cmd_t"] + self._draw_gap(k_gap, sp), info["cmd_t"])
-    push_over = t >= info["push_t0"] + info["push_dur"]
+    info["push_go"] = go
+    push_over = t >= go + info["push_dur"] - 1e-6
     nxt = self._draw_push(k_push, t, sp)
-    info.update(push_t0=jnp.where(push_over, nxt[0], info["push_t0"]),
-                push_dur=jnp.where(push_over, nxt[1], info["push_dur"]),
-                push_f=jnp.where(push_over, nxt[2], info["push_f"]))
+    info.update({k: jnp.where(push_over, nxt[k], info[k]) for k in nxt})
     meas_obs = self.measure(mx, d2, s2, cmd_new)
     obs = jnp.where(finite, self.observation(meas_obs), 0.0)
     info.update(ctrl=s2, cmd=cmd_new, cmd_t=cmd_t, rng=rng, k=info["k"] + 1,

@@ -12,6 +12,7 @@ import math
 
 PUSH_SHORT = (350.0, 0.0175)  # force N, duration s
 PUSH_LONG = (35.0, 1.0)
+PUSH_PHASE_MAX = 0.9  # a push starts at t_step = U(0, PUSH_PHASE_MAX) T_s of a swing
 
 
 @dataclasses.dataclass(frozen=True)

@@ -201,8 +201,21 @@ def test_hf_push_slope_commands_and_redraw():
   ep = HF_EPISODE
   states = _rollout(env, 2, ep + 4, ep)
   _check_batch(env, states)
-  pushed = [float(np.abs(np.asarray(s.info["push_f"])).max()) for s in states]
-  assert max(pushed) > 0
+  # each push starts inside a swing, at its drawn phase, and the torso then carries the drawn force
+  torso, t_s = env.idx.torso_body, env.ctrl.cfg.t_s
+  starts = 0
+  for prev, cur in zip(states[:-1], states[1:]):
+    go0, go1 = np.asarray(prev.info["push_go"]), np.asarray(cur.info["push_go"])
+    for i in np.flatnonzero(np.isinf(go0) & np.isfinite(go1)):
+      starts += 1
+      c = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], prev.info["ctrl"])
+      assert c.walking and int(c.ds_left) == 0, "a push started outside single support"
+      assert float(c.t_step) >= float(prev.info["push_ph"][i]) * t_s - 1e-5
+      assert go1[i] >= float(prev.info["push_t0"][i]) - 1e-6
+      f = np.asarray(cur.pipeline_state.xfrc_applied)[i, torso, :3]
+      np.testing.assert_allclose(f, np.asarray(prev.info["push_f"])[i], atol=1e-6)
+      assert np.linalg.norm(f) in (pytest.approx(35.0), pytest.approx(350.0))
+  assert starts >= 1
   first, later = states[1], states[-1]
   # within the first episode the command changed (changes every 0.1-0.2 s)
   assert not np.allclose(np.asarray(states[1].info["cmd"]), np.asarray(states[ep].info["cmd"]))
@@ -210,6 +223,16 @@ def test_hf_push_slope_commands_and_redraw():
   assert float(later.pipeline_state.time[0]) < 0.1
   assert not np.allclose(np.asarray(first.info["pitch"]), np.asarray(later.info["pitch"]))
   assert (np.asarray(later.info["ctrl"].step_count) == 0).all()
+  # both episodes start from the crouch standing flat on their own floor (not the first episode's)
+  for st in (states[0], later):
+    pitch = np.asarray(st.info["pitch"], np.float64)
+    sites = np.asarray(st.pipeline_state.site_xpos)[:, env.idx.foot_site]  # (B, 2, 3)
+    R = np.asarray(st.pipeline_state.site_xmat)[:, env.idx.foot_site].reshape(-1, 2, 3, 3)
+    n = np.stack([-np.sin(pitch), 0.0 * pitch, np.cos(pitch)], -1)  # floor normal
+    tilt = np.degrees(np.arccos(np.clip(np.einsum("bsi,bi->bs", R[..., 2], n), -1.0, 1.0)))
+    assert tilt.max() < 0.2, tilt
+    gap = (sites[..., 2] - np.tan(pitch)[:, None] * sites[..., 0]) * np.cos(pitch)[:, None]
+    assert np.abs(gap).max() < 2e-3, gap
   assert (np.asarray(later.info["k"]) <= 4).all()
 
 
