@@ -3,6 +3,7 @@
   python -m eval.bench                                   # default batches: 1,1024,4096 (GPU), 1,16 (CPU)
   python -m eval.bench --batches 1,8 --ticks 20 --repeats 3
   python -m eval.bench --stages physics,full --batches 4096 --out bench.json
+  python -m eval.bench --stages ppo --batches 4096 --ppo-devices 1,2,4   # PPO scaling, 4096 envs per device
 
 Stages (each one jitted function: vmap over B envs of a lax.scan over --ticks control ticks):
   physics  mjx.step with a joint PD towards the nominal crouch (the ratio's denominator);
@@ -26,6 +27,13 @@ JSON (--out): meta (device_kind, backend, jax/mujoco versions, date, cpu count, 
 results[stage][batch] (status, compile_s, warmup_s, times_s, median_s, ticks_per_s,
 rl_steps_per_s, sanity counters), ratios[batch] (wbc/physics, full/physics in ticks/s). The file is
 rewritten after every measurement, so a crash keeps what was measured so far.
+
+PPO over several devices (--ppo-devices 1,2,...): train.ppo's Trainer data-parallel over d local devices
+at a fixed per-device batch, each --batches entry taken as envs per device (d devices: envs = batch x d,
+the update's samples and minibatches grow with d). JSON key ppo_scaling[envs per device][d]: the ppo
+record (devices, envs, rl_steps_per_s = env steps/s of collection + learning, ...) plus efficiency =
+(steps/s per device at d) / (steps/s per device at the smallest d measured, normally 1); 1.0 is linear
+scaling. With the ppo stage also in --stages, its (one-device) result is reused for d = 1.
 """
 
 import argparse
@@ -83,6 +91,19 @@ def parse_int_list(text: str, name: str) -> list[int]:
       out.append(v)
   if not out:
     raise SystemExit(f"{name} is empty")
+  return out
+
+
+def parse_device_list(text: str) -> list[int]:
+  """'1,2,4' -> [1, 2, 4] (sorted, duplicates dropped), each between 1 and the local device count."""
+  try:
+    out = sorted({int(t) for t in text.split(",") if t.strip()})
+  except ValueError:
+    raise SystemExit(f"--ppo-devices expects comma-separated device counts (e.g. 1,2), got '{text}'")
+  local = jax.local_device_count()
+  if not out or out[0] < 1 or out[-1] > local:
+    raise SystemExit(f"--ppo-devices: device counts must be between 1 and the {local} local device"
+                     f"{'s' if local > 1 else ''} ({jax.default_backend()}), got '{text}'")
   return out
 
 
@@ -183,8 +204,12 @@ def parse_args(argv=None):
                  help="host with osqp: float64 torque errors of a --dump-closed-loop npz (one file or a glob), then exit")
   p.add_argument("--mjx-iterations", type=int, default=None, help="override the model's solver iterations")
   p.add_argument("--mjx-ls-iterations", type=int, default=None, help="override the model's line-search iterations")
+  p.add_argument("--ppo-devices", default=None,
+                 help="comma-separated local device counts, e.g. 1,2,4: PPO env steps/s and scaling efficiency "
+                      "data-parallel over that many devices, --batches envs per device (JSON key ppo_scaling)")
   p.add_argument("--out", default=None, help="write the results as JSON here")
   args = p.parse_args(argv)
+  args.ppo_device_list = parse_device_list(args.ppo_devices) if args.ppo_devices else []
   args.variant_list = [v.strip() for v in (args.variants or args.wbc_method).split(",") if v.strip()]
   args.acc_variant_list = [v.strip() for v in (args.accuracy_variants or ",".join(args.variant_list)).split(",")
                            if v.strip()]
@@ -668,7 +693,7 @@ def metadata(su: Setup, args) -> dict:
       solver=dict(iterations=int(su.m.opt.iterations), ls_iterations=int(su.m.opt.ls_iterations)),
       cmd=dict(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate),
       args=dict(batches=args.batch_list, ticks=args.ticks, repeats=args.repeats, warmup=args.warmup,
-                stages=args.stage_list))
+                stages=args.stage_list, **({"ppo_devices": args.ppo_device_list} if args.ppo_device_list else {})))
 
 
 def write_json(path, res):
@@ -722,22 +747,23 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
               loadavg_1min=loadavg(), mode=mode)
 
 
-def measure_ppo(su: Setup, n: int, repeats: int) -> dict:
+def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   """PPO end to end (collection + learning) env steps/s of train.ppo's Trainer at n envs (forward,
-  high mode, one update of n envs x unroll 8 per epoch, the shipped minibatch size)."""
+  high mode, one update of n envs x unroll 8 per epoch, the shipped minibatch size), data-parallel
+  over `devices` local devices (n / devices envs each)."""
   from train import config as tconfig  # pylint: disable=import-outside-toplevel
   from train import ppo as tppo  # pylint: disable=import-outside-toplevel
 
   unroll = 8
   steps = n * unroll * 8 * (repeats + 2)
-  bs, nmb = tconfig.adapt_batch(n, unroll, n * unroll * 8)
+  bs, nmb = tppo.adapt_batch(n, unroll, n * unroll * 8, devices)
   ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
   run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
-             episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False)
+             episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
   trainer = tppo.Trainer(run)
   key = jax.random.PRNGKey(0)
-  ts = trainer.init_state(key)
+  ts = trainer.replicate(trainer.init_state(key))
   st = trainer.reset_envs(key)
   t0 = time.perf_counter()
   ts, st, _ = trainer.epoch(ts, st, key)
@@ -753,10 +779,74 @@ def measure_ppo(su: Setup, n: int, repeats: int) -> dict:
     times.append(time.perf_counter() - t0)
   med = statistics.median(times)
   rate = trainer.steps_per_update / med
-  return dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, batch_size=bs,
-              num_minibatches=nmb, updates_per_batch=ppo["num_updates_per_batch"], compile_s=round(compile_s, 3),
-              times_s=[round(t, 6) for t in times], median_s=round(med, 6), rl_steps_per_s=rate,
-              ticks_per_s=rate * su.plan_every, finite=n, loadavg_1min=loadavg())
+  rec = dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, batch_size=bs,
+             num_minibatches=nmb, updates_per_batch=ppo["num_updates_per_batch"], compile_s=round(compile_s, 3),
+             times_s=[round(t, 6) for t in times], median_s=round(med, 6), rl_steps_per_s=rate,
+             ticks_per_s=rate * su.plan_every, finite=n, loadavg_1min=loadavg())
+  if devices > 1:  # the one-device record keeps its old fields
+    rec["devices"] = devices
+  return rec
+
+
+def scaling_efficiency(by_devices: dict) -> dict:
+  """{devices: ppo record} -> {devices: efficiency}: env steps/s per device relative to the smallest
+  device count measured (1.0 = linear scaling)."""
+  ok = {int(d): r["rl_steps_per_s"] / int(d) for d, r in by_devices.items() if r.get("status") == "ok"}
+  if not ok:
+    return {}
+  ref = ok[min(ok)]
+  return {d: round(v / ref, 4) for d, v in sorted(ok.items())}
+
+
+def ppo_scaling(su: Setup, res: dict, args, save) -> int:
+  """The --ppo-devices sweep into res["ppo_scaling"]; returns the number of errors."""
+  res["ppo_scaling"] = {}
+  n_err = 0
+  for per in args.batch_list:
+    row = res["ppo_scaling"][str(per)] = {}
+    for d in args.ppo_device_list:
+      n = per * d
+      print(f"  ppo scaling: {d} device{'s' if d > 1 else ' '} x {per} envs = {n:<6} ...", end="", flush=True)
+      prev = res["results"].get("ppo", {}).get(str(per))
+      try:
+        if d == 1 and prev is not None and prev.get("status") == "ok":
+          rec = dict(prev, reused="results.ppo")
+          print(" (the ppo stage's result)", end="")
+        else:
+          rec = measure_ppo(su, n, args.repeats, d)
+        print(f"; median {rec['median_s'] * 1e3:.2f} ms/epoch -> {fmt_rate(rec['rl_steps_per_s'])} env steps/s",
+              flush=True)
+      except Exception as e:  # noqa: BLE001  (one bad point must not end the run)
+        oom = is_oom(e)
+        msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
+        rec = dict(status="oom" if oom else "error", batch=n, message=msg)
+        if not oom:
+          n_err += 1
+          rec["traceback"] = traceback.format_exc()[-2000:]
+        print(f"\n    {'OUT OF MEMORY' if oom else 'ERROR'} at {d} devices, B={n}: {msg}", flush=True)
+      rec.update(devices=d, envs_per_device=per)
+      row[str(d)] = rec
+      for dd, eff in scaling_efficiency(row).items():
+        row[str(dd)]["efficiency"] = eff
+      gc.collect()
+      save()
+  return n_err
+
+
+def scaling_table(scaling: dict) -> str:
+  """Readable summary of the --ppo-devices sweep."""
+  head = (f"{'envs/device':>11} {'devices':>7} {'envs':>7} {'compile s':>9} {'ms/epoch':>9} {'env steps/s':>11} "
+          f"{'eff.':>6}")
+  lines = [head, "-" * len(head)]
+  for per, row in scaling.items():
+    for d, r in row.items():
+      if r["status"] != "ok":
+        lines.append(f"{per:>11} {d:>7} {r['batch']:>7} {r['status'].upper()}: {r.get('message', '')[:60]}")
+        continue
+      lines.append(f"{per:>11} {d:>7} {r['batch']:>7} {r['compile_s']:>9.1f} {r['median_s'] * 1e3:>9.2f} "
+                   f"{fmt_rate(r['rl_steps_per_s']):>11} {r.get('efficiency', float('nan')):>6.3f}")
+  lines.append("eff. = env steps/s per device / that of the smallest device count measured (1.0: linear scaling)")
+  return "\n".join(lines)
 
 
 def main(argv=None):
@@ -870,11 +960,16 @@ def main(argv=None):
     r = ratios(res["results"], [n]).get(str(n))
     if r:
       print(f"  B={n}: " + ", ".join(f"{k.replace('_over_', '/')} = {v:.3f}" for k, v in r.items()), flush=True)
+  if args.ppo_device_list:
+    n_err += ppo_scaling(su0, res, args, save)
   res["ratios"] = ratios(res["results"], args.batch_list)
   res["meta"]["total_s"] = round(time.perf_counter() - t_start, 1)
   res["meta"]["loadavg_1min_end"] = loadavg()
   print()
   print(table(res["results"], [k for k, _, _ in keys], args.batch_list))
+  if args.ppo_device_list:
+    print()
+    print(scaling_table(res["ppo_scaling"]))
   print(f"total {res['meta']['total_s']:.0f} s")
   if args.out:
     write_json(args.out, res)

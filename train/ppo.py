@@ -2,6 +2,7 @@
 
   python -m train.ppo --envs 4096 --task forward --mode high --timesteps 16000000 --seed 0 --out runs/fwd
   python -m train.ppo --resume --out runs/fwd [--timesteps 32000000]
+  python -m train.ppo --envs 8192 --devices 2 ...  # data-parallel over 2 local GPUs (default: all of them)
   python -m train.ppo                       # CPU only: a small complete demo run (says so)
 
 The loop is brax's PPO (`ppo_losses.compute_ppo_loss`, `acting.generate_unroll`, running
@@ -14,6 +15,14 @@ ended), TensorBoard scalars (every reward term as `reward/<term>`, episode sums)
 `metrics.jsonl`; at each checkpoint and at the end: `checkpoints/`, `policy.npz`, `config.json`
 and `learning_curve.png` in the run folder. A resumed run re-initialises the env states (new
 episodes) and keeps everything else.
+
+Several local devices (`--devices N`, default all of them) train data-parallel the way brax's
+`ppo.train` does: each device steps envs / N envs, the epoch is `jax.pmap`ed over the axis `i`,
+every minibatch of batch_size trajectories is split evenly over the devices, gradients and the
+observation statistics are averaged across devices, and the params stay replicated. The
+hyperparameters keep their global meaning (--envs, --batch-size and env steps count all devices),
+so N devices run the same algorithm on N times the hardware. Checkpoints and `policy.npz` hold
+one un-replicated copy (device 0), whatever N; one device takes the plain `jax.jit` path.
 """
 
 import argparse
@@ -33,6 +42,7 @@ import numpy as np
 from train import config as tconfig
 
 CPU_DEMO = dict(envs=16, timesteps=16384)
+AXIS = "i"  # the pmap axis (brax's _PMAP_AXIS_NAME)
 
 
 def _err(msg):
@@ -60,6 +70,8 @@ def parse_args(argv=None):
   p.add_argument("--discounting", type=float, default=d.discounting)
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
+  p.add_argument("--devices", type=int, default=None,
+                 help="local devices to spread the envs over (default: all, jax.local_device_count())")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   return p.parse_args(argv)
@@ -81,6 +93,14 @@ def resolve(args):
       if args.timesteps <= 0:
         _err(f"--timesteps must be > 0, got {args.timesteps}")
       run["timesteps"] = args.timesteps
+    run.setdefault("devices", 1)  # runs written before --devices existed
+    if args.devices is not None:  # the checkpoint is un-replicated: any count that splits the batch
+      run["devices"] = args.devices
+    elif run["devices"] > jax.local_device_count():
+      _err(f"--resume: {out} trained on {run['devices']} devices, this host has {jax.local_device_count()}; "
+           f"pass --devices N to continue on N of them")
+    c = run["ppo"]
+    check_devices(run["devices"], c["num_envs"], c["batch_size"], c["num_minibatches"])
     run["resume"] = True
     return run
   cpu = jax.default_backend() == "cpu"
@@ -101,13 +121,16 @@ def resolve(args):
     _err(f"--episode-length must be >= 0, got {args.episode_length}")
   if (args.batch_size is None) != (args.num_minibatches is None):
     _err("give both --batch-size and --num-minibatches, or neither (then they adapt to --envs)")
+  n_dev = args.devices if args.devices is not None else jax.local_device_count()
+  check_devices(n_dev, envs)
   if args.batch_size is None:
-    bs, nmb = tconfig.adapt_batch(envs, args.unroll_length, steps)
+    bs, nmb = adapt_batch(envs, args.unroll_length, steps, n_dev)
   else:
     bs, nmb = args.batch_size, args.num_minibatches
     msg = tconfig.batch_error(envs, bs, nmb)
     if msg:
       _err(msg)
+    check_devices(n_dev, envs, bs, nmb)
   if out is None:
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
@@ -118,14 +141,46 @@ def resolve(args):
              discounting=args.discounting, entropy_cost=args.entropy_cost)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False)
+              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev)
+
+
+def check_devices(n_dev: int, envs: int, batch_size: int | None = None, num_minibatches: int | None = None):
+  """One-line errors for a device count this host or the batch settings cannot split evenly."""
+  local = jax.local_device_count()
+  if n_dev < 1:
+    _err(f"--devices must be >= 1, got {n_dev}")
+  if n_dev > local:
+    _err(f"--devices {n_dev} exceeds the {local} local device{'s' if local > 1 else ''} of this host "
+         f"({jax.default_backend()})")
+  if envs % n_dev:
+    _err(f"--envs {envs} is not divisible by --devices {n_dev} (every device steps the same number of envs)")
+  if batch_size is not None and batch_size % n_dev:
+    _err(f"--batch-size {batch_size} is not divisible by --devices {n_dev}: each of the {num_minibatches} "
+         f"minibatches of {batch_size} trajectories is split evenly over the devices")
+
+
+def adapt_batch(envs: int, unroll_length: int, timesteps: int, n_dev: int = 1) -> tuple[int, int]:
+  """tconfig.adapt_batch for envs split over n_dev devices: the global choice where its minibatch splits
+  evenly over the devices, else the per-device choice (same global sample targets) times n_dev."""
+  bs, nmb = tconfig.adapt_batch(envs, unroll_length, timesteps)
+  if bs % n_dev:
+    bs, nmb = tconfig.adapt_batch(envs // n_dev, unroll_length, max(1, timesteps // n_dev),
+                                  max(1, tconfig.SAMPLES_PER_UPDATE // n_dev),
+                                  max(1, tconfig.MINIBATCH_SAMPLES // n_dev))
+    bs *= n_dev
+  return bs, nmb
 
 
 # ----------------------------------------------------------------------------- the PPO loop
 
 
 class Trainer:
-  """brax PPO pieces, single device, with a jitted multi-update epoch."""
+  """brax PPO pieces with a compiled multi-update epoch: `jax.jit` on one device, `jax.pmap` over
+  run["devices"] local devices (envs split evenly, gradients and normaliser statistics averaged).
+
+  With several devices, `replicate` / `unreplicate` move a training state to / from the devices
+  (leading axis of size devices), `reset_envs` returns env states sharded over them and `epoch`
+  takes and returns the replicated training state (its stats come back un-replicated)."""
 
   def __init__(self, run: dict, env=None):
     from brax.envs.wrappers import training as wrappers
@@ -156,19 +211,34 @@ class Trainer:
         discounting=c["discounting"], reward_scaling=c["reward_scaling"], gae_lambda=c["gae_lambda"],
         clipping_epsilon=c["clipping_epsilon"], normalize_advantage=c["normalize_advantage"],
         vf_coefficient=c["vf_loss_coefficient"])
-    self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=None, has_aux=True)
+    self.n_devices = int(run.get("devices", 1))
+    self.axis = AXIS if self.n_devices > 1 else None  # None: the single-device (jit) path
+    self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=self.axis, has_aux=True)
     self.rs = running_statistics
     self.TrainingState, self.PPONetworkParams = brax_ppo.TrainingState, ppo_losses.PPONetworkParams
     self.n_envs, self.unroll = c["num_envs"], c["unroll_length"]
     self.bs, self.nmb, self.n_sgd = c["batch_size"], c["num_minibatches"], c["num_updates_per_batch"]
-    self.n_unrolls = self.bs * self.nmb // self.n_envs
+    self.n_unrolls = self.bs * self.nmb // self.n_envs  # on every device: envs / devices envs each
+    if self.n_envs % self.n_devices or self.bs % self.n_devices:
+      raise ValueError(f"{self.n_envs} envs and batch_size {self.bs} must be multiples of {self.n_devices} devices")
     self.steps_per_update = self.bs * self.nmb * self.unroll
     n_updates = -(-run["timesteps"] // self.steps_per_update)
     self.epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
     self.n_epochs = -(-n_updates // self.epoch_updates)
     self.metric_keys = ("sum_reward", "length") + tuple(self.env.metric_names)
-    self._epoch = jax.jit(self._epoch_fn, donate_argnums=(0, 1))
-    self._reset = jax.jit(self.wrapped.reset)
+    self.epoch_traces = 0
+    if self.axis is None:
+      self.devices = jax.local_devices()[:1]
+      self._epoch = jax.jit(self._epoch_fn, donate_argnums=(0, 1))
+      self._reset = jax.jit(self.wrapped.reset)
+    else:
+      self.devices = jax.local_devices()[:self.n_devices]
+      if len(self.devices) < self.n_devices:
+        raise ValueError(f"{self.n_devices} devices asked for, {len(self.devices)} local")
+      self._per_device = jax.sharding.NamedSharding(jax.sharding.Mesh(np.asarray(self.devices), (AXIS,)),
+                                                    jax.sharding.PartitionSpec(AXIS))
+      self._epoch = jax.pmap(self._epoch_fn, axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
+      self._reset = jax.pmap(self.wrapped.reset, axis_name=AXIS, devices=self.devices)
 
   def init_state(self, key):
     from brax.training import types
@@ -181,8 +251,30 @@ class Trainer:
                               normalizer_params=self.rs.init_state(obs_spec),
                               env_steps=types.UInt64(hi=jnp.uint32(0), lo=jnp.uint32(0)))
 
+  def replicate(self, tree):
+    """A host/single-device pytree -> one copy per device (identity on one device), laid out as the
+    epoch's outputs are, so that a fresh or restored state does not make the epoch trace again."""
+    if self.axis is None:
+      return tree
+    return jax.tree_util.tree_map(
+        lambda x: self._split_over_devices(jnp.broadcast_to(x, (self.n_devices,) + jnp.shape(x))), tree)
+
+  def unreplicate(self, tree):
+    """Device 0's copy of a replicated pytree (identity on one device); as brax's `_unpmap`."""
+    if self.axis is None:
+      return tree
+    return jax.tree_util.tree_map(lambda x: x.addressable_shards[0].data.squeeze(0), tree)
+
   def reset_envs(self, key):
-    return self._reset(jax.random.split(key, self.n_envs))
+    keys = jax.random.split(key, self.n_envs)
+    if self.axis is not None:  # the same env keys as one device, envs / devices per device
+      keys = self._split_over_devices(jnp.reshape(keys, (self.n_devices, -1) + keys.shape[1:]))
+    return self._reset(keys)
+
+  def _split_over_devices(self, x):
+    """Slice i of x's leading axis onto device i (pmap refuses an input committed to one device, e.g. a
+    key restored from a checkpoint)."""
+    return jax.device_put(x, self._per_device)
 
   def _update(self, ts, env_state, key):
     from brax.training import acting
@@ -201,7 +293,7 @@ class Trainer:
     # (n_unrolls, unroll, envs, ...) -> (n_unrolls * envs, unroll, ...)
     data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 1, 2), data)
     data = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
-    norm = self.rs.update(ts.normalizer_params, data.observation, pmap_axis_name=None)
+    norm = self.rs.update(ts.normalizer_params, data.observation, pmap_axis_name=self.axis)
 
     def minibatch(carry, mb):
       opt, params, k = carry
@@ -232,19 +324,28 @@ class Trainer:
     return ts, env_state, stats
 
   def _epoch_fn(self, ts, env_state, key):
+    self.epoch_traces += 1  # at trace time only: more than 1 means a recompile
     def body(carry, k):
       ts, st = carry
       ts, st, stats = self._update(ts, st, k)
       return (ts, st), stats
 
     (ts, env_state), stats = jax.lax.scan(body, (ts, env_state), jax.random.split(key, self.epoch_updates))
-    summed = {k: (jnp.sum(v) if not k.startswith(("loss/", "reward_per_step")) else jnp.mean(v))
-              for k, v in stats.items()}
+    means = ("loss/", "reward_per_step")
+    summed = {k: (jnp.sum(v) if not k.startswith(means) else jnp.mean(v)) for k, v in stats.items()}
+    if self.axis is not None:  # episode sums and counts add up over the devices; equal batches: mean of means
+      summed = {k: (jax.lax.pmean(v, AXIS) if k.startswith(means) else jax.lax.psum(v, AXIS))
+                for k, v in summed.items()}
     return ts, env_state, summed
 
   def epoch(self, ts, env_state, key):
+    """One compiled epoch; (training state, env states, stats), stats un-replicated."""
     ts, env_state = _strip_weak_type((ts, env_state))  # one compile whatever the arrays' origin
-    return self._epoch(ts, env_state, key)
+    if self.axis is None:
+      return self._epoch(ts, env_state, key)
+    keys = self._split_over_devices(jax.random.split(key, self.n_devices))
+    ts, env_state, stats = self._epoch(ts, env_state, keys)
+    return ts, env_state, self.unreplicate(stats)
 
   def params(self, ts):
     return (ts.normalizer_params, ts.params.policy, ts.params.value)
@@ -361,7 +462,7 @@ def load_history(out: pathlib.Path, upto_steps: int) -> list:
 
 
 def train(run: dict, progress: bool = True, env=None):
-  """Run (or resume) a training; returns (trainer, training state, history)."""
+  """Run (or resume) a training; returns (trainer, un-replicated training state, history)."""
   out = pathlib.Path(run["out"])
   out.mkdir(parents=True, exist_ok=True)
   t_start = time.time()
@@ -374,14 +475,19 @@ def train(run: dict, progress: bool = True, env=None):
   if run.get("resume"):
     ts, key, epoch0 = restore_checkpoint(mgr, ts, key)
     print(f"resumed {out} at {env_steps(ts)} env steps (epoch {epoch0})", flush=True)
+  host_ts = ts  # un-replicated (device 0's copy): step count, checkpoints, outputs
   history = load_history(out, env_steps(ts))
   key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
   env_state = trainer.reset_envs(k_env)
+  ts = trainer.replicate(ts)
   from tensorboardX import SummaryWriter
 
   tb = SummaryWriter(str(out / "tb"))
   c = run["ppo"]
-  print(f"task {run['task']} mode {run['mode']}{' (no MPC prior)' if run['no_mpc'] else ''}: {c['num_envs']} envs, "
+  n_dev = trainer.n_devices
+  on_devices = f" ({c['num_envs'] // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
+  print(f"task {run['task']} mode {run['mode']}{' (no MPC prior)' if run['no_mpc'] else ''}: {c['num_envs']} envs"
+        f"{on_devices}, "
         f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
         f"unroll {c['unroll_length']}), {trainer.epoch_updates} updates/epoch, episode {trainer.episode_length} steps; "
         f"target {run['timesteps']} env steps -> {out}", flush=True)
@@ -389,19 +495,20 @@ def train(run: dict, progress: bool = True, env=None):
   if progress:
     from tqdm import tqdm
 
-    bar = tqdm(total=run["timesteps"], initial=min(env_steps(ts), run["timesteps"]), unit="step", unit_scale=True,
-               dynamic_ncols=True)
+    bar = tqdm(total=run["timesteps"], initial=min(env_steps(host_ts), run["timesteps"]), unit="step",
+               unit_scale=True, dynamic_ncols=True)
   epoch = epoch0
   last = {}
-  while env_steps(ts) < run["timesteps"]:
+  while env_steps(host_ts) < run["timesteps"]:
     key, k_ep = jax.random.split(key)
     t0 = time.time()
     ts, env_state, stats = trainer.epoch(ts, env_state, k_ep)
     stats = jax.device_get(stats)
     dt = time.time() - t0
+    host_ts = trainer.unreplicate(ts)
     epoch += 1
     m = epoch_metrics(stats)
-    n = env_steps(ts)
+    n = env_steps(host_ts)
     m.update(env_steps=n, epoch=epoch, sps=trainer.epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
     history.append(m)
     with open(out / "metrics.jsonl", "a") as f:
@@ -419,18 +526,22 @@ def train(run: dict, progress: bool = True, env=None):
     else:
       print(f"epoch {epoch}: {n} steps, {m['sps']:.0f} steps/s, r/step {m['train/reward_per_step']:.4f}, "
             f"ep_len {m.get('train/episode_length', float('nan')):.1f}", flush=True)
-    final = env_steps(ts) >= run["timesteps"]
+    final = n >= run["timesteps"]
     if epoch % run["ckpt_every"] == 0 or final:
-      save_checkpoint(mgr, epoch, ts, key)
-      write_outputs(out, run, trainer, ts, history)
+      save_checkpoint(mgr, epoch, host_ts, key)
+      write_outputs(out, run, trainer, host_ts, history)
   if bar is not None:
     bar.close()
   if not last:  # nothing left to do (resumed a finished run)
-    write_outputs(out, run, trainer, ts, history)
+    write_outputs(out, run, trainer, host_ts, history)
+  if trainer.axis is not None:
+    from brax.training import pmap
+
+    pmap.assert_is_replicated(ts, "train.ppo: the devices' training states diverged")
   tb.close()
-  print(f"done: {env_steps(ts)} env steps in {time.time() - t_start:.0f} s; wrote {out}/policy.npz, config.json, "
+  print(f"done: {env_steps(host_ts)} env steps in {time.time() - t_start:.0f} s; wrote {out}/policy.npz, config.json, "
         f"learning_curve.png, metrics.jsonl, checkpoints/", flush=True)
-  return trainer, ts, history
+  return trainer, host_ts, history
 
 
 def main(argv=None):
