@@ -65,6 +65,7 @@ LOW_OBS = tuple(n for n in HIGH_OBS if n not in ("T_r", "prev_u_x", "prev_u_y", 
 EPISODE_STEPS = {"high": 1120, "low": 35}
 SLOPE_TABLE_DEG = 20.0  # initial states are tabulated for floor pitches in +-this
 SLOPE_TABLE_STEP_DEG = 0.5
+_INITIAL_STATES = {}  # (physics setting) -> (pitch grid, stacked initial mjx.Data)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,7 +121,10 @@ class DracoEnv(brax_base.Env):
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
     if abs(task.slope_deg) > SLOPE_TABLE_DEG:
       raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
-    self.pitch_grid, self.d0_table = self._initial_states(m)
+    key = (cfg.differentiable, m.opt.iterations, m.opt.ls_iterations)
+    if key not in _INITIAL_STATES:  # built once per process and physics setting (about 1-3 s)
+      _INITIAL_STATES[key] = self._initial_states(m)
+    self.pitch_grid, self.d0_table = _INITIAL_STATES[key]
     self.d0 = jax.tree_util.tree_map(lambda x: x[len(self.pitch_grid) // 2], self.d0_table)  # flat floor
     self.high = cfg.mode == "high"
     self.obs_layout = HIGH_OBS if self.high else LOW_OBS
