@@ -101,7 +101,8 @@ def hf_walk():
       return (d, s), (d.qpos, s.stance)
     return jax.lax.scan(body, (d, s), None, length=n)
 
-  d0 = robot.make_data(m, mx, robot.nominal_qpos(m))
+  d0 = env.d0  # the env's flat-floor initial state (its table entry at pitch 0)
+  np.testing.assert_allclose(np.asarray(d0.qpos), robot.nominal_qpos(m), atol=1e-6)
   s0 = ctrl.init(mx, d0, stance0=1.0)
   two = lambda x: jnp.stack([x, x])  # noqa: E731
   _, (qpos, stance) = jax.jit(jax.vmap(run))(jax.tree_util.tree_map(two, d0), jax.tree_util.tree_map(two, s0))
