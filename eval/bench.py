@@ -788,6 +788,16 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   return rec
 
 
+def failure_record(e: BaseException, n: int) -> dict:
+  """The record of a measurement that raised: "oom" (the run goes on) or "error" with its traceback."""
+  oom = is_oom(e)
+  msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
+  rec = dict(status="oom" if oom else "error", batch=n, message=msg)
+  if not oom:
+    rec["traceback"] = traceback.format_exc()[-2000:]
+  return rec
+
+
 def scaling_efficiency(by_devices: dict) -> dict:
   """{devices: ppo record} -> {devices: efficiency}: env steps/s per device relative to the smallest
   device count measured (1.0 = linear scaling)."""
@@ -817,13 +827,10 @@ def ppo_scaling(su: Setup, res: dict, args, save) -> int:
         print(f"; median {rec['median_s'] * 1e3:.2f} ms/epoch -> {fmt_rate(rec['rl_steps_per_s'])} env steps/s",
               flush=True)
       except Exception as e:  # noqa: BLE001  (one bad point must not end the run)
-        oom = is_oom(e)
-        msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
-        rec = dict(status="oom" if oom else "error", batch=n, message=msg)
-        if not oom:
-          n_err += 1
-          rec["traceback"] = traceback.format_exc()[-2000:]
-        print(f"\n    {'OUT OF MEMORY' if oom else 'ERROR'} at {d} devices, B={n}: {msg}", flush=True)
+        rec = failure_record(e, n)
+        n_err += rec["status"] == "error"
+        print(f"\n    {'OUT OF MEMORY' if rec['status'] == 'oom' else 'ERROR'} at {d} devices, B={n}: "
+              f"{rec['message']}", flush=True)
       rec.update(devices=d, envs_per_device=per)
       row[str(d)] = rec
       for dd, eff in scaling_efficiency(row).items():
@@ -947,13 +954,10 @@ def main(argv=None):
           else:
             print(f"    profile failed: {pr.get('message')}", flush=True)
       except Exception as e:  # noqa: BLE001  (one bad batch must not end the run)
-        oom = is_oom(e)
-        msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
-        rec = dict(status="oom" if oom else "error", batch=n, message=msg)
-        if not oom:
-          n_err += 1
-          rec["traceback"] = traceback.format_exc()[-2000:]
-        print(f"\n    {'OUT OF MEMORY' if oom else 'ERROR'} at B={n}: {msg}", flush=True)
+        rec = failure_record(e, n)
+        n_err += rec["status"] == "error"
+        print(f"\n    {'OUT OF MEMORY' if rec['status'] == 'oom' else 'ERROR'} at B={n}: {rec['message']}",
+              flush=True)
       res["results"][key][str(n)] = rec
       gc.collect()
       save()

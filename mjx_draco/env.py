@@ -121,7 +121,7 @@ class DracoEnv(brax_base.Env):
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
     if abs(task.slope_deg) > SLOPE_TABLE_DEG:
       raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
-    key = (cfg.differentiable, m.opt.iterations, m.opt.ls_iterations)
+    key = (m.opt.iterations, m.opt.ls_iterations)  # the only model settings env.make changes
     if key not in _INITIAL_STATES:  # built once per process and physics setting (about 1-3 s)
       _INITIAL_STATES[key] = self._initial_states(m)
     self.pitch_grid, self.d0_table = _INITIAL_STATES[key]
