@@ -65,7 +65,7 @@ LOW_OBS = tuple(n for n in HIGH_OBS if n not in ("T_r", "prev_u_x", "prev_u_y", 
 EPISODE_STEPS = {"high": 1120, "low": 35}
 SLOPE_TABLE_DEG = 20.0  # initial states are tabulated for floor pitches in +-this
 SLOPE_TABLE_STEP_DEG = 0.5
-_INITIAL_STATES = {}  # (physics setting) -> (pitch grid, stacked initial mjx.Data)
+_INITIAL_STATES = {}  # "table" -> (pitch grid, stacked initial mjx.Data), built once per process
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,10 +121,9 @@ class DracoEnv(brax_base.Env):
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
     if abs(task.slope_deg) > SLOPE_TABLE_DEG:
       raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
-    key = (m.opt.iterations, m.opt.ls_iterations)  # the only model settings env.make changes
-    if key not in _INITIAL_STATES:  # built once per process and physics setting (about 1-3 s)
-      _INITIAL_STATES[key] = self._initial_states(m)
-    self.pitch_grid, self.d0_table = _INITIAL_STATES[key]
+    if "table" not in _INITIAL_STATES:  # once per process: about 25 s cold on a 2-core CPU, ~1 s cached
+      _INITIAL_STATES["table"] = self._initial_states()
+    self.pitch_grid, self.d0_table = _INITIAL_STATES["table"]
     self.d0 = jax.tree_util.tree_map(lambda x: x[len(self.pitch_grid) // 2], self.d0_table)  # flat floor
     self.high = cfg.mode == "high"
     self.obs_layout = HIGH_OBS if self.high else LOW_OBS
@@ -175,21 +174,29 @@ class DracoEnv(brax_base.Env):
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
                 slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right))
 
-  def model(self, pitch):
-    """The MJX model with the floor pitched by `pitch` (rad) about the world y axis (0: flat)."""
+  def model(self, pitch, mx=None):
+    """The MJX model (this env's, or `mx`) with the floor pitched by `pitch` (rad) about the world y axis
+    (0: flat)."""
+    mx = self.mx if mx is None else mx
     half = -0.5 * pitch
     q = jnp.stack([jnp.cos(half), 0.0 * half, jnp.sin(half), 0.0 * half])
-    return self.mx.replace(geom_quat=self.mx.geom_quat.at[self.floor_id].set(q))
+    return mx.replace(geom_quat=mx.geom_quat.at[self.floor_id].set(q))
 
-  def _initial_states(self, m):
+  def _initial_states(self):
     """The nominal crouch standing flat on each floor pitch of a 0.5 deg grid (host-side leg IK,
-    `robot.qpos_on_plane`, then one batched `mjx.forward`): (pitches (G,), stacked mjx.Data)."""
+    `robot.qpos_on_plane`, then one batched `mjx.forward`): (pitches (G,), stacked mjx.Data).
+
+    Computed with the model's own solver settings whatever this env changed (e.g. differentiable's
+    single Newton iteration): the states are the same kinematics for every env, and the solver
+    outputs in them (qacc, constraint forces) are the first step's warm start, recomputed by it."""
+    m = robot.load_model()
+    mx = robot.put_model(m)
     deg = np.arange(-SLOPE_TABLE_DEG, SLOPE_TABLE_DEG + 1e-9, SLOPE_TABLE_STEP_DEG)
     pitch = np.radians(deg).astype(np.float32)
     q0 = robot.nominal_qpos(m)
     qs = np.stack([q0 if p == 0.0 else robot.qpos_on_plane(m, q0, (np.tan(p), 0.0)) for p in pitch])
     dx = mjx.make_data(m, impl="jax")
-    fwd = jax.jit(jax.vmap(lambda p, q: mjx.forward(self.model(p), dx.replace(qpos=q.astype(dx.qpos.dtype)))))
+    fwd = jax.jit(jax.vmap(lambda p, q: mjx.forward(self.model(p, mx), dx.replace(qpos=q.astype(dx.qpos.dtype)))))
     return jnp.asarray(pitch), fwd(jnp.asarray(pitch), jnp.asarray(qs))
 
   def _draw_cmd(self, rng, sp):

@@ -48,7 +48,7 @@ def test_reset_every_task(mode):
         env_mod.make(name, mode=mode)
       continue
     env = env_mod.make(name, mode=mode)
-    st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 16))
+    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 16))  # one program per mode
     assert st.obs.shape == (16, env.observation_size) == (16, 23 if mode == "high" else 19)
     assert len(env.obs_layout) == env.observation_size
     assert np.isfinite(np.asarray(st.obs)).all()
@@ -259,32 +259,29 @@ def test_lf_steps_are_footsteps():
 
 @pytest.mark.slow
 def test_gradient_matches_finite_differences():
-  """d(sum of rewards of 3 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
+  """d(sum of rewards of 4 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
   is finite and agrees with central finite differences."""
   env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True)
-  step = jax.jit(env.step)
-  st = env.reset(jax.random.PRNGKey(0))
-  for _ in range(16):
-    st = step(st, jnp.zeros(3))
-  assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
-  n = 3
+  n = 4
 
-  def total(a):  # a scan: the step is compiled (and differentiated) once for any n
+  def roll(a, st):  # n steps in a scan: (sum of rewards, final state)
     def body(s, ai):
       s = env.step(s, ai)
       return s, s.reward
-    return jnp.sum(jax.lax.scan(body, st, a)[1])
+    s, r = jax.lax.scan(body, st, a)
+    return jnp.sum(r), s
+
+  # One compiled program (reverse mode included) serves the walk-in, the gradient and the differences.
+  vg = jax.jit(jax.value_and_grad(roll, has_aux=True))
+  st = jax.jit(env.reset)(jax.random.PRNGKey(0))
+  for _ in range(4):  # 16 zero-residual steps: into single support
+    (_, st), _ = vg(jnp.zeros((n, 3)), st)
+  assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
 
   a0 = jnp.full((n, 3), 0.1)
-  g = np.asarray(jax.jit(jax.grad(total))(a0))
+  g = np.asarray(vg(a0, st)[1])
   assert np.isfinite(g).all() and np.abs(g).max() > 0
-
-  def f(a):  # the same sum with the compiled forward step
-    s, tot = st, 0.0
-    for i in range(n):
-      s = step(s, a[i])
-      tot += float(s.reward)
-    return tot
+  f = lambda a: float(vg(a, st)[0][0])  # noqa: E731
 
   eps = 1e-3  # the smoothness kernel is 0.9 mm wide (0.018 action units): larger steps see its curvature
   fd = np.zeros_like(g)

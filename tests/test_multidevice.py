@@ -5,6 +5,11 @@ exported and checkpointed un-replicated, then resumed.
 The device count is fixed when jax starts, so each test runs this file as a child process on 2 CPU
 host devices (XLA_FLAGS=--xla_force_host_platform_device_count=2); the child prints one RESULT line
 of JSON that the test checks. The child inherits the persistent compilation cache of conftest.py.
+
+The training child swaps `mjx_draco.env.make` for a small pure-JAX env (`PointEnv`): what is under
+test is the data-parallel machinery of train.ppo (sharding, pmean of gradients, psum of normaliser
+statistics, checkpoints, resume), which does not depend on the env, and compiling the DRACO stack
+under pmap would add about two minutes of CI. The DRACO env's own training path is test_train.py.
 """
 
 import json
@@ -110,14 +115,52 @@ def _child_errors(out: str) -> dict:
   return dict(local_devices=jax.local_device_count(), messages=messages)
 
 
+class PointEnv:
+  """A brax-style env of a 3-D point with a drawn goal: obs (pos, vel, goal), action = acceleration,
+  reward = -|pos - goal|^2 - 0.01 |a|^2; the interface train.ppo uses of DracoEnv."""
+
+  observation_size, action_size, episode_length, metric_names = 9, 3, 20, ("dist",)
+  obs_layout = tuple(f"{n}_{c}" for n in ("pos", "vel", "goal") for c in "xyz")
+
+  def config_dict(self) -> dict:
+    return dict(env=dict(task="forward", mode="high"), task={}, reward={}, obs_layout=list(self.obs_layout),
+                residual_scale=[0.05, 0.05, 0.1], episode_length=self.episode_length, dt=0.05)
+
+  def _state(self, x, v, g, reward, done, info):
+    import jax.numpy as jnp
+    from brax.envs import base
+
+    return base.State(pipeline_state=None, obs=jnp.concatenate([x, v, g]), reward=reward, done=done,
+                      metrics=dict(dist=jnp.linalg.norm(x - g)), info=dict(info, x=x, v=v, g=g))
+
+  def reset(self, rng):
+    import jax
+    import jax.numpy as jnp
+
+    k1, k2 = jax.random.split(rng)
+    x, g = jax.random.uniform(k1, (3,), minval=-1.0, maxval=1.0), jax.random.uniform(k2, (3,), minval=-1.0, maxval=1.0)
+    return self._state(x, jnp.zeros(3), g, jnp.float32(0.0), jnp.float32(0.0), {})
+
+  def step(self, state, action):
+    import jax.numpy as jnp
+
+    info = state.info
+    v = info["v"] + 0.05 * action
+    x = info["x"] + 0.05 * v
+    r = -jnp.sum((x - info["g"]) ** 2) - 0.01 * jnp.sum(action ** 2)
+    return self._state(x, v, info["g"], r, (jnp.abs(x) > 3.0).any().astype(jnp.float32), info)
+
+
 def _child_train(out: str) -> dict:
   import jax
   import jax.numpy as jnp
   import numpy as np
 
+  from mjx_draco import env as env_mod
   from mjx_draco import policy as pol
   from train import ppo
 
+  env_mod.make = lambda *a, **k: PointEnv()  # noqa: E731  (the same swap for the resumed run below)
   t0 = time.time()
   out_p = pathlib.Path(out)
   trainer, ts, _ = ppo.train(ppo.resolve(ppo.parse_args(TINY + ["--out", out, "--timesteps", "128"])), progress=False)

@@ -68,6 +68,7 @@ def parse_args(argv=None):
   p.add_argument("--updates-per-batch", type=int, default=d.num_updates_per_batch)
   p.add_argument("--learning-rate", type=float, default=d.learning_rate)
   p.add_argument("--discounting", type=float, default=d.discounting)
+  p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
   p.add_argument("--devices", type=int, default=None,
@@ -138,7 +139,7 @@ def resolve(args):
   ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
-             discounting=args.discounting, entropy_cost=args.entropy_cost)
+             discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev)
