@@ -3,9 +3,10 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# XLA's CPU backend without LLVM's optimisation passes: the suite is mostly compiling (about 30 % less
-# compile time, cold, on 2 cores) and runs little (the compiled code is about 2x slower). Numerics
-# stay IEEE float32; the tolerances below hold either way. MJX_DRACO_TEST_XLA_OPT=1 turns it off.
+# XLA's CPU backend without LLVM's optimisation passes: a cold suite is mostly compiling, and this cuts
+# the compile time by about 30 % on 2 cores while the compiled code runs about 2x slower. Results
+# differ from the optimised build in the last float32 bits only; every test's tolerance holds with
+# both (checked 2026-12-15). MJX_DRACO_TEST_XLA_OPT=1 keeps the optimised build.
 if os.environ.get("MJX_DRACO_TEST_XLA_OPT", "0") != "1":
   os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 os.environ.setdefault("MJX_DRACO_CACHE", os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache"))

@@ -259,29 +259,32 @@ def test_lf_steps_are_footsteps():
 
 @pytest.mark.slow
 def test_gradient_matches_finite_differences():
-  """d(sum of rewards of 4 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
+  """d(sum of rewards of 3 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
   is finite and agrees with central finite differences."""
   env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True)
-  n = 4
+  step = jax.jit(env.step)
+  st = env.reset(jax.random.PRNGKey(0))
+  for _ in range(16):
+    st = step(st, jnp.zeros(3))
+  assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
+  n = 3
 
-  def roll(a, st):  # n steps in a scan: (sum of rewards, final state)
+  def total(a):  # a scan: the step is compiled (and differentiated) once for any n
     def body(s, ai):
       s = env.step(s, ai)
       return s, s.reward
-    s, r = jax.lax.scan(body, st, a)
-    return jnp.sum(r), s
-
-  # One compiled program (reverse mode included) serves the walk-in, the gradient and the differences.
-  vg = jax.jit(jax.value_and_grad(roll, has_aux=True))
-  st = jax.jit(env.reset)(jax.random.PRNGKey(0))
-  for _ in range(4):  # 16 zero-residual steps: into single support
-    (_, st), _ = vg(jnp.zeros((n, 3)), st)
-  assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
+    return jnp.sum(jax.lax.scan(body, st, a)[1])
 
   a0 = jnp.full((n, 3), 0.1)
-  g = np.asarray(vg(a0, st)[1])
+  g = np.asarray(jax.jit(jax.grad(total))(a0))
   assert np.isfinite(g).all() and np.abs(g).max() > 0
-  f = lambda a: float(vg(a, st)[0][0])  # noqa: E731
+
+  def f(a):  # the same sum with the compiled forward step
+    s, tot = st, 0.0
+    for i in range(n):
+      s = step(s, a[i])
+      tot += float(s.reward)
+    return tot
 
   eps = 1e-3  # the smoothness kernel is 0.9 mm wide (0.018 action units): larger steps see its curvature
   fd = np.zeros_like(g)

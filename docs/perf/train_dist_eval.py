@@ -64,4 +64,4 @@ print(f"paired return difference (policy - zero): mean {np.mean(d):.2f}, policy 
 print("per-term episode sums (policy / zero):")
 for k in res["policy"]["terms"]:
   print(f"  {k:22s} {res['policy']['terms'][k]:8.2f} {res['zero_residual']['terms'][k]:8.2f}")
-print("RESULT " + json.dumps(dict(policy=sys.argv[1], episodes=n_ep, seed=seed, **res)))
+print("RESULT " + json.dumps(dict(file=sys.argv[1], episodes=n_ep, seed=seed, **res)))
