@@ -121,7 +121,7 @@ class DracoEnv(brax_base.Env):
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
     if abs(task.slope_deg) > SLOPE_TABLE_DEG:
       raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
-    if "table" not in _INITIAL_STATES:  # once per process: about 25 s cold on a 2-core CPU, ~1 s cached
+    if "table" not in _INITIAL_STATES:  # once per process: 25-30 s to compile on a 2-core CPU, cheap once cached
       _INITIAL_STATES["table"] = self._initial_states()
     self.pitch_grid, self.d0_table = _INITIAL_STATES["table"]
     self.d0 = jax.tree_util.tree_map(lambda x: x[len(self.pitch_grid) // 2], self.d0_table)  # flat floor
