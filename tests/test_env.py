@@ -48,7 +48,7 @@ def test_reset_every_task(mode):
         env_mod.make(name, mode=mode)
       continue
     env = env_mod.make(name, mode=mode)
-    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 16))  # one program per mode
+    st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 16))
     assert st.obs.shape == (16, env.observation_size) == (16, 23 if mode == "high" else 19)
     assert len(env.obs_layout) == env.observation_size
     assert np.isfinite(np.asarray(st.obs)).all()

@@ -72,7 +72,7 @@ def test_train_resume_export(tmp_path):
 
   p = pol.load_policy(out / "policy.npz")
   assert p.observation_size == trainer.env.observation_size and p.task == "forward" and p.mode == "high"
-  obs = np.asarray(jax.jit(jax.vmap(trainer.env.reset))(jax.random.split(jax.random.PRNGKey(5), 16)).obs)
+  obs = np.asarray(jax.vmap(trainer.env.reset)(jax.random.split(jax.random.PRNGKey(5), 64)).obs)
   obs = obs + np.random.default_rng(0).normal(size=obs.shape).astype(np.float32) * np.abs(obs).mean(0)
   a_jax = np.clip(np.asarray(pol.jax_inference(trainer.nets, trainer.params(ts))(jnp.asarray(obs))), -1, 1)
   np.testing.assert_allclose(p(obs), a_jax, atol=1e-5)
