@@ -41,14 +41,20 @@ class RewardConfig:
   s_lx_sw: float = 0.01
   w_ly_sw: float = 0.005
   s_ly_sw: float = 0.2
-  w_pi: float = 0.04  # action smoothness on ||delta a / dt_plan||
-  s_pi: float = 0.1
+  # Action smoothness Ker(||delta a|| / dt_plan), delta a = change of the target the swing follows.
+  # The authors' width, 0.1 m/s, is 0.9 mm per 114 Hz step: far narrower than PPO's exploration
+  # (sigma 0.3 = 15 mm), so it gives no gradient while training and the deterministic policy loses
+  # it to small jitter (README, training results). Here 20 times wider: 2 m/s = 17.5 mm per step.
+  # The authors' released envs had the term at about exp(-100) = 0 (algorithms.md section 8.4).
+  w_pi: float = 0.04
+  s_pi: float = 2.0
 
 
 HF_FORWARD = RewardConfig()
 # Turning env of the authors (freq_env_turn_20_v4): bigger alive bonus and yaw term, narrower L_x.
+# Its r_pi width (sqrt(0.001)) is widened by the same factor 20 as the forward one.
 HF_TURNING = dataclasses.replace(HF_FORWARD, alive=2.0, w_yaw=1.5, w_lx=0.6, s_lx=0.05, w_pi=0.1,
-                                 s_pi=math.sqrt(0.001))
+                                 s_pi=20.0 * math.sqrt(0.001))
 # Low-frequency env (rl_one_step): no intra-step terms, a symmetric-L_x term, non-squared penalties.
 LF = dataclasses.replace(HF_FORWARD, w_ly=1.5, w_lx=0.0, w_lx_sym=0.75, w_res_xy=0.5, p_res_xy=1.0, w_res_yaw=2.0,
                          p_res_yaw=1.0, w_lx_sw=0.0, w_ly_sw=0.0, w_pi=0.0)

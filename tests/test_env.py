@@ -286,7 +286,7 @@ def test_gradient_matches_finite_differences():
       tot += float(s.reward)
     return tot
 
-  eps = 1e-3  # the smoothness kernel is 0.9 mm wide (0.018 action units): larger steps see its curvature
+  eps = 1e-3  # 0.05 mm of target: well inside the smoothness kernel's 17.5 mm width
   fd = np.zeros_like(g)
   for i in range(n):
     for j in range(3):
