@@ -184,7 +184,7 @@ def parse_args(argv=None):
   p.add_argument("--wbc-method", choices=["chol", "inv", "reduced"], default="reduced",
                  help="WBC ADMM linear algebra (WbcConfig.qp_method)")
   p.add_argument("--variants", default=None,
-                 help="comma-separated WBC variants for the wbc/full stages, e.g. legacy,default,default+u10 "
+                 help="comma-separated WBC variants for the wbc/full/env_high/env_low/ppo stages, e.g. legacy,default,default+u10 "
                       "(tokens: default legacy nocarry chol inv reduced carry segN itN uN ew pallas rmaxX stepX "
                       "swreset tf32; see parse_variant); default: --wbc-method alone")
   p.add_argument("--profile", default=None,
@@ -720,7 +720,7 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
   mode = "high" if stage == "env_high" else "low"
-  env = env_mod.make("forward", mode=mode)
+  env = env_mod.make("forward", mode=mode, ctrl_cfg=su.ctrl.cfg)  # the WBC variant of `su`
   wrapped = wrappers.wrap(env, episode_length=env.episode_length, action_repeat=1)  # vmap + auto-reset
   n_rl = max(1, ticks // su.plan_every) if mode == "high" else max(2, ticks // 160)
   act = jnp.zeros((n, env.action_size), jnp.float32)
@@ -761,7 +761,8 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
   run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
              episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
-  trainer = tppo.Trainer(run)
+  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+  trainer = tppo.Trainer(run, env=env_mod.make("forward", mode="high", ctrl_cfg=su.ctrl.cfg))
   key = jax.random.PRNGKey(0)
   ts = trainer.replicate(trainer.init_state(key))
   st = trainer.reset_envs(key)
@@ -888,7 +889,7 @@ def main(argv=None):
   multi = len(args.variant_list) > 1
   keys = []  # (result key, stage, setup)
   for st in args.stage_list:
-    if st in ("physics", "mpc") + ENV_STAGES:
+    if st in ("physics", "mpc"):
       keys.append((st, st, su0))
     else:
       keys += [(f"{st}@{v}" if multi else st, st, setups[v]) for v in args.variant_list]
@@ -917,7 +918,7 @@ def main(argv=None):
     res["closed_loop"] = {}
     for v in args.cl_variant_list:
       su = setups[v]
-      path = args.dump_closed_loop.replace(".npz", f"_{v}.npz")
+      path = args.dump_closed_loop.replace(".npz", f"_{v.replace('+', '_')}.npz")  # '+' fails some copies
       try:
         res["closed_loop"][v] = dict(file=path, **dump_closed_loop(su, path))
       except Exception as e:  # noqa: BLE001
