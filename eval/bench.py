@@ -128,7 +128,8 @@ def parse_variant(text: str) -> dict:
   default (no override), legacy (the settings before 2026-12-14, LEGACY_WBC; later tokens apply on top),
   nocarry (rho_carry and switch_dual_reset off),
   chol | inv | reduced (WbcConfig.qp_method), carry (rho_carry), segN (rho_segments), itN (iters),
-  uN (unroll), ew (reduced: M w as an elementwise product + sum), pallas (reduced: the loop as one Pallas kernel), rmaxX (upper end of rho_range), stepX (rho_step_max), swreset (switch_dual_reset), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST).
+  uN (unroll), ew (reduced: M w as an elementwise product + sum), pallas (reduced: the loop as one Pallas kernel), rmaxX (upper end of rho_range), stepX (rho_step_max), swreset (switch_dual_reset), tf32 (matmuls at jax's DEFAULT precision instead of qp.PRECISION = HIGHEST),
+  plan0 (not a WBC setting: ControllerConfig.plan_midstep = False, the MPC once per control step).
   """
   out = {}
   for tok in text.split("+"):
@@ -155,6 +156,8 @@ def parse_variant(text: str) -> dict:
       out["rho_step_max"] = float(tok[4:])
     elif tok == "tf32":
       out["precision"] = "default"
+    elif tok == "plan0":
+      out["plan_midstep"] = False
     elif tok[:3] == "seg" and tok[3:].isdigit():
       out["rho_segments"] = int(tok[3:])
     elif tok[:2] == "it" and tok[2:].isdigit():
@@ -163,7 +166,7 @@ def parse_variant(text: str) -> dict:
       out["unroll"] = int(tok[1:])
     else:
       raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} (default, legacy, nocarry, chol, inv, reduced, "
-                       "carry, segN, itN, uN, ew, pallas, rmaxX, stepX, swreset, tf32)")
+                       "carry, segN, itN, uN, ew, pallas, rmaxX, stepX, swreset, tf32, plan0)")
   return out
 
 
@@ -186,7 +189,7 @@ def parse_args(argv=None):
   p.add_argument("--variants", default=None,
                  help="comma-separated WBC variants for the wbc/full/env_high/env_low/ppo stages, e.g. legacy,default,default+u10 "
                       "(tokens: default legacy nocarry chol inv reduced carry segN itN uN ew pallas rmaxX stepX "
-                      "swreset tf32; see parse_variant); default: --wbc-method alone")
+                      "swreset tf32 plan0; see parse_variant); default: --wbc-method alone")
   p.add_argument("--profile", default=None,
                  help="directory: after timing, trace one call of every wbc/full stage with jax.profiler and "
                       "write the per-scope breakdown (wbc_build, wbc_solve, mpc, fsm_swing, physics, other)")
@@ -256,7 +259,8 @@ class Setup:
     over = parse_variant(variant)
     self.variant = variant
     self.precision = over.pop("precision", None)
-    cfg = dataclasses.replace(cfg, wbc_cfg=dataclasses.replace(cfg.wbc_cfg, **over))
+    ctrl_over = {k: over.pop(k) for k in ("plan_midstep",) if k in over}
+    cfg = dataclasses.replace(cfg, wbc_cfg=dataclasses.replace(cfg.wbc_cfg, **over), **ctrl_over)
     self.ctrl = controller.Controller(self.m, self.idx, cfg)
     self.q0 = robot.nominal_qpos(self.m)
     self.d0 = robot.make_data(self.m, self.mx, self.q0)

@@ -39,6 +39,10 @@ class ControllerConfig:
 
   ds_ticks: int = 3  # double-support ticks per step, the switch tick included (rpc: 3)
   plan_every: int = 5
+  # True (rpc): a step's first plan runs at the tick its double support ends, anywhere in a control
+  # step, so under vmap the MPC is evaluated on every tick. False: only at a control step's first tick
+  # (double support lasts up to plan_every - 1 ticks longer), one MPC evaluation per control step.
+  plan_midstep: bool = True
   t_late: float = 0.05  # forced switch this long after T_s
   fz_stance: float = 600.0
   fz_double: float = 310.0
@@ -239,14 +243,22 @@ class Controller:
     TickInfo of every tick stacked on a leading axis.
     """
 
+    midstep = self.cfg.plan_midstep
+
+    def plan_if(due, d, s):
+      return jax.lax.cond(due, lambda s: self.plan(mx, d, s, cmd, residual, prior), lambda s: s, s)
+
     def body(carry, k):
       d, s = carry
-      due = jnp.where(k == 0, self.should_plan(s, once_per_step), self.should_plan(s, step_start=False))
-      s = jax.lax.cond(due, lambda s: self.plan(mx, d, s, cmd, residual, prior), lambda s: s, s)
+      if midstep:
+        due = jnp.where(k == 0, self.should_plan(s, once_per_step), self.should_plan(s, step_start=False))
+        s = plan_if(due, d, s)
       s, tau, info = self.tick(mx, d, s, cmd)
       d = d.replace(ctrl=tau) if xfrc_applied is None else d.replace(ctrl=tau, xfrc_applied=xfrc_applied)
       return (robot.physics_step(mx, d), s), info
 
+    if not midstep:
+      s = plan_if(self.should_plan(s, once_per_step), d, s)
     (d, s), infos = jax.lax.scan(body, (d, s), jnp.arange(self.cfg.plan_every))
     return d, s, infos
 
