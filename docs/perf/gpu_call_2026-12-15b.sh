@@ -4,10 +4,10 @@
 # Usage (on the device, in the source tree): bash docs/perf/gpu_call_2026-12-15b.sh RUN_NAME [train flags...]
 name=${1:-runA}; shift
 nvidia-smi -L; date -u
-timeout 420 python -m train.ppo --envs 4096 --task forward --mode high --timesteps 16000000 --seed 0 \
+timeout ${TRAIN_S:-420} python -m train.ppo --envs 4096 --task forward --mode high --timesteps 16000000 --seed 0 \
   --out /tmp/$name --no-progress "$@" > /tmp/$name.train.log 2>&1
 echo "train rc $?"; cp /tmp/$name.train.log /tmp/$name/train.log; tail -4 /tmp/$name.train.log
-timeout 100 python -m eval.compare --policy /tmp/$name/policy.npz --episodes 64 --out /tmp/$name/compare 2>&1 | tail -12
+timeout ${CMP_S:-100} python -m eval.compare --policy /tmp/$name/policy.npz --episodes 64 --out /tmp/$name/compare 2>&1 | tail -12
 tar -cf $OUT/$name.tar -C /tmp --exclude=checkpoints $name; tar -cf $OUT/${name}_ckpt.tar -C /tmp $name/checkpoints 2>/dev/null
 ls -la $OUT; date -u
 if [ -n "$BENCH" ]; then
