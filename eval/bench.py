@@ -259,7 +259,8 @@ class Setup:
     over = parse_variant(variant)
     self.variant = variant
     self.precision = over.pop("precision", None)
-    ctrl_over = {k: over.pop(k) for k in ("plan_midstep",) if k in over}
+    ctrl_fields = {f.name for f in dataclasses.fields(controller.ControllerConfig)}
+    ctrl_over = {k: over.pop(k) for k in list(over) if k in ctrl_fields}  # e.g. plan0; the rest is WbcConfig
     cfg = dataclasses.replace(cfg, wbc_cfg=dataclasses.replace(cfg.wbc_cfg, **over), **ctrl_over)
     self.ctrl = controller.Controller(self.m, self.idx, cfg)
     self.q0 = robot.nominal_qpos(self.m)
