@@ -40,9 +40,9 @@ SLOPE_WAYS = {"uphill": (1.0, 0.0), "downhill": (-1.0, 0.0), "lateral, rising le
               "lateral, rising right": (-1.0, 90.0)}
 
 
-def run_fixed(seconds: float, out: pathlib.Path | None):
+def run_fixed(seconds: float, out: pathlib.Path | None, ctrl=()):
   """All fixed-command cases in one rollout; returns rows for the table."""
-  args = rollout.parse_args(["--envs", str(len(FIXED)), "--seconds", str(seconds), "--stance", "right",
+  args = rollout.parse_args(list(ctrl) + ["--envs", str(len(FIXED)), "--seconds", str(seconds), "--stance", "right",
                              "--trace-envs", str(len(FIXED))])
   dt_plan = 5 * 0.00175
   n = int(np.ceil(seconds / dt_plan))
@@ -90,9 +90,9 @@ def level_means(axis: int, t, rpy, vel, cmd, t_alive, settle: float = 0.5):
   return out
 
 
-def run_ramps(seconds: float, out: pathlib.Path | None):
+def run_ramps(seconds: float, out: pathlib.Path | None, ctrl=()):
   """Command ramps; returns where each one fell (or that it did not)."""
-  args = rollout.parse_args(["--envs", str(len(RAMPS)), "--seconds", str(seconds), "--stance", "right",
+  args = rollout.parse_args(list(ctrl) + ["--envs", str(len(RAMPS)), "--seconds", str(seconds), "--stance", "right",
                              "--trace-envs", str(len(RAMPS))])
   dt_plan = 5 * 0.00175
   n = int(np.ceil(seconds / dt_plan))
@@ -117,12 +117,12 @@ def run_ramps(seconds: float, out: pathlib.Path | None):
   return rows
 
 
-def run_pushes(seconds: float = 7.0, t_push: float = 3.0):
+def run_pushes(seconds: float = 7.0, t_push: float = 3.0, ctrl=()):
   """Each push type in both directions, one rollout each (the push is compiled in)."""
   rows = []
   for name, (force, dur) in PUSHES.items():
     for direction in (0.0, 90.0):
-      args = rollout.parse_args(["--envs", "1", "--seconds", str(seconds), "--stance", "right",
+      args = rollout.parse_args(list(ctrl) + ["--envs", "1", "--seconds", str(seconds), "--stance", "right",
                                  "--push", f"{force},{dur},{direction},{t_push}"])
       res, _, _ = rollout.rollout(args)
       rows.append(dict(case=f"{name} {force:g} N x {dur:g} s", direction_deg=direction, impulse_Ns=force * dur,
@@ -135,12 +135,12 @@ def run_pushes(seconds: float = 7.0, t_push: float = 3.0):
   return rows
 
 
-def run_slopes(seconds: float = 10.0, vx: float = 0.2, out: pathlib.Path | None = None):
+def run_slopes(seconds: float = 10.0, vx: float = 0.2, out: pathlib.Path | None = None, ctrl=()):
   """Every (way, angle) of SLOPE_WAYS x SLOPE_ANGLES in one batched rollout; per way, the steepest
   angle walked (no fall for `seconds`, mean speed within +-50 % of the command) with every gentler one
   walked too."""
   cases = [(way, a) for way in SLOPE_WAYS for a in SLOPE_ANGLES]
-  args = rollout.parse_args(["--envs", str(len(cases)), "--seconds", str(seconds), "--stance", "right",
+  args = rollout.parse_args(list(ctrl) + ["--envs", str(len(cases)), "--seconds", str(seconds), "--stance", "right",
                              "--vx", str(vx), "--trace-envs", "0"])
   slopes = [(SLOPE_WAYS[w][0] * a, SLOPE_WAYS[w][1]) for w, a in cases]
   res, _, _ = rollout.rollout(args, slopes=slopes)
@@ -208,14 +208,18 @@ def main(argv=None):
   p.add_argument("--seconds", type=float, default=20.0, help="length of the fixed-command run")
   p.add_argument("--ramp-seconds", type=float, default=10.0)
   p.add_argument("--out", default=None, help="folder for JSON, plots and table.md")
+  p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
+                 help="ControllerConfig override for every case, e.g. --ctrl plan_midstep=false (repeatable)")
   args = p.parse_args(argv)
+  rollout.ctrl_overrides(args.ctrl)  # a bad name or value is a one-line error before anything compiles
+  ctrl = [a for c in args.ctrl for a in ("--ctrl", c)]
   out = pathlib.Path(args.out) if args.out else None
   if out:
     out.mkdir(parents=True, exist_ok=True)
-  fixed = run_fixed(args.seconds, out) if args.suite in ("fixed", "all") else []
-  ramps = run_ramps(args.ramp_seconds, out) if args.suite in ("ramps", "all") else []
-  pushes = run_pushes() if args.suite in ("pushes", "all") else []
-  slopes = run_slopes(out=out) if args.suite in ("slopes", "all") else []
+  fixed = run_fixed(args.seconds, out, ctrl) if args.suite in ("fixed", "all") else []
+  ramps = run_ramps(args.ramp_seconds, out, ctrl) if args.suite in ("ramps", "all") else []
+  pushes = run_pushes(ctrl=ctrl) if args.suite in ("pushes", "all") else []
+  slopes = run_slopes(out=out, ctrl=ctrl) if args.suite in ("slopes", "all") else []
   md = table(fixed, ramps, pushes, slopes)
   print(md)
   if out:

@@ -102,7 +102,7 @@ def build(args):
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)
-  cfg = controller.ControllerConfig()
+  cfg = dataclasses.replace(controller.ControllerConfig(), **ctrl_overrides(getattr(args, "ctrl", None) or []))
   if args.stand:  # double-support balance only: never start stepping
     cfg = dataclasses.replace(cfg, balance_time=float("inf"))
   mx = robot.put_model(m)
@@ -301,6 +301,33 @@ def render_video(m, qpos: np.ndarray, path: str, fps: int = 30, dt_plan: float =
   return frames
 
 
+def ctrl_overrides(items):
+  """`--ctrl NAME=VALUE` pairs -> ControllerConfig field overrides, typed like the field's default
+  (bool: true/false/1/0; int; float). Nested configs and tuples are not overridable this way."""
+  fields = {f.name: f for f in dataclasses.fields(controller.ControllerConfig)}
+  default = controller.ControllerConfig()
+  out = {}
+  for item in items:
+    name, sep, text = item.partition("=")
+    if not sep or name not in fields:
+      simple = sorted(n for n in fields if isinstance(getattr(default, n), (bool, int, float)))
+      raise SystemExit(f"--ctrl expects NAME=VALUE with NAME one of {', '.join(simple)}; got '{item}'")
+    kind = type(getattr(default, name))
+    try:
+      if kind is bool:
+        if text.lower() not in ("true", "false", "1", "0"):
+          raise ValueError
+        val = text.lower() in ("true", "1")
+      elif kind in (int, float):
+        val = kind(text)
+      else:
+        raise SystemExit(f"--ctrl {name}: a {kind.__name__} field cannot be set from the command line")
+    except ValueError:
+      raise SystemExit(f"--ctrl {name}: '{text}' is not a {kind.__name__}") from None
+    out[name] = val
+  return out
+
+
 def parse_args(argv=None):
   """CLI arguments, validated."""
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -321,6 +348,8 @@ def parse_args(argv=None):
                  help="plan once per footstep (the paper's low-frequency mode) instead of at 114 Hz")
   p.add_argument("--leg-torque-limit", type=float, default=None,
                  help="what-if: set every leg motor's range to +-N N m (the model's are the URDF's, knee 163.4)")
+  p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
+                 help="override a ControllerConfig field, e.g. --ctrl plan_midstep=false (repeatable)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--stance", choices=["right", "left", "random"], default="random")
   p.add_argument("--out", default=None)
@@ -336,6 +365,7 @@ def parse_args(argv=None):
     raise SystemExit("--seconds must be > 0")
   if args.leg_torque_limit is not None and args.leg_torque_limit <= 0:
     raise SystemExit("--leg-torque-limit must be > 0")
+  ctrl_overrides(args.ctrl)  # validate early: a bad name or value is a one-line error
   if not -30.0 <= args.slope <= 30.0:
     raise SystemExit(f"--slope must be within [-30, 30] degrees, got {args.slope}")
   return args
