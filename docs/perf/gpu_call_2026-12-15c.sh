@@ -11,4 +11,7 @@ timeout ${B1_S:-320} python -m eval.bench --batches 4096 --ticks 50 --repeats 5 
 (cd /tmp && tar -cf $OUT/prof.tar --exclude='*.pb*' --exclude='*.xplane*' prof) 2>/dev/null; date -u
 timeout ${B2_S:-240} python -m eval.bench --batches 4096 --ticks 50 --repeats 5 --stages physics,env_high,ppo \
   --variants default+pallas,default+pallas+plan0 --out $OUT/bench_c2.json 2>&1 | tail -20
+# MJX solver lever: one Newton iteration (the differentiable setting), 3 line-search iterations, physics too
+timeout ${B3_S:-100} python -m eval.bench --batches 4096 --ticks 50 --repeats 5 --stages physics,full \
+  --variants default+pallas --mjx-iterations 1 --mjx-ls-iterations 3 --out $OUT/bench_c3.json 2>&1 | tail -8
 ls -la $OUT $OUT/cl; date -u
