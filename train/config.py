@@ -54,6 +54,22 @@ def batch_error(num_envs: int, batch_size: int, num_minibatches: int) -> str | N
   return None
 
 
+def device_error(n_dev: int, local: int, envs: int, batch_size: int | None = None,
+                 num_minibatches: int | None = None, backend: str = "") -> str | None:
+  """Why n_dev of the host's `local` devices cannot split envs (and the batch) evenly (None when they can)."""
+  if n_dev < 1:
+    return f"--devices must be >= 1, got {n_dev}"
+  if n_dev > local:
+    where = f" ({backend})" if backend else ""
+    return f"--devices {n_dev} exceeds the {local} local device{'s' if local > 1 else ''} of this host{where}"
+  if envs % n_dev:
+    return f"--envs {envs} is not divisible by --devices {n_dev} (every device steps the same number of envs)"
+  if batch_size is not None and batch_size % n_dev:
+    return (f"--batch-size {batch_size} is not divisible by --devices {n_dev}: each of the {num_minibatches} "
+            f"minibatches of {batch_size} trajectories is split evenly over the devices")
+  return None
+
+
 def adapt_batch(num_envs: int, unroll_length: int, timesteps: int, samples_per_update: int = SAMPLES_PER_UPDATE,
                 minibatch_samples: int = MINIBATCH_SAMPLES) -> tuple[int, int]:
   """(batch_size, num_minibatches) for num_envs: about samples_per_update per update (fewer when the

@@ -147,17 +147,9 @@ def resolve(args):
 
 def check_devices(n_dev: int, envs: int, batch_size: int | None = None, num_minibatches: int | None = None):
   """One-line errors for a device count this host or the batch settings cannot split evenly."""
-  local = jax.local_device_count()
-  if n_dev < 1:
-    _err(f"--devices must be >= 1, got {n_dev}")
-  if n_dev > local:
-    _err(f"--devices {n_dev} exceeds the {local} local device{'s' if local > 1 else ''} of this host "
-         f"({jax.default_backend()})")
-  if envs % n_dev:
-    _err(f"--envs {envs} is not divisible by --devices {n_dev} (every device steps the same number of envs)")
-  if batch_size is not None and batch_size % n_dev:
-    _err(f"--batch-size {batch_size} is not divisible by --devices {n_dev}: each of the {num_minibatches} "
-         f"minibatches of {batch_size} trajectories is split evenly over the devices")
+  msg = tconfig.device_error(n_dev, jax.local_device_count(), envs, batch_size, num_minibatches, jax.default_backend())
+  if msg:
+    _err(msg)
 
 
 def adapt_batch(envs: int, unroll_length: int, timesteps: int, n_dev: int = 1) -> tuple[int, int]:
@@ -220,8 +212,9 @@ class Trainer:
     self.n_envs, self.unroll = c["num_envs"], c["unroll_length"]
     self.bs, self.nmb, self.n_sgd = c["batch_size"], c["num_minibatches"], c["num_updates_per_batch"]
     self.n_unrolls = self.bs * self.nmb // self.n_envs  # on every device: envs / devices envs each
-    if self.n_envs % self.n_devices or self.bs % self.n_devices:
-      raise ValueError(f"{self.n_envs} envs and batch_size {self.bs} must be multiples of {self.n_devices} devices")
+    msg = tconfig.device_error(self.n_devices, jax.local_device_count(), self.n_envs, self.bs, self.nmb)
+    if msg:  # the CLI checks this first; a Trainer built from Python gets the same message
+      raise ValueError(msg)
     self.steps_per_update = self.bs * self.nmb * self.unroll
     n_updates = -(-run["timesteps"] // self.steps_per_update)
     self.epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
@@ -234,8 +227,6 @@ class Trainer:
       self._reset = jax.jit(self.wrapped.reset)
     else:
       self.devices = jax.local_devices()[:self.n_devices]
-      if len(self.devices) < self.n_devices:
-        raise ValueError(f"{self.n_devices} devices asked for, {len(self.devices)} local")
       self._per_device = jax.sharding.NamedSharding(jax.sharding.Mesh(np.asarray(self.devices), (AXIS,)),
                                                     jax.sharding.PartitionSpec(AXIS))
       self._epoch = jax.pmap(self._epoch_fn, axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
