@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_draco import env as menv
+from eval.episodes import masked_episode
 
 n_per = int(sys.argv[1]) if len(sys.argv) > 1 else 16
 stds = [float(s) for s in (sys.argv[2] if len(sys.argv) > 2 else "0,0.3,0.6,1.0").split(",")]
@@ -22,18 +23,8 @@ T = e.episode_length
 
 def one(key, std):
   k0, k1 = jax.random.split(key)
-  st = e.reset(k0)
-
-  def body(carry, k):
-    st, alive, ret, n = carry
-    a = std * jax.random.normal(k, (3,))
-    nx = e.step(st, a)
-    ret = ret + alive * nx.reward
-    n = n + alive
-    alive = alive * (1.0 - nx.done)
-    return (nx, alive, ret, n), None
-
-  (st, alive, ret, n), _ = jax.lax.scan(body, (st, 1.0, 0.0, 0.0), jax.random.split(k1, T))
+  alive, ret, n, _ = masked_episode(e, k0, lambda obs, k: std * jax.random.normal(k, (3,)),
+                                    step_keys=jax.random.split(k1, T))
   return alive, ret, n
 
 

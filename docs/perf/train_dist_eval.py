@@ -17,6 +17,7 @@ import numpy as np
 
 from mjx_draco import env as menv
 from mjx_draco import policy as pol
+from eval.episodes import masked_episode
 
 p = pol.load_policy(sys.argv[1])
 n_ep = int(sys.argv[2]) if len(sys.argv) > 2 else 32
@@ -28,21 +29,7 @@ params = p.jax_params()
 
 
 def one(key, use_policy):
-  st = e.reset(key)
-
-  def body(carry, _):
-    st, alive, ret, n, terms = carry
-    a = jnp.where(use_policy, pol.jax_apply(params, st.obs), 0.0)
-    nx = e.step(st, a)
-    ret = ret + alive * nx.reward
-    terms = {k: terms[k] + alive * nx.metrics[k] for k in terms}
-    n = n + alive
-    alive = alive * (1.0 - nx.done)
-    return (nx, alive, ret, n, terms), None
-
-  terms0 = {k: jnp.float32(0.0) for k in st.metrics if k.startswith("reward/")}
-  (st, alive, ret, n, terms), _ = jax.lax.scan(body, (st, 1.0, 0.0, 0.0, terms0), None, length=T)
-  return alive, ret, n, terms
+  return masked_episode(e, key, lambda obs, _: jnp.where(use_policy, pol.jax_apply(params, obs), 0.0), length=T)
 
 
 keys = jax.random.split(jax.random.PRNGKey(seed), n_ep)

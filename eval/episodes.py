@@ -1,0 +1,35 @@
+"""Whole episodes of an RL env under any action rule, counted up to the first termination.
+
+Shared by the small studies in docs/perf (training-distribution comparison, exploration-noise cost):
+
+  from eval.episodes import masked_episode
+  alive, ret, steps, terms = jax.vmap(lambda k: masked_episode(env, k, lambda obs, k: 0.0 * obs[:3]))(keys)
+
+brax's auto-reset would start a new episode after a termination; here the env is stepped without the
+wrapper for exactly `length` steps, and every sum stops at the first `done`.
+"""
+import jax
+import jax.numpy as jnp
+
+
+def masked_episode(env, reset_key, action_fn, step_keys=None, length=None):
+  """One episode from env.reset(reset_key): action_fn(obs, k) -> action at each of `length` steps
+  (default env.episode_length), k from step_keys (one per step) or the step index. Returns
+  (alive at the end (0/1), return, steps counted, {reward/<term>: episode sum}), all summed only up
+  to the first termination."""
+  length = env.episode_length if length is None else length
+  st = env.reset(reset_key)
+  xs = jnp.arange(length) if step_keys is None else step_keys
+
+  def body(carry, k):
+    st, alive, ret, n, terms = carry
+    nx = env.step(st, action_fn(st.obs, k))
+    ret = ret + alive * nx.reward
+    terms = {name: terms[name] + alive * nx.metrics[name] for name in terms}
+    n = n + alive
+    alive = alive * (1.0 - nx.done)
+    return (nx, alive, ret, n, terms), None
+
+  terms0 = {name: jnp.float32(0.0) for name in st.metrics if name.startswith("reward/")}
+  (_, alive, ret, n, terms), _ = jax.lax.scan(body, (st, 1.0, 0.0, 0.0, terms0), xs)
+  return alive, ret, n, terms
