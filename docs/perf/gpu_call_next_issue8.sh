@@ -1,6 +1,6 @@
 #!/bin/bash
-# Next device call for issue 8 (prepared 2026-12-15, not yet run): the 16 M-step forward run with the
-# CPU runs. batch shape and, separately, with an entropy bonus, each
+# Next device call for issue 8 (prepared 2026-12-15, not yet run): the 16 M-step forward run with longer
+# unrolls per env (32 steps of each env per update instead of 8) or, separately, with an entropy bonus, each
 # followed by its 64-episode held-out comparison. See README "Training results" for why.
 # Usage (on the device, in the source tree): VARIANT=shape|entropy bash docs/perf/gpu_call_next_issue8.sh
 nvidia-smi -L; date -u
