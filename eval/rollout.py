@@ -102,7 +102,7 @@ def build(args):
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)
-  cfg = dataclasses.replace(controller.ControllerConfig(), **ctrl_overrides(getattr(args, "ctrl", None) or []))
+  cfg = dataclasses.replace(controller.ControllerConfig(), **args.ctrl_over)
   if args.stand:  # double-support balance only: never start stepping
     cfg = dataclasses.replace(cfg, balance_time=float("inf"))
   mx = robot.put_model(m)
@@ -304,7 +304,7 @@ def render_video(m, qpos: np.ndarray, path: str, fps: int = 30, dt_plan: float =
 def ctrl_overrides(items):
   """`--ctrl NAME=VALUE` pairs -> ControllerConfig field overrides, typed like the field's default
   (bool: true/false/1/0; int; float). Nested configs and tuples are not overridable this way."""
-  fields = {f.name: f for f in dataclasses.fields(controller.ControllerConfig)}
+  fields = {f.name for f in dataclasses.fields(controller.ControllerConfig)}
   default = controller.ControllerConfig()
   out = {}
   for item in items:
@@ -365,7 +365,7 @@ def parse_args(argv=None):
     raise SystemExit("--seconds must be > 0")
   if args.leg_torque_limit is not None and args.leg_torque_limit <= 0:
     raise SystemExit("--leg-torque-limit must be > 0")
-  ctrl_overrides(args.ctrl)  # validate early: a bad name or value is a one-line error
+  args.ctrl_over = ctrl_overrides(args.ctrl)  # parsed here, so a bad name or value is a one-line error
   if not -30.0 <= args.slope <= 30.0:
     raise SystemExit(f"--slope must be within [-30, 30] degrees, got {args.slope}")
   return args
