@@ -41,11 +41,61 @@ def test_batch_adaptation():
   assert tconfig.batch_error(3, 4, 2) is not None
 
 
+class _Counter:
+  """A brax Env of no physics (obs = a step count), cheap to compile: what brax's wrappers do with it
+  is what they do with DracoEnv."""
+
+  def __new__(cls):
+    from brax.envs import base
+
+    class Env(base.Env):
+      observation_size, action_size, backend = 1, 1, "none"
+
+      def reset(self, rng):
+        return base.State(pipeline_state=jnp.zeros(()), obs=jnp.zeros(1), reward=jnp.zeros(()),
+                          done=jnp.zeros(()), metrics={}, info={})
+
+      def step(self, state, action):
+        return state.replace(pipeline_state=state.pipeline_state + 1, obs=state.obs + 1)
+
+    return Env()
+
+
+def test_stagger_spreads_first_episodes():
+  """--stagger: every env's first episode is truncated after episode_length - draw steps (brax's own
+  EpisodeWrapper + AutoResetWrapper do the cutting), the draws are spread and reproducible, and the
+  second episode runs the full length."""
+  from brax.envs.wrappers import training as wrappers
+
+  length, n = 10, 64
+  env = wrappers.wrap(_Counter(), episode_length=length, action_repeat=1)
+  keys = jax.random.split(jax.random.PRNGKey(3), n)
+  reset = jax.jit(lambda k: ppo.stagger_reset(env.reset, k, episode_length=length))
+  st = reset(keys)
+  draw = np.asarray(st.info["steps"]).astype(int)
+  np.testing.assert_array_equal(draw, np.asarray(reset(keys).info["steps"]).astype(int))
+  assert draw.min() >= 0 and draw.max() < length and len(set(draw)) >= 8  # 64 draws over 10 values
+  assert np.all(np.asarray(env.reset(keys).info["steps"]) == 0)  # the plain reset starts in phase
+
+  step = jax.jit(env.step)
+  done, trunc = [], []
+  for _ in range(2 * length):
+    st = step(st, jnp.zeros((n, 1)))
+    done.append(np.asarray(st.done))
+    trunc.append(np.asarray(st.info["truncation"]))
+  done, trunc = np.array(done), np.array(trunc)
+  first = done.argmax(0) + 1  # steps until the first episode ended
+  np.testing.assert_array_equal(first, length - draw)
+  assert np.all(trunc[first - 1, np.arange(n)] == 1)  # a time limit, not a fall
+  second = np.array([np.flatnonzero(done[:, i])[1] + 1 for i in range(n)]) - first
+  np.testing.assert_array_equal(second, length)
+
+
 @pytest.mark.slow
 def test_train_resume_export(tmp_path):
   out = tmp_path / "run"
   base = ["--envs", "2", "--unroll-length", "4", "--batch-size", "8", "--num-minibatches", "2", "--episode-length",
-          "20", "--epoch-updates", "1", "--no-progress", "--out", str(out), "--seed", "1"]
+          "20", "--epoch-updates", "1", "--no-progress", "--out", str(out), "--seed", "1", "--stagger"]
   trainer, _, _ = ppo.train(ppo.resolve(ppo.parse_args(base + ["--timesteps", "128"])), progress=False)
   assert trainer._epoch._cache_size() == 1  # 2 epochs of one 64-sample update, one compile
   for f in ("policy.npz", "config.json", "learning_curve.png", "metrics.jsonl"):
@@ -58,6 +108,7 @@ def test_train_resume_export(tmp_path):
 
   # The checkpoint holds the full training state: restore it into a fresh trainer and compare.
   run = json.loads((out / "config.json").read_text())["run"]
+  assert run["stagger"]  # kept for --resume
   trainer = ppo.Trainer(run)
   template = trainer.init_state(jax.random.PRNGKey(0))
   ts, key, epoch = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))

@@ -73,6 +73,9 @@ def parse_args(argv=None):
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
   p.add_argument("--devices", type=int, default=None,
                  help="local devices to spread the envs over (default: all, jax.local_device_count())")
+  p.add_argument("--stagger", action="store_true",
+                 help="spread the envs' episode phases: each first episode is cut after a random share of "
+                      "--episode-length, so later resets (and an update's samples) are out of phase")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   return p.parse_args(argv)
@@ -142,7 +145,7 @@ def resolve(args):
              discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev)
+              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger))
 
 
 def check_devices(n_dev: int, envs: int, batch_size: int | None = None, num_minibatches: int | None = None):
@@ -221,16 +224,19 @@ class Trainer:
     self.n_epochs = -(-n_updates // self.epoch_updates)
     self.metric_keys = ("sum_reward", "length") + tuple(self.env.metric_names)
     self.epoch_traces = 0
+    reset = self.wrapped.reset
+    if run.get("stagger"):  # runs written before --stagger existed start in phase
+      reset = functools.partial(stagger_reset, self.wrapped.reset, episode_length=self.episode_length)
     if self.axis is None:
       self.devices = jax.local_devices()[:1]
       self._epoch = jax.jit(self._epoch_fn, donate_argnums=(0, 1))
-      self._reset = jax.jit(self.wrapped.reset)
+      self._reset = jax.jit(reset)
     else:
       self.devices = jax.local_devices()[:self.n_devices]
       self._per_device = jax.sharding.NamedSharding(jax.sharding.Mesh(np.asarray(self.devices), (AXIS,)),
                                                     jax.sharding.PartitionSpec(AXIS))
       self._epoch = jax.pmap(self._epoch_fn, axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
-      self._reset = jax.pmap(self.wrapped.reset, axis_name=AXIS, devices=self.devices)
+      self._reset = jax.pmap(reset, axis_name=AXIS, devices=self.devices)
 
   def init_state(self, key):
     from brax.training import types
@@ -341,6 +347,17 @@ class Trainer:
 
   def params(self, ts):
     return (ts.normalizer_params, ts.params.policy, ts.params.value)
+
+
+def stagger_reset(reset, keys, episode_length: int):
+  """`reset(keys)` of a brax-wrapped env (EpisodeWrapper inside), with each env's step counter set to
+  a draw in [0, episode_length) from its own key: brax's EpisodeWrapper then truncates that env's
+  first episode after episode_length - draw steps (a truncation, so PPO bootstraps its value), and
+  after it the envs reset out of phase. Without it every env starts at step 0 and the ones that
+  survive reset together, so an update of a few steps per env sees one slice of the episode."""
+  state = reset(keys)
+  draw = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 0x57A6), (), 0, episode_length))(keys)
+  return state.replace(info={**state.info, "steps": draw.astype(state.info["steps"].dtype)})
 
 
 def _strip_weak_type(tree):
@@ -481,7 +498,8 @@ def train(run: dict, progress: bool = True, env=None):
   print(f"task {run['task']} mode {run['mode']}{' (no MPC prior)' if run['no_mpc'] else ''}: {c['num_envs']} envs"
         f"{on_devices}, "
         f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
-        f"unroll {c['unroll_length']}), {trainer.epoch_updates} updates/epoch, episode {trainer.episode_length} steps; "
+        f"unroll {c['unroll_length']}), {trainer.epoch_updates} updates/epoch, episode {trainer.episode_length} steps"
+        f"{' (staggered first episodes)' if run.get('stagger') else ''}; "
         f"target {run['timesteps']} env steps -> {out}", flush=True)
   bar = None
   if progress:
