@@ -210,9 +210,15 @@ def main(argv=None):
   p.add_argument("--out", default=None, help="folder for JSON, plots and table.md")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="ControllerConfig override for every case, e.g. --ctrl plan_midstep=false (repeatable)")
+  p.add_argument("--mjx-iterations", type=int, default=None, help="MJX solver iterations for every case")
+  p.add_argument("--mjx-ls-iterations", type=int, default=None, help="MJX line-search iterations for every case")
   args = p.parse_args(argv)
-  rollout.ctrl_overrides(args.ctrl)  # a bad name or value is a one-line error before anything compiles
+  # Flags every case's rollout gets; parsed once here, so a bad one is a one-line error before anything compiles.
   ctrl = [a for c in args.ctrl for a in ("--ctrl", c)]
+  for flag in ("mjx_iterations", "mjx_ls_iterations"):
+    if getattr(args, flag) is not None:
+      ctrl += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+  rollout.parse_args(ctrl)
   out = pathlib.Path(args.out) if args.out else None
   if out:
     out.mkdir(parents=True, exist_ok=True)

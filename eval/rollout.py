@@ -99,6 +99,10 @@ def floor_slope(deg: float, direction_deg: float = 0.0) -> tuple:
 def build(args):
   """Model, controller and the jitted batched rollout (the floor orientation is a per-env input)."""
   m = robot.load_model()
+  if getattr(args, "mjx_iterations", None):
+    m.opt.iterations = args.mjx_iterations
+  if getattr(args, "mjx_ls_iterations", None):
+    m.opt.ls_iterations = args.mjx_ls_iterations
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)
@@ -350,6 +354,9 @@ def parse_args(argv=None):
                  help="what-if: set every leg motor's range to +-N N m (the model's are the URDF's, knee 163.4)")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="override a ControllerConfig field, e.g. --ctrl plan_midstep=false (repeatable)")
+  p.add_argument("--mjx-iterations", type=int, default=None, help="MJX solver iterations (default: the model's)")
+  p.add_argument("--mjx-ls-iterations", type=int, default=None,
+                 help="MJX line-search iterations (default: the model's)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--stance", choices=["right", "left", "random"], default="random")
   p.add_argument("--out", default=None)
@@ -366,6 +373,9 @@ def parse_args(argv=None):
   if args.leg_torque_limit is not None and args.leg_torque_limit <= 0:
     raise SystemExit("--leg-torque-limit must be > 0")
   args.ctrl_over = ctrl_overrides(args.ctrl)  # parsed here, so a bad name or value is a one-line error
+  for flag in ("mjx_iterations", "mjx_ls_iterations"):
+    if getattr(args, flag) is not None and getattr(args, flag) < 1:
+      raise SystemExit(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
   if not -30.0 <= args.slope <= 30.0:
     raise SystemExit(f"--slope must be within [-30, 30] degrees, got {args.slope}")
   return args
