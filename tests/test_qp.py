@@ -391,3 +391,25 @@ def test_adaptive_schedule_matches_numpy():
   np.testing.assert_allclose(np.asarray(got.x), x, rtol=1e-8, atol=1e-9)
   np.testing.assert_allclose(np.asarray(got.y), y, rtol=1e-8, atol=1e-9)
   assert abs(rho_bar - 0.1) > 1e-3  # rho did adapt
+
+
+def test_reduced_pallas_kernel_matches_matmul_and_osqp():
+  """solve_reduced with matvec="pallas" (the one-kernel ADMM loop, interpreted on CPU; compiled with
+  Triton on a GPU) vs the same iterations as matmuls, and both vs float64 OSQP, on WBC-sized QPs with
+  exact equalities and soft rows (n=43, m=50 padded to 64 in the kernel, 6 equality rows)."""
+  data = _random_qps(np.random.default_rng(4), 16, n=43, m=50, p_eq=6, soft=True)
+  P, q, C, l, u, w, E, e = data
+  ref = np.array([reference_solve(P[i], q[i], C[i], l[i], u[i], soft_weight=w[i], E=E[i], e=e[i])[0]
+                  for i in range(len(P))])
+
+  def solver(matvec):
+    return jax.jit(jax.vmap(lambda *a: qp.solve_reduced(*a[:5], a[6], a[7], rho=RHO, iters=500,
+                                                       soft_weight=a[5], matvec=matvec)))
+
+  args = [jnp.asarray(a, jnp.float32) for a in data]
+  dot, pallas = solver("dot")(*args), solver("pallas")(*args)
+  # measured (CPU, float32): max |dx| 4.8e-6, |dz| 3.1e-5, |dy| 1.2e-5 (|x| up to 5.5, |z| 28, |y| 21)
+  for a, b, tol in ((dot.x, pallas.x, 3e-5), (dot.z, pallas.z, 2e-4), (dot.y, pallas.y, 1e-4)):
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=tol)
+  # measured: p95 5.4e-5, max 5.5e-5, gap 5.3e-6, violation 5.2e-6
+  _check("reduced pallas", (P, q, C, l, u), ref, pallas, w, x_tol=2e-4, p95_tol=2e-4, gap_tol=2e-5, viol_tol=2e-5)
