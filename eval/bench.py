@@ -148,8 +148,8 @@ def parse_variant(text: str) -> dict:
       out["switch_dual_reset"] = True
     elif tok == "ew":
       out["matvec"] = "reduce"
-    elif tok == "pallas":
-      out["matvec"] = "pallas"
+    elif tok in ("pallas", "dot"):  # the default "auto" is pallas on a GPU, dot elsewhere
+      out["matvec"] = tok
     elif tok[:4] == "rmax":
       out["rho_range"] = (controller.wbc.WbcConfig().rho_range[0], float(tok[4:]))
     elif tok[:4] == "step":

@@ -112,6 +112,8 @@ class DracoEnv(brax_base.Env):
     m = robot.load_model()
     if cfg.differentiable:
       m.opt.iterations = 1
+      if ctrl_cfg.wbc_cfg.matvec in ("auto", "pallas"):  # the Pallas kernel has no reverse-mode rule
+        ctrl_cfg = dataclasses.replace(ctrl_cfg, wbc_cfg=dataclasses.replace(ctrl_cfg.wbc_cfg, matvec="dot"))
     self.m = m
     self.idx = robot.make_index(m)
     self.mx = robot.put_model(m)

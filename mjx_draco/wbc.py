@@ -89,7 +89,10 @@ class WbcConfig:
   # the last one included, instead of starting each tick at `rho`.
   rho_carry: bool = True
   unroll: int = 1  # ADMM iterations per loop step (qp.solve_factored / solve_reduced)
-  matvec: str = "dot"  # "reduced" only: "dot", "reduce" or "pallas" (qp.solve_reduced)
+  # "reduced" only: "dot", "reduce" or "pallas" (qp.solve_reduced); "auto": "pallas" (one fused kernel of all
+  # iterations; 2.4x faster WBC solve on an H100, docs/PERF.md) when jax's default backend is a GPU, else "dot".
+  # The Pallas kernel has no reverse-mode rule: the differentiable env uses "dot".
+  matvec: str = "auto"
   rho_range: tuple = (1e-3, 1e3)
   switch_dual_reset: bool = True  # with rho_carry: also restart z, y at a contact switch
   rho_step_max: float = float("inf")  # largest factor of one rho update (damping; inf = OSQP's rule as is)
@@ -399,7 +402,7 @@ class Wbc:
       rho = rb * base * jnp.where(act | (base > 1.0), 1.0, cfg.rho_inactive_factor)
       if cfg.qp_method == "reduced":
         sol = qp.solve_reduced(pb.P, pb.q, pb.G, pb.lo, pb.hi, pb.E, pb.e, rho=rho, sigma=cfg.sigma, alpha=cfg.alpha,
-                               iters=it, warm=w, unroll=cfg.unroll, matvec=cfg.matvec)
+                               iters=it, warm=w, unroll=cfg.unroll, matvec=resolve_matvec(cfg.matvec))
       else:
         sol = qp.solve(pb.P, pb.q, pb.G, pb.lo, pb.hi, E=pb.E, e=pb.e, iters=it, rho=rho, alpha=cfg.alpha,
                        sigma=cfg.sigma, warm=w, method=cfg.qp_method, unroll=cfg.unroll)
@@ -435,6 +438,13 @@ class Wbc:
     m_rows = 2 * self.n_cone + (self.nr - 6 if self.cfg.torque_limits else 0)
     z = jnp.zeros(m_rows)
     return (jnp.zeros(self.n), z, z, jnp.asarray(self.cfg.rho, jnp.float32), jnp.full(2, -1.0, jnp.float32))
+
+
+def resolve_matvec(matvec: str) -> str:
+  """WbcConfig.matvec with "auto" resolved for the backend that traces the solve."""
+  if matvec == "auto":
+    return "pallas" if jax.default_backend() == "gpu" else "dot"
+  return matvec
 
 
 def _mm(a, b):
