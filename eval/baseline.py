@@ -152,16 +152,23 @@ def run_slopes(seconds: float = 10.0, vx: float = 0.2, out: pathlib.Path | None 
         per.append(dict(deg=a, survived=not res["fell"][i], time_alive_s=res["time_alive_s"][i],
                         mean_vx=res["mean_vx"][i], mean_vy=res["mean_vy"][i], qp_fallbacks=res["qp_fallbacks"][i],
                         max_abs_tau=res["max_abs_tau"][i]))
-    steepest = 0.0
-    for r in per:  # walked: no fall, and the mean speed within half the command of it (not running away)
-      r["walked"] = bool(r["survived"] and 0.5 * vx <= r["mean_vx"] <= 1.5 * vx)
-      if not r["walked"]:
-        break
-      steepest = r["deg"]
-    rows.append(dict(case=way, cmd_vx=vx, seconds=seconds, steepest_deg=steepest, per_angle=per))
+    rows.append(dict(case=way, cmd_vx=vx, seconds=seconds, steepest_deg=steepest_walked(per, vx), per_angle=per))
   if out:
     (out / "slopes.json").write_text(json.dumps(dict(rows=rows, result=res)))
   return rows
+
+
+def steepest_walked(per: list[dict], vx: float) -> float:
+  """Marks every angle's entry `walked` (no fall, and the mean speed within half the command of it: not
+  running away downhill) and returns the steepest angle up to which every angle, from the flattest,
+  was walked (0 if the first was not). Entries are ordered from the flattest."""
+  steepest, ok = 0.0, True
+  for r in per:
+    r["walked"] = bool(r["survived"] and 0.5 * vx <= r["mean_vx"] <= 1.5 * vx)
+    ok = ok and r["walked"]
+    if ok:
+      steepest = r["deg"]
+  return steepest
 
 
 def table(fixed, ramps, pushes=(), slopes=()) -> str:

@@ -11,6 +11,9 @@ from mjx_draco import robot
     (["--envs", "0"], "--envs must be >= 1"),
     (["--seconds", "-1"], "--seconds must be > 0"),
     (["--leg-torque-limit", "0"], "--leg-torque-limit must be > 0"),
+    (["--mjx-iterations", "0"], "--mjx-iterations must be >= 1"),
+    (["--ctrl", "plan_midstep=maybe"], "--ctrl plan_midstep: 'maybe' is not a bool"),
+    (["--ctrl", "no_such_field=1"], "--ctrl expects NAME=VALUE"),
 ])
 def test_rollout_rejects_bad_sizes(argv, message):
   with pytest.raises(SystemExit, match=message):
@@ -54,3 +57,21 @@ def test_leg_torque_limit_sets_only_leg_motors():
   np.testing.assert_allclose(m.actuator_ctrlrange[legs], [[-200.0, 200.0]] * 12)
   others = [i for i in range(m.nu) if i not in legs]
   np.testing.assert_allclose(m.actuator_ctrlrange[others], before[others])
+
+
+def test_slope_table_after_a_fall_then_a_walk():
+  """eval.baseline's slope judgement: the steepest walked angle stops at the first angle not walked (a
+  fall, or running away from the command), and every angle still gets its cell (a later angle that is
+  walked again once crashed the table)."""
+  from eval import baseline
+
+  def angle(deg, survived, vx):
+    return dict(deg=deg, survived=survived, time_alive_s=10.0 if survived else 4.2, mean_vx=vx, mean_vy=0.0,
+                qp_fallbacks=0, max_abs_tau=1.0)
+
+  per = [angle(0, True, 0.2), angle(5, True, 0.25), angle(10, True, 0.35), angle(15, False, 0.1), angle(20, True, 0.2)]
+  assert baseline.steepest_walked(per, 0.2) == 5  # 0.35 > 1.5 x 0.2: running away at 10 deg
+  assert [r["walked"] for r in per] == [True, True, False, False, True]
+  md = baseline.table([], [], slopes=[dict(case="downhill", cmd_vx=0.2, seconds=10.0, steepest_deg=5, per_angle=per)])
+  assert "0.35 m/s (off the command)" in md and "fell 4.2 s" in md and md.count("m/s") >= 5
+  assert baseline.steepest_walked([angle(0, False, 0.0)], 0.2) == 0.0
