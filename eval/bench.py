@@ -248,11 +248,7 @@ class Setup:
   """Model, controller and the single-env initial state, built once."""
 
   def __init__(self, cmd, variant: str = "chol", mjx_iterations=None, mjx_ls_iterations=None):
-    self.m = robot.load_model()
-    if mjx_iterations is not None:
-      self.m.opt.iterations = mjx_iterations
-    if mjx_ls_iterations is not None:
-      self.m.opt.ls_iterations = mjx_ls_iterations
+    self.m = robot.set_solver(robot.load_model(), mjx_iterations, mjx_ls_iterations)
     self.idx = robot.make_index(self.m)
     self.mx = robot.put_model(self.m)
     cfg = controller.ControllerConfig()

@@ -98,11 +98,7 @@ def floor_slope(deg: float, direction_deg: float = 0.0) -> tuple:
 
 def build(args):
   """Model, controller and the jitted batched rollout (the floor orientation is a per-env input)."""
-  m = robot.load_model()
-  if getattr(args, "mjx_iterations", None):
-    m.opt.iterations = args.mjx_iterations
-  if getattr(args, "mjx_ls_iterations", None):
-    m.opt.ls_iterations = args.mjx_ls_iterations
+  m = robot.set_solver(robot.load_model(), args.mjx_iterations, args.mjx_ls_iterations)
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)

@@ -111,7 +111,7 @@ class DracoEnv(brax_base.Env):
     self.cfg, self.task, self.rew = cfg, task, reward
     m = robot.load_model()
     if cfg.differentiable:
-      m.opt.iterations = 1
+      robot.set_solver(m, iterations=1)
       if ctrl_cfg.wbc_cfg.matvec in ("auto", "pallas"):  # the Pallas kernel has no reverse-mode rule
         ctrl_cfg = dataclasses.replace(ctrl_cfg, wbc_cfg=dataclasses.replace(ctrl_cfg.wbc_cfg, matvec="dot"))
     self.m = m

@@ -45,6 +45,15 @@ def load_model(path: str | pathlib.Path = XML_PATH) -> mujoco.MjModel:
   return mujoco.MjModel.from_xml_path(str(path))
 
 
+def set_solver(m: mujoco.MjModel, iterations: int | None = None, ls_iterations: int | None = None) -> mujoco.MjModel:
+  """Override the constraint solver's Newton and line-search iterations in place (None: keep the model's)."""
+  if iterations is not None:
+    m.opt.iterations = iterations
+  if ls_iterations is not None:
+    m.opt.ls_iterations = ls_iterations
+  return m
+
+
 def put_model(m: mujoco.MjModel) -> mjx.Model:
   """Put the model on the default device for MJX (JAX implementation)."""
   return mjx.put_model(m, impl="jax")

@@ -75,3 +75,12 @@ def test_slope_table_after_a_fall_then_a_walk():
   md = baseline.table([], [], slopes=[dict(case="downhill", cmd_vx=0.2, seconds=10.0, steepest_deg=5, per_angle=per)])
   assert "0.35 m/s (off the command)" in md and "fell 4.2 s" in md and md.count("m/s") >= 5
   assert baseline.steepest_walked([angle(0, False, 0.0)], 0.2) == 0.0
+
+
+def test_set_solver_overrides_only_what_is_given():
+  m = robot.load_model()
+  it, ls = int(m.opt.iterations), int(m.opt.ls_iterations)
+  assert robot.set_solver(m, ls_iterations=ls + 2) is m
+  assert (m.opt.iterations, m.opt.ls_iterations) == (it, ls + 2)
+  robot.set_solver(m, iterations=1)
+  assert (m.opt.iterations, m.opt.ls_iterations) == (1, ls + 2)
