@@ -216,7 +216,8 @@ def main(argv=None):
   p.add_argument("--ramp-seconds", type=float, default=10.0)
   p.add_argument("--out", default=None, help="folder for JSON, plots and table.md")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
-                 help="ControllerConfig override for every case, e.g. --ctrl plan_midstep=false (repeatable)")
+                 help="ControllerConfig override for every case, e.g. --ctrl plan_midstep=false or "
+                      "--ctrl wbc_cfg.rho_segments=1 (repeatable)")
   p.add_argument("--mjx-iterations", type=int, default=None, help="MJX solver iterations for every case")
   p.add_argument("--mjx-ls-iterations", type=int, default=None, help="MJX line-search iterations for every case")
   args = p.parse_args(argv)

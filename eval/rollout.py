@@ -301,30 +301,42 @@ def render_video(m, qpos: np.ndarray, path: str, fps: int = 30, dt_plan: float =
   return frames
 
 
+def _field_value(cfg, path: str, name: str, text: str):
+  """The typed value of field `name` of dataclass `cfg` (bool: true/false/1/0; int; float)."""
+  kind = type(getattr(cfg, name))
+  try:
+    if kind is bool:
+      if text.lower() not in ("true", "false", "1", "0"):
+        raise ValueError
+      return text.lower() in ("true", "1")
+    if kind in (int, float):
+      return kind(text)
+  except ValueError:
+    raise SystemExit(f"--ctrl {path}: '{text}' is not a {kind.__name__}") from None
+  raise SystemExit(f"--ctrl {path}: a {kind.__name__} field cannot be set from the command line")
+
+
 def ctrl_overrides(items):
   """`--ctrl NAME=VALUE` pairs -> ControllerConfig field overrides, typed like the field's default
-  (bool: true/false/1/0; int; float). Nested configs and tuples are not overridable this way."""
-  fields = {f.name for f in dataclasses.fields(controller.ControllerConfig)}
+  (bool: true/false/1/0; int; float). A field of a nested config is named with a dot, e.g.
+  `wbc_cfg.rho_segments=1` (the override is then a replaced nested config). Tuples are not overridable."""
   default = controller.ControllerConfig()
-  out = {}
+  fields = {f.name for f in dataclasses.fields(default)}
+  nested = {n for n in fields if dataclasses.is_dataclass(getattr(default, n))}
+  out, sub = {}, {}
   for item in items:
-    name, sep, text = item.partition("=")
-    if not sep or name not in fields:
+    path, sep, text = item.partition("=")
+    head, dot, name = path.partition(".")
+    if sep and dot and head in nested and name in {f.name for f in dataclasses.fields(getattr(default, head))}:
+      sub.setdefault(head, {})[name] = _field_value(getattr(default, head), path, name, text)
+    elif sep and not dot and path in fields and path not in nested:
+      out[path] = _field_value(default, path, path, text)
+    else:
       simple = sorted(n for n in fields if isinstance(getattr(default, n), (bool, int, float)))
-      raise SystemExit(f"--ctrl expects NAME=VALUE with NAME one of {', '.join(simple)}; got '{item}'")
-    kind = type(getattr(default, name))
-    try:
-      if kind is bool:
-        if text.lower() not in ("true", "false", "1", "0"):
-          raise ValueError
-        val = text.lower() in ("true", "1")
-      elif kind in (int, float):
-        val = kind(text)
-      else:
-        raise SystemExit(f"--ctrl {name}: a {kind.__name__} field cannot be set from the command line")
-    except ValueError:
-      raise SystemExit(f"--ctrl {name}: '{text}' is not a {kind.__name__}") from None
-    out[name] = val
+      raise SystemExit(f"--ctrl expects NAME=VALUE with NAME one of {', '.join(simple)} or "
+                       f"{'/'.join(sorted(nested))}.FIELD; got '{item}'")
+  for head, kw in sub.items():
+    out[head] = dataclasses.replace(getattr(default, head), **kw)
   return out
 
 
@@ -349,7 +361,8 @@ def parse_args(argv=None):
   p.add_argument("--leg-torque-limit", type=float, default=None,
                  help="what-if: set every leg motor's range to +-N N m (the model's are the URDF's, knee 163.4)")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
-                 help="override a ControllerConfig field, e.g. --ctrl plan_midstep=false (repeatable)")
+                 help="override a ControllerConfig field, e.g. --ctrl plan_midstep=false, or a nested one, e.g. "
+                      "--ctrl wbc_cfg.rho_segments=1 (repeatable)")
   p.add_argument("--mjx-iterations", type=int, default=None, help="MJX solver iterations (default: the model's)")
   p.add_argument("--mjx-ls-iterations", type=int, default=None,
                  help="MJX line-search iterations (default: the model's)")

@@ -14,10 +14,24 @@ from mjx_draco import robot
     (["--mjx-iterations", "0"], "--mjx-iterations must be >= 1"),
     (["--ctrl", "plan_midstep=maybe"], "--ctrl plan_midstep: 'maybe' is not a bool"),
     (["--ctrl", "no_such_field=1"], "--ctrl expects NAME=VALUE"),
+    (["--ctrl", "wbc_cfg.no_such_field=1"], "--ctrl expects NAME=VALUE"),
+    (["--ctrl", "wbc_cfg=1"], "--ctrl expects NAME=VALUE"),
+    (["--ctrl", "wbc_cfg.rho_segments=two"], "--ctrl wbc_cfg.rho_segments: 'two' is not a int"),
+    (["--ctrl", "wbc_cfg.rho_range=1"], "--ctrl wbc_cfg.rho_range: a tuple field cannot be set"),
 ])
 def test_rollout_rejects_bad_sizes(argv, message):
   with pytest.raises(SystemExit, match=message):
     rollout.parse_args(argv)
+
+
+def test_ctrl_overrides_reach_nested_configs():
+  over = rollout.parse_args(["--ctrl", "wbc_cfg.rho_segments=1", "--ctrl", "plan_midstep=false",
+                             "--ctrl", "wbc_cfg.iters=40", "--ctrl", "mpc_cfg.iters=7"]).ctrl_over
+  assert over["plan_midstep"] is False
+  assert (over["wbc_cfg"].rho_segments, over["wbc_cfg"].iters) == (1, 40)
+  # the other nested fields keep their defaults
+  assert over["wbc_cfg"].rho == rollout.controller.wbc.WbcConfig().rho
+  assert over["mpc_cfg"].iters == 7 and "swing_cfg" not in over
 
 
 def test_rollout_push_and_profile_errors():
