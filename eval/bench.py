@@ -7,6 +7,8 @@
 
 Stages (each one jitted function: vmap over B envs of a lax.scan over --ticks control ticks):
   physics  mjx.step with a joint PD towards the nominal crouch (the ratio's denominator);
+  physics_split  the same with robot.physics_step, the controller's split step (fresh kinematics), in
+           place of mjx.step: the cost of the split against mjx.step;
   wbc      ctrl.tick (FSM + swing + WBC QP) + mjx.step, no MPC plan;
   full     the controller as eval/rollout.py runs it: ctrl.control_step = plan() when due (one MPC
            per RL step; under vmap the cond becomes a select, so every env pays for it) + plan_every
@@ -60,7 +62,7 @@ from mujoco import mjx
 
 from mjx_draco import controller, mpc as mpc_lib, qp, robot
 
-STAGES = ("physics", "wbc", "full", "mpc", "env_high", "env_low", "ppo")
+STAGES = ("physics", "physics_split", "wbc", "full", "mpc", "env_high", "env_low", "ppo")
 ENV_STAGES = ("env_high", "env_low", "ppo")  # mjx_draco.env / train.ppo, measured by measure_env / measure_ppo
 # Scopes of a trace breakdown (--profile), matched in this order against each kernel's HLO op_name path;
 # MJX's own scopes (step, fwd_*, solve ...) count as physics.
@@ -182,6 +184,8 @@ def parse_args(argv=None):
   p.add_argument("--vx", type=float, default=0.0, help="commanded forward speed (default 0: step in place)")
   p.add_argument("--vy", type=float, default=0.0)
   p.add_argument("--yaw-rate", type=float, default=0.0)
+  p.add_argument("--no-donate", action="store_true",
+                 help="do not donate the carry's buffers to each timed call (the default on a GPU donates them)")
   p.add_argument("--no-cache", action="store_true",
                  help="disable the persistent compilation cache (true compile times on a repeat run)")
   p.add_argument("--wbc-method", choices=["chol", "inv", "reduced"], default="reduced",
@@ -281,7 +285,7 @@ def initial_carry(su: Setup, stage: str, n: int):
     inp = {k: jnp.asarray(inp[k], jnp.float32) for k in mpc_lib.INPUT_KEYS}
     return dict(inp=inp, acc=jnp.zeros(n, jnp.float32), n_bad=jnp.zeros(n, jnp.int32))
   d = batched(su.d0, n)
-  if stage == "physics":
+  if stage in ("physics", "physics_split"):
     return dict(d=d)
   stance = jnp.where(jnp.arange(n) % 2 == 0, 1.0, -1.0).astype(jnp.float32)  # half right, half left
   s = jax.jit(jax.vmap(lambda st: su.ctrl.init(su.mx, su.d0, st)))(stance)
@@ -292,11 +296,13 @@ def stage_fn(su: Setup, stage: str, ticks: int):
   """Single-env function carry -> carry running `ticks` ticks of the stage (to be vmapped)."""
   mx, idx, ctrl, cmd = su.mx, su.idx, su.ctrl, su.cmd
 
-  if stage == "physics":
+  if stage in ("physics", "physics_split"):
+    step = mjx.step if stage == "physics" else robot.physics_step
+
     def one(c):
       def body(d, _):
         tau = robot.joint_pd(idx, d, su.q_des, su.kp, su.kd)
-        return mjx.step(mx, d.replace(ctrl=tau)), None
+        return step(mx, d.replace(ctrl=tau)), None
       d, _ = jax.lax.scan(body, c["d"], None, length=ticks)
       return dict(d=d)
     return one
@@ -417,7 +423,8 @@ def measure(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup: int
   after = counters(stage, carry)
   med = statistics.median(times)
   rate = n * ticks / med
-  rec = dict(status="ok", batch=n, ticks=ticks, repeats=repeats, warmup=warmup, compile_s=round(compile_s, 3),
+  rec = dict(status="ok", batch=n, ticks=ticks, repeats=repeats, warmup=warmup, donated=bool(donate),
+             compile_s=round(compile_s, 3),
              warmup_s=round(warmup_s, 4), times_s=[round(t, 6) for t in times], median_s=round(med, 6),
              min_s=round(min(times), 6), loadavg_1min=loadavg())
   if stage == "mpc":
@@ -890,13 +897,13 @@ def main(argv=None):
   multi = len(args.variant_list) > 1
   keys = []  # (result key, stage, setup)
   for st in args.stage_list:
-    if st in ("physics", "mpc"):
+    if st in ("physics", "physics_split", "mpc"):
       keys.append((st, st, su0))
     else:
       keys += [(f"{st}@{v}" if multi else st, st, setups[v]) for v in args.variant_list]
   for key, _, _ in keys:
     res["results"][key] = {}
-  donate = backend != "cpu"
+  donate = backend != "cpu" and not args.no_donate
   n_err = 0
 
   def save():
