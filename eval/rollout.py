@@ -102,7 +102,7 @@ def build(args):
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)
-  cfg = dataclasses.replace(controller.ControllerConfig(), **args.ctrl_over)
+  cfg = ctrl_config(args.ctrl_over)
   if args.stand:  # double-support balance only: never start stepping
     cfg = dataclasses.replace(cfg, balance_time=float("inf"))
   mx = robot.put_model(m)
@@ -319,7 +319,8 @@ def _field_value(cfg, path: str, name: str, text: str):
 def ctrl_overrides(items):
   """`--ctrl NAME=VALUE` pairs -> ControllerConfig field overrides, typed like the field's default
   (bool: true/false/1/0; int; float). A field of a nested config is named with a dot, e.g.
-  `wbc_cfg.rho_segments=1` (the override is then a replaced nested config). Tuples are not overridable."""
+  `wbc_cfg.rho_segments=1`, and lands as {"wbc_cfg": {"rho_segments": 1}} (plain JSON, as the run records
+  it; `ctrl_config` applies it). Tuples are not overridable."""
   default = controller.ControllerConfig()
   fields = {f.name for f in dataclasses.fields(default)}
   nested = {n for n in fields if dataclasses.is_dataclass(getattr(default, n))}
@@ -335,9 +336,16 @@ def ctrl_overrides(items):
       simple = sorted(n for n in fields if isinstance(getattr(default, n), (bool, int, float)))
       raise SystemExit(f"--ctrl expects NAME=VALUE with NAME one of {', '.join(simple)} or "
                        f"{'/'.join(sorted(nested))}.FIELD; got '{item}'")
-  for head, kw in sub.items():
-    out[head] = dataclasses.replace(getattr(default, head), **kw)
+  out.update(sub)
   return out
+
+
+def ctrl_config(over: dict) -> controller.ControllerConfig:
+  """ControllerConfig with the overrides of `ctrl_overrides` (nested ones as dicts) applied."""
+  cfg = controller.ControllerConfig()
+  flat = {k: v for k, v in over.items() if not isinstance(v, dict)}
+  nested = {k: dataclasses.replace(getattr(cfg, k), **v) for k, v in over.items() if isinstance(v, dict)}
+  return dataclasses.replace(cfg, **flat, **nested)
 
 
 def parse_args(argv=None):

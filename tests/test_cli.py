@@ -1,5 +1,7 @@
 """Command-line input checks of eval.rollout and the model loader: clear errors, no compile needed."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -27,11 +29,13 @@ def test_rollout_rejects_bad_sizes(argv, message):
 def test_ctrl_overrides_reach_nested_configs():
   over = rollout.parse_args(["--ctrl", "wbc_cfg.rho_segments=1", "--ctrl", "plan_midstep=false",
                              "--ctrl", "wbc_cfg.iters=40", "--ctrl", "mpc_cfg.iters=7"]).ctrl_over
-  assert over["plan_midstep"] is False
-  assert (over["wbc_cfg"].rho_segments, over["wbc_cfg"].iters) == (1, 40)
-  # the other nested fields keep their defaults
-  assert over["wbc_cfg"].rho == rollout.controller.wbc.WbcConfig().rho
-  assert over["mpc_cfg"].iters == 7 and "swing_cfg" not in over
+  assert json.loads(json.dumps(over)) == over  # recorded in the run's JSON as it is
+  cfg = rollout.ctrl_config(over)
+  assert cfg.plan_midstep is False
+  assert (cfg.wbc_cfg.rho_segments, cfg.wbc_cfg.iters, cfg.mpc_cfg.iters) == (1, 40, 7)
+  # the other fields keep their defaults
+  default = rollout.controller.ControllerConfig()
+  assert cfg.wbc_cfg.rho == default.wbc_cfg.rho and cfg.swing_cfg == default.swing_cfg
 
 
 def test_rollout_push_and_profile_errors():
