@@ -17,11 +17,11 @@ for single in (False, True):
     dx = fwd(mx, mjx.put_data(m, d))
     pb = build(mx, dx, tw._refs(idx, dx, rng, single, upper_q))
     pbs[(single, seed)] = (pb, tw._reference(pb))
-for name, over in [("default", {}), ("seg1", dict(rho_segments=1)), ("seg1 rho0.5", dict(rho_segments=1, rho=0.5)),
-                   ("seg1 rho5", dict(rho_segments=1, rho=5.0)), ("seg1 ticks8", dict(rho_segments=1))]:
+for name, over, ticks in [("default", {}, 4), ("seg1", dict(rho_segments=1), 4),
+                          ("seg1 rho0.5", dict(rho_segments=1, rho=0.5), 4), ("seg1 rho5", dict(rho_segments=1, rho=5.0), 4),
+                          ("seg1 ticks8", dict(rho_segments=1), 8)]:
   W = wbc.Wbc(m, idx, dataclasses.replace(W0.cfg, **over))
   solve = jax.jit(W.solve_qp_warm)
-  ticks = 8 if "ticks8" in name else 4
   for single in (False, True):
     errs = []
     for seed in range(6):
