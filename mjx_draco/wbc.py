@@ -96,6 +96,7 @@ class WbcConfig:
   rho_range: tuple = (1e-3, 1e3)
   switch_dual_reset: bool = True  # with rho_carry: also restart z, y at a contact switch
   rho_step_max: float = float("inf")  # largest factor of one rho update (damping; inf = OSQP's rule as is)
+  rho_power: float = 0.5  # exponent of the residual ratio in a rho update (OSQP's rule: 0.5; larger was worse)
   # Rows whose dual (warm start, then each segment's) is below active_dual and that are not violated by
   # more than active_violation get rho * rho_inactive_factor:
   # an inactive row then hardly stiffens K, which otherwise slows the flat directions by rho / curvature.
@@ -423,7 +424,9 @@ class Wbc:
     rp = jnp.max(jnp.abs(gx - sol.z)) / (jnp.maximum(jnp.max(jnp.abs(gx)), jnp.max(jnp.abs(sol.z))) + tiny)
     rd = sol.dual_res / (jnp.maximum(jnp.maximum(jnp.max(jnp.abs(px)), jnp.max(jnp.abs(gty))),
                                      jnp.max(jnp.abs(pb.q))) + tiny)
-    step = jnp.clip(jnp.sqrt(rp / (rd + 1e-12)), 1.0 / cfg.rho_step_max, cfg.rho_step_max)
+    ratio = rp / (rd + 1e-12)
+    step = jnp.sqrt(ratio) if cfg.rho_power == 0.5 else ratio ** cfg.rho_power
+    step = jnp.clip(step, 1.0 / cfg.rho_step_max, cfg.rho_step_max)
     rb_new = jnp.clip(rb * step, *cfg.rho_range)
     return jax.lax.stop_gradient(jnp.where(jnp.isfinite(rb_new), rb_new, rb))
 

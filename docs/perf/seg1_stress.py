@@ -19,7 +19,8 @@ for single in (False, True):
     pbs[(single, seed)] = (pb, tw._reference(pb))
 for name, over, ticks in [("default", {}, 4), ("seg1", dict(rho_segments=1), 4),
                           ("seg1 rho0.5", dict(rho_segments=1, rho=0.5), 4), ("seg1 rho5", dict(rho_segments=1, rho=5.0), 4),
-                          ("seg1 ticks8", dict(rho_segments=1), 8)]:
+                          ("seg1 ticks8", dict(rho_segments=1), 8),
+                          ("seg1 p0.75", dict(rho_segments=1, rho_power=0.75), 4), ("seg1 p1", dict(rho_segments=1, rho_power=1.0), 4)]:
   W = wbc.Wbc(m, idx, dataclasses.replace(W0.cfg, **over))
   solve = jax.jit(W.solve_qp_warm)
   for single in (False, True):
