@@ -117,6 +117,16 @@ def setup(draco):
   return m, idx, mx, W, upper_q, fwd, build, solve_qp
 
 
+def _solve_cold(W, solve_qp, pb, ticks):
+  """The solution after `ticks` warm-started solves of the same problem from a cold start (as controller ticks);
+  solve_qp: jitted W.solve_qp_warm."""
+  warm = W.init_warm()
+  for _ in range(ticks):
+    sol, rho = solve_qp(pb, warm)
+    warm = (sol.x, sol.z, sol.y, rho, W.contact_signature(pb))
+  return sol
+
+
 @pytest.mark.parametrize("single", [False, True], ids=["double", "single"])
 def test_admm_matches_float64_reference(setup, single):
   """Stress set: cold start, then warm-started re-solves of the same problem (as a few controller ticks)."""
@@ -127,10 +137,7 @@ def test_admm_matches_float64_reference(setup, single):
     dx = fwd(mx, mjx.put_data(m, d))
     pb = build(mx, dx, _refs(idx, dx, rng, single, upper_q))
     x_ref = _reference(pb)
-    warm = W.init_warm()
-    for _ in range(4):
-      sol, rho = solve_qp(pb, warm)
-      warm = (sol.x, sol.z, sol.y, rho, W.contact_signature(pb))
+    sol = _solve_cold(W, solve_qp, pb, 4)
     e, g, v = _compare(pb, sol.x, x_ref)
     tau_err.append(e)
     obj_gap.append(g)

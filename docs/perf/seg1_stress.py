@@ -27,9 +27,5 @@ for name, over, ticks in [("default", {}, 4), ("seg1", dict(rho_segments=1), 4),
     errs = []
     for seed in range(6):
       pb, xr = pbs[(single, seed)]
-      warm = W.init_warm()
-      for _ in range(ticks):
-        sol, rho = solve(pb, warm)
-        warm = (sol.x, sol.z, sol.y, rho, W.contact_signature(pb))
-      errs.append(tw._compare(pb, sol.x, xr)[0])
+      errs.append(tw._compare(pb, tw._solve_cold(W, solve, pb, ticks).x, xr)[0])
     print(f"{name:14} {'single' if single else 'double'}: median {np.median(errs):.4f} max {max(errs):.3f}", flush=True)
