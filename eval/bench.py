@@ -728,7 +728,8 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
   mode = "high" if stage == "env_high" else "low"
-  env = env_mod.make("forward", mode=mode, ctrl_cfg=su.ctrl.cfg)  # the WBC variant of `su`
+  env = env_mod.make("forward", mode=mode, ctrl_cfg=su.ctrl.cfg,  # the WBC variant and solver of `su`
+                     solver_iterations=int(su.m.opt.iterations), solver_ls_iterations=int(su.m.opt.ls_iterations))
   wrapped = wrappers.wrap(env, episode_length=env.episode_length, action_repeat=1)  # vmap + auto-reset
   n_rl = max(1, ticks // su.plan_every) if mode == "high" else max(2, ticks // 160)
   act = jnp.zeros((n, env.action_size), jnp.float32)

@@ -80,6 +80,8 @@ class EnvConfig:
   stance: str = "random"  # initial stance: random / right / left
   differentiable: bool = False  # 1 Newton iteration + remat (reverse-mode differentiable)
   lf_max_plan_steps: int = 0  # low mode: control steps per RL step at most; 0: T_s + t_late + DS + 1
+  solver_iterations: int = 0  # MJX Newton iterations; 0: the model's (differentiable forces 1)
+  solver_ls_iterations: int = 0  # MJX line-search iterations; 0: the model's
 
 
 def _tree_where(c, a, b):
@@ -109,7 +111,9 @@ class DracoEnv(brax_base.Env):
     if task.prior not in ("mpc", "none"):
       raise ValueError(f"prior must be 'mpc' or 'none', got '{task.prior}'")
     self.cfg, self.task, self.rew = cfg, task, reward
-    m = robot.load_model()
+    if cfg.solver_iterations < 0 or cfg.solver_ls_iterations < 0:
+      raise ValueError("solver_iterations and solver_ls_iterations must be >= 0 (0: the model's)")
+    m = robot.set_solver(robot.load_model(), cfg.solver_iterations or None, cfg.solver_ls_iterations or None)
     if cfg.differentiable:
       robot.set_solver(m, iterations=1)
       if ctrl_cfg.wbc_cfg.matvec in ("auto", "pallas"):  # the Pallas kernel has no reverse-mode rule
