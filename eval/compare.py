@@ -124,6 +124,7 @@ def compare(args):
   if args.task is not None and args.task != task:
     raise SystemExit(f"eval.compare: error: task mismatch: the policy was trained on '{task}', --task is '{args.task}'")
   over = dict(episode_length=args.episode_length) if args.episode_length else {}
+  over.update(env_mod.dynamics_overrides(p.env_config))  # the controller and solver it was trained with
   env = env_mod.make(task, mode=p.mode, **over)
   try:
     p.check_env(env.obs_layout, task=env.task.name, mode=env.cfg.mode)

@@ -96,13 +96,32 @@ def floor_slope(deg: float, direction_deg: float = 0.0) -> tuple:
   return (float(k * np.cos(b)), float(k * np.sin(b)))
 
 
+def policy_dynamics(args):
+  """(ControllerConfig overrides, MJX iterations, line-search iterations) for the rollout: with --policy,
+  those the policy was trained with, unless --ctrl / --mjx-iterations / --mjx-ls-iterations set them."""
+  over, it, ls = args.ctrl_over, args.mjx_iterations, args.mjx_ls_iterations
+  if getattr(args, "policy", None):
+    from mjx_draco import policy as policy_mod
+
+    try:
+      cfg = policy_mod.load_policy(args.policy).env_config
+    except (FileNotFoundError, ValueError) as e:
+      raise SystemExit(f"--policy: {e}")
+    env = cfg.get("env", {})
+    over = over or cfg.get("ctrl", {})
+    it = it if it is not None else (1 if env.get("differentiable") else env.get("solver_iterations") or None)
+    ls = ls if ls is not None else (env.get("solver_ls_iterations") or None)
+  return over, it, ls
+
+
 def build(args):
   """Model, controller and the jitted batched rollout (the floor orientation is a per-env input)."""
-  m = robot.set_solver(robot.load_model(), args.mjx_iterations, args.mjx_ls_iterations)
+  over, it, ls = policy_dynamics(args)
+  m = robot.set_solver(robot.load_model(), it, ls)
   if args.leg_torque_limit:
     set_leg_torque_limit(m, args.leg_torque_limit)
   idx = robot.make_index(m)
-  cfg = ctrl_config(args.ctrl_over)
+  cfg = ctrl_config(over)
   if args.stand:  # double-support balance only: never start stepping
     cfg = dataclasses.replace(cfg, balance_time=float("inf"))
   mx = robot.put_model(m)
@@ -342,10 +361,7 @@ def ctrl_overrides(items):
 
 def ctrl_config(over: dict) -> controller.ControllerConfig:
   """ControllerConfig with the overrides of `ctrl_overrides` (nested ones as dicts) applied."""
-  cfg = controller.ControllerConfig()
-  flat = {k: v for k, v in over.items() if not isinstance(v, dict)}
-  nested = {k: dataclasses.replace(getattr(cfg, k), **v) for k, v in over.items() if isinstance(v, dict)}
-  return dataclasses.replace(cfg, **flat, **nested)
+  return controller.config_with(over)
 
 
 def parse_args(argv=None):

@@ -164,7 +164,8 @@ class DracoEnv(brax_base.Env):
   def config_dict(self) -> dict:
     """Everything that defines this env (for config.json and policy export)."""
     return dict(env=dataclasses.asdict(self.cfg), task=dataclasses.asdict(self.task),
-                reward=dataclasses.asdict(self.rew), obs_layout=list(self.obs_layout),
+                reward=dataclasses.asdict(self.rew), ctrl=controller.config_overrides(self.ctrl.cfg),
+                obs_layout=list(self.obs_layout),
                 residual_scale=self.residual_scale.tolist(), episode_length=self.episode_length,
                 dt=self.dt_plan if self.high else None)
 
@@ -414,6 +415,19 @@ class DracoEnv(brax_base.Env):
                    mpc_fallback=(s2.n_mpc_bad - n_bad0).astype(jnp.float32))
     return state.replace(pipeline_state=d2, obs=obs, reward=jnp.asarray(reward, jnp.float32),
                          done=done.astype(jnp.float32), metrics=metrics, info=info)
+
+
+def dynamics_overrides(env_config: dict) -> dict:
+  """`make` overrides that rebuild the dynamics a policy was trained with, from its exported env config
+  (`DracoEnv.config_dict`): the controller (`ctrl`: the fields that differed from ControllerConfig()'s) and
+  the MJX solver settings. Task and reward stay the caller's. Configs written before these were recorded
+  give the defaults."""
+  env = env_config.get("env", {})
+  out = dict(ctrl_cfg=controller.config_with(env_config.get("ctrl", {})))
+  for k in ("solver_iterations", "solver_ls_iterations", "differentiable"):
+    if env.get(k):
+      out[k] = env[k]
+  return out
 
 
 def make(task: str = "forward", mode: str = "high", **overrides) -> DracoEnv:

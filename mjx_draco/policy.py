@@ -187,7 +187,7 @@ def rollout_residual(path, once_per_step: bool):
   from mjx_draco import tasks
 
   try:
-    env = env_mod.make(p.task, mode=p.mode)
+    env = env_mod.make(p.task, mode=p.mode, **env_mod.dynamics_overrides(p.env_config))
     p.check_env(env.obs_layout, mode=mode)
   except (ValueError, NotImplementedError) as e:
     raise SystemExit(f"--policy {path}: {e}")

@@ -102,3 +102,63 @@ def test_set_solver_overrides_only_what_is_given():
   assert (m.opt.iterations, m.opt.ls_iterations) == (it, ls + 2)
   robot.set_solver(m, iterations=1)
   assert (m.opt.iterations, m.opt.ls_iterations) == (1, ls + 2)
+
+
+def test_controller_overrides_round_trip_through_json():
+  """controller.config_overrides records exactly the fields that differ from the defaults (nested ones as
+  dicts, tuples as lists) and config_with rebuilds the same config from their JSON."""
+  import dataclasses
+
+  from mjx_draco import controller
+
+  default = controller.ControllerConfig()
+  assert controller.config_overrides(default) == {}
+  cfg = dataclasses.replace(default, plan_midstep=not default.plan_midstep,
+                            wbc_cfg=dataclasses.replace(default.wbc_cfg, rho_segments=1, rho_range=(1e-2, 1e2)))
+  over = controller.config_overrides(cfg)
+  assert over == {"plan_midstep": not default.plan_midstep, "wbc_cfg": {"rho_segments": 1, "rho_range": [1e-2, 1e2]}}
+  back = controller.config_with(json.loads(json.dumps(over)))
+  assert back == cfg and isinstance(back.wbc_cfg.rho_range, tuple)
+  with pytest.raises(ValueError, match="unknown WbcConfig field"):
+    controller.config_with({"wbc_cfg": {"no_such": 1}})
+
+
+def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
+  """train.ppo --ctrl / --mjx-iterations: recorded in the run, applied to the training env, exported in the
+  policy's env config, and rebuilt from it by eval.compare's and eval.rollout --policy's paths."""
+  import jax
+  import jax.numpy as jnp
+  from brax.training.acme import running_statistics
+
+  from mjx_draco import env as env_mod
+  from mjx_draco import policy as pol
+  from train import ppo
+
+  argv = ["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "r"), "--ctrl", "wbc_cfg.rho_segments=1",
+          "--mjx-iterations", "1", "--mjx-ls-iterations", "3"]
+  run = ppo.resolve(ppo.parse_args(argv))
+  assert run["ctrl"] == {"wbc_cfg": {"rho_segments": 1}} and (run["solver_iterations"], run["solver_ls_iterations"]) == (1, 3)
+  env = env_mod.make("forward", **ppo.env_overrides(json.loads(json.dumps(run))))
+  assert env.ctrl.cfg.wbc_cfg.rho_segments == 1 and env.ctrl.wbc.cfg.rho_segments == 1
+  assert (env.m.opt.iterations, env.m.opt.ls_iterations, env.mx.opt.iterations) == (1, 3, 1)
+  info = env.config_dict()
+  assert info["ctrl"] == {"wbc_cfg": {"rho_segments": 1}}
+
+  norm = running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32))
+  actor = pol.make_networks(env.observation_size, 3).policy_network.init(jax.random.PRNGKey(0))
+  path = pol.export_npz(tmp_path / "p.npz", (norm, actor, None), info)
+  p = pol.load_policy(path)
+  again = env_mod.make("forward", **env_mod.dynamics_overrides(p.env_config))  # eval.compare's env
+  assert again.ctrl.cfg == env.ctrl.cfg and (again.m.opt.iterations, again.m.opt.ls_iterations) == (1, 3)
+  over, it, ls = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path)]))
+  assert (over, it, ls) == ({"wbc_cfg": {"rho_segments": 1}}, 1, 3)
+  over, it, _ = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path), "--ctrl", "plan_midstep=false",
+                                                            "--mjx-iterations", "2"]))
+  assert (over, it) == ({"plan_midstep": False}, 2)  # the command line wins
+  plain = env_mod.make("forward")
+  assert env_mod.dynamics_overrides(plain.config_dict()) == {"ctrl_cfg": plain.ctrl.cfg}  # defaults: no solver keys
+
+  for bad, msg in ((["--ctrl", "wbc_cfg.nope=1"], "--ctrl expects NAME=VALUE"),
+                   (["--mjx-iterations", "-1"], "must be >= 0")):
+    with pytest.raises(SystemExit, match=msg):
+      ppo.resolve(ppo.parse_args(["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "b")] + bad))

@@ -76,6 +76,11 @@ def parse_args(argv=None):
   p.add_argument("--stagger", action="store_true",
                  help="spread the envs' episode phases: each first episode is cut after a random share of "
                       "--episode-length, so later resets (and an update's samples) are out of phase")
+  p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
+                 help="ControllerConfig override, e.g. --ctrl wbc_cfg.rho_segments=1 (repeatable; recorded in the "
+                      "run and the exported policy, so eval.compare / eval.rollout --policy use the same controller)")
+  p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
+  p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   return p.parse_args(argv)
@@ -139,13 +144,31 @@ def resolve(args):
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+  if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
+    _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
+  from eval import rollout as rollout_mod  # pylint: disable=import-outside-toplevel
+
+  ctrl = rollout_mod.ctrl_overrides(args.ctrl)  # a bad name or value: a one-line error
   ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
              discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger))
+              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
+              ctrl=ctrl, solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
+
+
+def env_overrides(run: dict) -> dict:
+  """env.make overrides of a run: episode length, RL-only prior, controller and MJX solver (runs written
+  before --ctrl / --mjx-iterations existed give the defaults)."""
+  from mjx_draco import controller  # pylint: disable=import-outside-toplevel
+
+  over = dict(episode_length=run["episode_length"], ctrl_cfg=controller.config_with(run.get("ctrl", {})),
+              solver_iterations=run.get("solver_iterations", 0), solver_ls_iterations=run.get("solver_ls_iterations", 0))
+  if run["no_mpc"]:
+    over["prior"] = "none"
+  return over
 
 
 def check_devices(n_dev: int, envs: int, batch_size: int | None = None, num_minibatches: int | None = None):
@@ -191,10 +214,7 @@ class Trainer:
     from mjx_draco import policy as pol
 
     self.run, c = run, run["ppo"]
-    overrides = dict(episode_length=run["episode_length"])
-    if run["no_mpc"]:
-      overrides["prior"] = "none"
-    self.env = env or env_mod.make(run["task"], mode=run["mode"], **overrides)
+    self.env = env or env_mod.make(run["task"], mode=run["mode"], **env_overrides(run))
     self.episode_length = self.env.episode_length
     self.wrapped = wrappers.wrap(self.env, episode_length=self.episode_length, action_repeat=1)
     self.nets = pol.make_networks(self.env.observation_size, self.env.action_size,
@@ -564,8 +584,7 @@ def main(argv=None):
   try:
     from mjx_draco import env as env_mod
 
-    overrides = dict(episode_length=run["episode_length"], **({"prior": "none"} if run["no_mpc"] else {}))
-    env = env_mod.make(run["task"], mode=run["mode"], **overrides)
+    env = env_mod.make(run["task"], mode=run["mode"], **env_overrides(run))
   except (ValueError, NotImplementedError) as e:
     _err(str(e))
   train(run, progress=not args.no_progress, env=env)
