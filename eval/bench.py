@@ -771,7 +771,9 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
              episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
-  trainer = tppo.Trainer(run, env=env_mod.make("forward", mode="high", ctrl_cfg=su.ctrl.cfg))
+  trainer = tppo.Trainer(run, env=env_mod.make("forward", mode="high", ctrl_cfg=su.ctrl.cfg,
+                                                solver_iterations=int(su.m.opt.iterations),
+                                                solver_ls_iterations=int(su.m.opt.ls_iterations)))
   key = jax.random.PRNGKey(0)
   ts = trainer.replicate(trainer.init_state(key))
   st = trainer.reset_envs(key)
