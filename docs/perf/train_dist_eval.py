@@ -22,7 +22,7 @@ from eval.episodes import masked_episode
 p = pol.load_policy(sys.argv[1])
 n_ep = int(sys.argv[2]) if len(sys.argv) > 2 else 32
 seed = int(sys.argv[3]) if len(sys.argv) > 3 else 20000
-e = menv.make(p.task, p.mode)
+e = menv.make(p.task, p.mode, **menv.dynamics_overrides(p.env_config))  # the controller it trained on
 p.check_env(e.obs_layout, task=p.task, mode=p.mode)
 T = e.episode_length
 params = p.jax_params()
