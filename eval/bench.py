@@ -271,6 +271,13 @@ class Setup:
     self.plan_every = self.ctrl.cfg.plan_every
     self.dt = float(self.m.opt.timestep)
 
+  def make_env(self, mode: str):
+    """The forward-task RL env with this setup's controller (WBC variant) and MJX solver."""
+    from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+
+    return env_mod.make("forward", mode=mode, ctrl_cfg=self.ctrl.cfg, solver_iterations=int(self.m.opt.iterations),
+                        solver_ls_iterations=int(self.m.opt.ls_iterations))
+
 
 def batched(tree, n: int):
   """Copy a single-env pytree n times along a new leading axis."""
@@ -725,11 +732,8 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
   simulated ticks (the low mode's masked control steps after the switch do not advance time)."""
   from brax.envs.wrappers import training as wrappers  # pylint: disable=import-outside-toplevel
 
-  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
-
   mode = "high" if stage == "env_high" else "low"
-  env = env_mod.make("forward", mode=mode, ctrl_cfg=su.ctrl.cfg,  # the WBC variant and solver of `su`
-                     solver_iterations=int(su.m.opt.iterations), solver_ls_iterations=int(su.m.opt.ls_iterations))
+  env = su.make_env(mode)
   wrapped = wrappers.wrap(env, episode_length=env.episode_length, action_repeat=1)  # vmap + auto-reset
   n_rl = max(1, ticks // su.plan_every) if mode == "high" else max(2, ticks // 160)
   act = jnp.zeros((n, env.action_size), jnp.float32)
@@ -770,10 +774,7 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
   run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
              episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
-  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
-  trainer = tppo.Trainer(run, env=env_mod.make("forward", mode="high", ctrl_cfg=su.ctrl.cfg,
-                                                solver_iterations=int(su.m.opt.iterations),
-                                                solver_ls_iterations=int(su.m.opt.ls_iterations)))
+  trainer = tppo.Trainer(run, env=su.make_env("high"))
   key = jax.random.PRNGKey(0)
   ts = trainer.replicate(trainer.init_state(key))
   st = trainer.reset_envs(key)

@@ -107,10 +107,12 @@ def policy_dynamics(args):
       cfg = policy_mod.load_policy(args.policy).env_config
     except (FileNotFoundError, ValueError) as e:
       raise SystemExit(f"--policy: {e}")
-    env = cfg.get("env", {})
+    from mjx_draco import env as env_mod
+
+    p_it, p_ls = env_mod.solver_settings(cfg.get("env", {}))
     over = over or cfg.get("ctrl", {})
-    it = it if it is not None else (1 if env.get("differentiable") else env.get("solver_iterations") or None)
-    ls = ls if ls is not None else (env.get("solver_ls_iterations") or None)
+    it = it if it is not None else p_it
+    ls = ls if ls is not None else p_ls
   return over, it, ls
 
 

@@ -113,9 +113,8 @@ class DracoEnv(brax_base.Env):
     self.cfg, self.task, self.rew = cfg, task, reward
     if cfg.solver_iterations < 0 or cfg.solver_ls_iterations < 0:
       raise ValueError("solver_iterations and solver_ls_iterations must be >= 0 (0: the model's)")
-    m = robot.set_solver(robot.load_model(), cfg.solver_iterations or None, cfg.solver_ls_iterations or None)
+    m = robot.set_solver(robot.load_model(), *solver_settings(dataclasses.asdict(cfg)))
     if cfg.differentiable:
-      robot.set_solver(m, iterations=1)
       if ctrl_cfg.wbc_cfg.matvec in ("auto", "pallas"):  # the Pallas kernel has no reverse-mode rule
         ctrl_cfg = dataclasses.replace(ctrl_cfg, wbc_cfg=dataclasses.replace(ctrl_cfg.wbc_cfg, matvec="dot"))
     self.m = m
@@ -415,6 +414,13 @@ class DracoEnv(brax_base.Env):
                    mpc_fallback=(s2.n_mpc_bad - n_bad0).astype(jnp.float32))
     return state.replace(pipeline_state=d2, obs=obs, reward=jnp.asarray(reward, jnp.float32),
                          done=done.astype(jnp.float32), metrics=metrics, info=info)
+
+
+def solver_settings(env: dict) -> tuple:
+  """(Newton, line-search iterations) of an EnvConfig as a dict (None: the model's): `differentiable` forces
+  one Newton iteration (a plain call, not a while_loop, so reverse mode works)."""
+  it = 1 if env.get("differentiable") else env.get("solver_iterations") or None
+  return it, env.get("solver_ls_iterations") or None
 
 
 def dynamics_overrides(env_config: dict) -> dict:
