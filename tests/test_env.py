@@ -1,5 +1,7 @@
 """The RL env: shapes and finiteness, reward terms vs a NumPy re-computation, termination, re-draw on
-brax's auto-reset, zero residual == the MPC-only controller, and the end-to-end gradient check."""
+brax's auto-reset, zero residual == the MPC-only controller.
+(The end-to-end gradient checks are in test_gradients.py, a file of their own so that the two CI
+workers can take them and this file at the same time.)"""
 
 import math
 
@@ -255,55 +257,3 @@ def test_lf_steps_are_footsteps():
   t = np.array([np.asarray(s.pipeline_state.time) for s in states[1:4]])  # states[4] is the auto-reset one
   dt = np.diff(t, axis=0)
   assert ((dt > 0.5 * env.ctrl.cfg.t_s) & (dt < env.ctrl.cfg.t_s + 0.1)).all(), t
-
-
-@pytest.mark.slow
-def test_gradient_matches_finite_differences():
-  """d(sum of rewards of 3 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
-  is finite and agrees with central finite differences."""
-  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True)
-  step = jax.jit(env.step)
-  st = env.reset(jax.random.PRNGKey(0))
-  for _ in range(16):
-    st = step(st, jnp.zeros(3))
-  assert bool(st.info["ctrl"].planned)  # in single support: the residual acts
-  n = 3
-
-  def total(a):  # a scan: the step is compiled (and differentiated) once for any n
-    def body(s, ai):
-      s = env.step(s, ai)
-      return s, s.reward
-    return jnp.sum(jax.lax.scan(body, st, a)[1])
-
-  a0 = jnp.full((n, 3), 0.1)
-  g = np.asarray(jax.jit(jax.grad(total))(a0))
-  assert np.isfinite(g).all() and np.abs(g).max() > 0
-
-  def f(a):  # the same sum with the compiled forward step
-    s, tot = st, 0.0
-    for i in range(n):
-      s = step(s, a[i])
-      tot += float(s.reward)
-    return tot
-
-  eps = 1e-3  # 0.05 mm of target: well inside the smoothness kernel's 17.5 mm width
-  fd = np.zeros_like(g)
-  for i in range(n):
-    for j in range(3):
-      e = jnp.zeros((n, 3)).at[i, j].set(eps)
-      fd[i, j] = (f(a0 + e) - f(a0 - e)) / (2 * eps)
-  err = np.linalg.norm(g - fd) / np.linalg.norm(fd)
-  print("gradient", g.tolist(), "finite differences", fd.tolist(), "relative error", err)
-  assert err < 0.02
-
-
-def test_rot_log_gradient_at_identity():
-  """geometry.rot_log has a finite gradient at (and near) the identity, equal to finite differences."""
-  from mjx_draco import geometry
-
-  axis = jnp.array([0.3, -0.5, 0.8])
-  f = lambda t: jnp.sum(geometry.rot_log(jax.scipy.linalg.expm(t * geometry.skew(axis))) * jnp.array([1.0, 2.0, 3.0]))  # noqa: E731
-  for t0 in (0.0, 1e-6, 1e-3, 0.5):
-    g = float(jax.grad(f)(jnp.float32(t0)))
-    assert np.isfinite(g)
-    np.testing.assert_allclose(g, float(axis @ jnp.array([1.0, 2.0, 3.0])), rtol=2e-3)
