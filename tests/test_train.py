@@ -27,6 +27,7 @@ def test_arguments_are_validated(tmp_path):
   assert "unknown task 'flying'" in _cli_error("--task", "flying", tmp_path=tmp_path)
   assert "unknown mode 'medium'" in _cli_error("--mode", "medium", tmp_path=tmp_path)
   assert "--timesteps must be > 0" in _cli_error("--timesteps", "0", tmp_path=tmp_path)
+  assert "--init-noise-std must be > 0" in _cli_error("--init-noise-std", "0", tmp_path=tmp_path)
   assert "cannot be used with batch_size" in _cli_error("--envs", "3", "--batch-size", "4", "--num-minibatches", "2",
                                                           tmp_path=tmp_path)
   assert "no checkpoint in" in _cli_error("--resume", "--out", str(tmp_path / "empty"), tmp_path=tmp_path)

@@ -70,6 +70,8 @@ def parse_args(argv=None):
   p.add_argument("--discounting", type=float, default=d.discounting)
   p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
+  p.add_argument("--init-noise-std", type=float, default=d.init_noise_std,
+                 help=f"initial exploration std in action units (default {d.init_noise_std}; x the residual scale)")
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
   p.add_argument("--devices", type=int, default=None,
                  help="local devices to spread the envs over (default: all, jax.local_device_count())")
@@ -128,6 +130,8 @@ def resolve(args):
     _err("--unroll-length, --updates-per-batch and --ckpt-every must be >= 1, --epoch-updates >= 0")
   if args.episode_length < 0:
     _err(f"--episode-length must be >= 0, got {args.episode_length}")
+  if not args.init_noise_std > 0:
+    _err(f"--init-noise-std must be > 0, got {args.init_noise_std}")
   if (args.batch_size is None) != (args.num_minibatches is None):
     _err("give both --batch-size and --num-minibatches, or neither (then they adapt to --envs)")
   n_dev = args.devices if args.devices is not None else jax.local_device_count()
@@ -152,7 +156,8 @@ def resolve(args):
   ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
-             discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost)
+             discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost,
+             init_noise_std=args.init_noise_std)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
