@@ -34,7 +34,9 @@ def test_arguments_are_validated(tmp_path):
 
 
 def test_batch_adaptation():
-  assert tconfig.adapt_batch(4096, 8, 16_000_000) == (256, 16)  # the paper-sized default
+  assert tconfig.adapt_batch(4096, 8, 16_000_000) == (256, 16)  # 8-step unrolls: 32768 samples per update
+  d = tconfig.ppo_config()  # the defaults at 4096 envs are what adapt_batch picks for them
+  assert tconfig.adapt_batch(4096, d.unroll_length, 16_000_000) == (d.batch_size, d.num_minibatches) == (64, 64)
   for envs, steps in ((8, 2000), (3, 100), (1, 8), (1000, 10**7), (6, 50)):
     bs, nmb = tconfig.adapt_batch(envs, 8, steps)
     assert tconfig.batch_error(envs, bs, nmb) is None

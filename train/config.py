@@ -8,8 +8,14 @@ high-frequency env the noise is drawn afresh every 8.75 ms and the swing replans
 noise alone cut the forward task's mean return from 125 (std 0) to 106 / 67 / 63 at std 0.3 / 0.6 / 1.0
 (16 episodes each, `python docs/perf/explore_noise.py`, CPU, 2026-12-14), and a 1.25 M-step CPU run at
 std 1 ended below the zero residual (docs/runs/forward_hf_cpu).
-With 4096 envs: unroll_length 8, batch_size 256, num_minibatches 16 (256 x 8 = 2048 samples per
-minibatch, 4096 x 8 = 32768 per update).
+Second departure: 32-step unrolls (brax's usual 8 was the first default). The authors' SB3 PPO
+estimates advantages over 32768 / n_envs steps of each env; an 8-step unroll (70 ms) ends before the
+footstep an action moves has landed, so GAE leans on the value estimate. On an H100, 16 M steps of
+the forward task at 4096 envs: unroll 8 held-out mean reward 129.4 and 131.5 (two runs), unroll 32
+154.4 (zero residual 154.1); 1024 envs x 32 steps (the authors' 32768 samples per update): 164.2
+(README, "Training results"; docs/runs/forward_hf_h100_*).
+With 4096 envs: unroll_length 32, batch_size 64, num_minibatches 64 (64 x 32 = 2048 samples per
+minibatch, 4096 x 32 = 131072 per update: one unroll of every env; `adapt_batch` gives the same).
 """
 
 import ml_collections
@@ -23,9 +29,9 @@ def ppo_config() -> ml_collections.ConfigDict:
   """The PPO defaults for 4096 envs (high-frequency mode)."""
   return ml_collections.ConfigDict(dict(
       num_envs=4096,
-      unroll_length=8,
-      batch_size=256,
-      num_minibatches=16,
+      unroll_length=32,
+      batch_size=64,
+      num_minibatches=64,
       num_updates_per_batch=10,
       learning_rate=3e-4,
       discounting=0.99,
