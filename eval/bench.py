@@ -762,12 +762,13 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
 
 def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   """PPO end to end (collection + learning) env steps/s of train.ppo's Trainer at n envs (forward,
-  high mode, one update of n envs x unroll 8 per epoch, the shipped minibatch size), data-parallel
+  high mode, one update of n envs x the default unroll (32; 8 before 2026-12-17) per epoch, the shipped
+  minibatch size), data-parallel
   over `devices` local devices (n / devices envs each)."""
   from train import config as tconfig  # pylint: disable=import-outside-toplevel
   from train import ppo as tppo  # pylint: disable=import-outside-toplevel
 
-  unroll = 8
+  unroll = tconfig.ppo_config().unroll_length
   steps = n * unroll * 8 * (repeats + 2)
   bs, nmb = tppo.adapt_batch(n, unroll, n * unroll * 8, devices)
   ppo = tconfig.ppo_config().to_dict()
@@ -792,7 +793,7 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
     times.append(time.perf_counter() - t0)
   med = statistics.median(times)
   rate = trainer.steps_per_update / med
-  rec = dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, batch_size=bs,
+  rec = dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, unroll_length=unroll, batch_size=bs,
              num_minibatches=nmb, updates_per_batch=ppo["num_updates_per_batch"], compile_s=round(compile_s, 3),
              times_s=[round(t, 6) for t in times], median_s=round(med, 6), rl_steps_per_s=rate,
              ticks_per_s=rate * su.plan_every, finite=n, loadavg_1min=loadavg())
