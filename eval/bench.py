@@ -763,15 +763,14 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
 def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   """PPO end to end (collection + learning) env steps/s of train.ppo's Trainer at n envs (forward,
   high mode, one update of n envs x the default unroll (32; 8 before 2026-12-17) per epoch, the shipped
-  minibatch size), data-parallel
-  over `devices` local devices (n / devices envs each)."""
+  minibatch size), data-parallel over `devices` local devices (n / devices envs each)."""
   from train import config as tconfig  # pylint: disable=import-outside-toplevel
   from train import ppo as tppo  # pylint: disable=import-outside-toplevel
 
-  unroll = tconfig.ppo_config().unroll_length
+  ppo = tconfig.ppo_config().to_dict()
+  unroll = ppo["unroll_length"]
   steps = n * unroll * 8 * (repeats + 2)
   bs, nmb = tppo.adapt_batch(n, unroll, n * unroll * 8, devices)
-  ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
   run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
              episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
