@@ -33,6 +33,9 @@ from mujoco import mjx
 from mjx_draco import alip, geometry, mpc, robot, swing, wbc
 
 
+RESIDUAL_BOXES = ("extended", "mpc", "none")
+
+
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
   """Gait and task settings around the MPC and the WBC."""
@@ -48,6 +51,12 @@ class ControllerConfig:
   fz_double: float = 310.0
   balance_time: float = 0.1  # double-support balance (CoM xy tracked) before the first step
   residual_scale: tuple = (0.05, 0.05, 0.05)  # residual action units (m, m, rad) per unit action
+  # Outer bound on the final footstep (MPC + residual): "extended" = the MPC's foot box widened by the
+  # residual scale (|u_x| <= u_x_max + s_x, sigma u_y <= u_y_max + s_y), so a residual can lengthen a
+  # step whose MPC target sits on the box; "mpc" = the MPC's own box (a saturated MPC step cannot be
+  # lengthened); "none" = no outer bound (the authors' code). The self-collision inner edge
+  # (sigma u_y >= u_y_min) and the turning guard apply in every setting.
+  residual_box: str = "extended"
   swing_cfg: swing.SwingConfig = swing.SwingConfig()
   wbc_cfg: wbc.WbcConfig = wbc.WbcConfig()
   mpc_cfg: mpc.MpcConfig = mpc.MpcConfig()
@@ -58,11 +67,22 @@ class ControllerConfig:
   def __post_init__(self):
     # One source for T_s: the ALIP model's. A swing config left at its default follows it.
     t_s = self.mpc_cfg.alip.t_s
+    if self.residual_box not in RESIDUAL_BOXES:
+      raise ValueError(f"residual_box must be one of {', '.join(RESIDUAL_BOXES)}, got {self.residual_box!r}")
     if self.swing_cfg.T_s != t_s:
       if self.swing_cfg.T_s != swing.SwingConfig().T_s:
         raise ValueError(f"swing_cfg.T_s = {self.swing_cfg.T_s} differs from mpc_cfg.alip.t_s = {t_s}: "
                          "set the step time once, in mpc_cfg.alip.t_s")
       object.__setattr__(self, "swing_cfg", dataclasses.replace(self.swing_cfg, T_s=t_s))
+
+  def footstep_box(self) -> tuple:
+    """(u_x_max, u_y_min, u_y_max) that bound the final footstep (MPC + residual), see residual_box."""
+    mc = self.mpc_cfg
+    if self.residual_box == "mpc":
+      return mc.u_x_max, mc.u_y_min, mc.u_y_max
+    if self.residual_box == "none":
+      return float("inf"), mc.u_y_min, float("inf")
+    return mc.u_x_max + self.residual_scale[0], mc.u_y_min, mc.u_y_max + self.residual_scale[1]
 
   @property
   def t_s(self) -> float:
@@ -215,7 +235,8 @@ class Controller:
   def plan(self, mx, d, s: CtrlState, cmd: Command, residual=None, prior: str = "mpc") -> CtrlState:
     """MPC (+ residual in the MPC frame, in units of residual_scale) -> swing target replan.
 
-    prior="mpc": footstep = MPC footstep + clip(residual, -1, 1) * residual_scale, then the foot box.
+    prior="mpc": footstep = MPC footstep + clip(residual, -1, 1) * residual_scale, then the footstep box of
+    `cfg.residual_box` (by default the MPC's box widened by the residual scale).
     prior="none": no MPC (RL only); the action alone sets the footstep in the footstep frame
     (see ControllerConfig.no_prior_range), yaw = MPC-frame heading + action yaw.
     s.target / s.action afterwards describe the target the swing follows (unchanged inside the
@@ -247,7 +268,8 @@ class Controller:
         u = jnp.stack([act_in[0] * rx, s.stance * (mid + act_in[1] * ry)])
         yaw_t = s.yaw_mpc + act_in[2] * ryaw
     with jax.named_scope("fsm_swing"):
-      u = alip.clip_to_foot_box(u, s.stance, mc.u_x_max, mc.u_y_min, mc.u_y_max)
+      box = cfg.footstep_box() if prior == "mpc" else (mc.u_x_max, mc.u_y_min, mc.u_y_max)
+      u = alip.clip_to_foot_box(u, s.stance, *box)
       # Turning guard: in the stance-foot frame, keep sigma * y >= u_y_min (no cross-over).
       ist = self._stance_index(s)
       world = p_st + geometry.rot_z(frame_yaw) @ jnp.stack([u[0], u[1], 0.0])

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from eval import rollout
 from mjx_draco import alip, controller, geometry, mpc, robot, swing
@@ -230,6 +231,31 @@ def test_residual_moves_the_footstep_in_the_mpc_frame(planner):
   assert 0.13 < float(lat.action[1]) < 0.14, float(lat.action[1])
   np.testing.assert_allclose(float(inward.action[1]), 0.09, atol=1e-6)
   np.testing.assert_allclose(float(outward.action[1] - lat.action[1]), 0.05, atol=2e-6)
+
+
+def test_residual_lengthens_a_step_the_mpc_saturates(planner, draco):
+  """Moving forward at 1.2 m/s under a 0.9 m/s command, the MPC footstep sits on its box edge u_x = 0.25 m:
+  by default (residual_box "extended") a +x residual still lengthens the step by its full 5 cm; clipped
+  back into the MPC's own box ("mpc") it has no effect."""
+  _, s, _, _ = planner
+  m, idx, mx = draco
+  dx = mjx.make_data(m, impl="jax")
+  qvel = jnp.zeros(m.nv).at[0].set(1.2)
+  d = jax.jit(mjx.forward)(mx, dx.replace(qpos=jnp.asarray(robot.nominal_qpos(m), dx.qpos.dtype), qvel=qvel))
+  cmd = controller.Command(jnp.float32(0.9), jnp.float32(0.0), jnp.float32(0.0))
+  s = s._replace(t_step=jnp.float32(0.1), yaw_mpc=jnp.float32(0.0), yaw0=jnp.float32(0.0))
+  plans = {}
+  for box in ("extended", "mpc"):
+    ctrl = controller.Controller(m, idx, controller.ControllerConfig(residual_box=box))
+    plans[box] = jax.jit(lambda s, r, ctrl=ctrl: ctrl.plan(mx, d, s, cmd, r))
+  base = plans["extended"](s, jnp.zeros(3))
+  np.testing.assert_allclose(float(base.mpc_u[0]), 0.25, atol=1e-6)  # the MPC saturates
+  np.testing.assert_allclose(float(base.action[0]), 0.25, atol=2e-6)
+  np.testing.assert_allclose(float(plans["extended"](s, jnp.array([1.0, 0.0, 0.0])).action[0]), 0.30, atol=2e-6)
+  np.testing.assert_allclose(float(plans["extended"](s, jnp.array([-1.0, 0.0, 0.0])).action[0]), 0.20, atol=2e-6)
+  np.testing.assert_allclose(float(plans["mpc"](s, jnp.array([1.0, 0.0, 0.0])).action[0]), 0.25, atol=2e-6)
+  with pytest.raises(ValueError, match="residual_box"):
+    controller.ControllerConfig(residual_box="wide")
 
 
 def test_plan_in_freeze_window_reports_what_the_swing_follows(planner):
