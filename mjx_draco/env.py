@@ -26,7 +26,8 @@ reported as the metric `reward/<term>`. Termination: CoM height above the stance
 [z_min, z_max], or any non-finite state (the previous finite state is kept so nothing non-finite
 leaves the env).
 
-Episodes: the task's command, command-change times, push schedule, slope and initial stance are
+Episodes: the task's command (uniform or one of `cmd_levels` values, zero until a drawn onset), command-change
+times, push schedule, slope, initial stance and initial-state perturbation (`Task.init_*`) are
 drawn in `reset`. brax's AutoResetWrapper restores a cached first `pipeline_state` (the MJX data)
 but not `info`; `step` therefore recognises a restored first state (simulation time 0 after at
 least one step) and re-draws the episode and re-initialises the controller (state, warm starts,
@@ -177,8 +178,10 @@ class DracoEnv(brax_base.Env):
     gap = t.cmd_change or (jnp.inf, jnp.inf)
     p_right = {"random": 0.5, "right": 1.0, "left": 0.0}[self.cfg.stance]
     return dict(lo=jnp.array([t.vx[0], t.vy[0], t.yaw_rate[0]], f32), hi=jnp.array([t.vx[1], t.vy[1], t.yaw_rate[1]], f32),
+                levels=jnp.int32(t.cmd_levels), onset=jnp.array(t.cmd_onset, f32),
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
-                slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right))
+                slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right),
+                init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32))
 
   def model(self, pitch, mx=None):
     """The MJX model (this env's, or `mx`) with the floor pitched by `pitch` (rad) about the world y axis
@@ -206,7 +209,26 @@ class DracoEnv(brax_base.Env):
     return jnp.asarray(pitch), fwd(jnp.asarray(pitch), jnp.asarray(qs))
 
   def _draw_cmd(self, rng, sp):
-    return jax.random.uniform(rng, (3,), jnp.float32, sp["lo"], sp["hi"])
+    """A command: each component uniform in [lo, hi], or one of `levels` evenly spaced values (levels >= 2)."""
+    k_u, k_l = jax.random.split(rng)
+    u = jax.random.uniform(k_u, (3,), jnp.float32)
+    n = jnp.maximum(sp["levels"], 2)
+    level = jax.random.randint(k_l, (3,), 0, n).astype(jnp.float32) / (n - 1).astype(jnp.float32)
+    frac = jnp.where(sp["levels"] >= 2, level, u)
+    return sp["lo"] + frac * (sp["hi"] - sp["lo"])
+
+  def _perturb(self, rng, d, sp):
+    """The initial state drawn around the crouch: base xy velocity, base yaw rate and upper-body joint
+    angles uniform in +-spec["init"]. Only qpos / qvel change; the first physics step evaluates the rest
+    (the first WBC tick, in the initial balance, sees the crouch's kinematics)."""
+    k_v, k_w, k_q = jax.random.split(rng, 3)
+    lim = sp["init"]
+    v = jax.random.uniform(k_v, (2,), jnp.float32, -1.0, 1.0) * lim[0]
+    w = jax.random.uniform(k_w, (), jnp.float32, -1.0, 1.0) * lim[1]
+    adr = jnp.asarray(self.idx.upper_qadr)
+    dq = jax.random.uniform(k_q, (len(self.idx.upper_qadr),), jnp.float32, -1.0, 1.0) * lim[2]
+    qvel = d.qvel.at[0:2].add(v.astype(d.qvel.dtype)).at[5].add(w.astype(d.qvel.dtype))
+    return d.replace(qpos=d.qpos.at[adr].add(dq.astype(d.qpos.dtype)), qvel=qvel)
 
   def _draw_gap(self, rng, sp):
     """Time to the next command change (inf without command changes)."""
@@ -240,16 +262,21 @@ class DracoEnv(brax_base.Env):
   def _draw_episode(self, rng, sp):
     """Per-episode draws, the initial MJX data (the crouch on the drawn floor) and a fresh controller
     state (warm starts and counters zero). The pitch is drawn uniformly, then rounded to the table."""
-    k_cmd, k_gap, k_push, k_slope, k_st = jax.random.split(rng, 5)
+    k_cmd, k_gap, k_push, k_slope, k_st, k_on, k_init = jax.random.split(rng, 7)
     pitch = jax.random.uniform(k_slope, (), jnp.float32, -1.0, 1.0) * sp["slope"]
     i = jnp.argmin(jnp.abs(self.pitch_grid - pitch))
     pitch = self.pitch_grid[i]
     d = jax.tree_util.tree_map(lambda x: x[i], self.d0_table)
     stance = jnp.where(jax.random.bernoulli(k_st, sp["p_right"]), 1.0, -1.0)
     s = self.ctrl.init(self.model(pitch), d, stance, jnp.stack([jnp.tan(pitch), 0.0]))
+    d = self._perturb(k_init, d, sp)
     push = self._draw_push(k_push, jnp.float32(self.ctrl.cfg.balance_time), sp)
-    return dict(ctrl=s, cmd=self._draw_cmd(k_cmd, sp), cmd_t=self._draw_gap(k_gap, sp), pitch=pitch,
-                lx_end=jnp.float32(0.0), **push), d
+    # Command onset: zero command until t_on, then the first draw (the step's command-change rule).
+    t_on = jax.random.uniform(k_on, (), jnp.float32, sp["onset"][0], sp["onset"][1])
+    delayed = t_on > 0.0
+    cmd = jnp.where(delayed, 0.0, self._draw_cmd(k_cmd, sp))
+    cmd_t = jnp.where(delayed, t_on, self._draw_gap(k_gap, sp))
+    return dict(ctrl=s, cmd=cmd, cmd_t=cmd_t, pitch=pitch, lx_end=jnp.float32(0.0), **push), d
 
   def _command(self, cmd):
     return controller.Command(cmd[0], cmd[1], cmd[2])

@@ -75,19 +75,35 @@ class Task:
   vy: tuple = (0.0, 0.0)  # m/s (L_x^offset = -m z_H v_y)
   yaw_rate: tuple = (0.0, 0.0)  # rad/s
   cmd_change: tuple | None = None  # (min, max) s between command re-draws within an episode
+  # 0: each component uniform in (lo, hi); n >= 2: one of n evenly spaced values lo ... hi (the authors'
+  # forward task: L_y^des in {-25, -20, ..., 25} kg m^2/s, 11 levels of 0.185 m/s).
+  cmd_levels: int = 0
+  cmd_onset: tuple = (0.0, 0.0)  # s: the command is zero until a time drawn in this range
+  # Initial-state perturbation, drawn per episode (uniform in +-value): base xy velocity (m/s), base yaw
+  # rate (rad/s), upper-body joint angles (rad). Every episode starts from a different state.
+  init_base_vel: float = 0.0
+  init_yaw_rate: float = 0.0
+  init_upper_q: float = 0.0
   push: bool = False  # pushes of random type (short/long), direction (+-x, +-y) and timing
   push_gap: tuple = (1.0, 3.0)  # s from the end of a push (or the episode start) to the next one
   slope_deg: float = 0.0  # floor pitch drawn in [-slope_deg, slope_deg] (uphill and downhill)
   prior: str = "mpc"  # "mpc": residual on the MPC footstep; "none": the action is the footstep
 
 
+# What every training task draws around the nominal start (eval.compare draws the same).
+PERTURB = dict(cmd_onset=(0.0, 1.0), init_base_vel=0.1, init_yaw_rate=0.1, init_upper_q=0.1)
+NO_PERTURB = dict(cmd_onset=(0.0, 0.0), init_base_vel=0.0, init_yaw_rate=0.0, init_upper_q=0.0)  # `make` overrides
+
 TASKS = {
-    "forward": Task("forward", vx=(-0.925, 0.925), cmd_change=(2.0, 5.0)),
-    "lateral": Task("lateral", vy=(-0.83, 0.83)),
-    "turning": Task("turning", yaw_rate=(-1.27, 1.27)),
-    "push": Task("push", vx=(-0.3, 0.3), push=True),
-    "slope": Task("slope", vx=(-0.3, 0.3), slope_deg=11.5),
-    "no-mpc": Task("no-mpc", vx=(-0.925, 0.925), cmd_change=(2.0, 5.0), prior="none"),
+    # The authors' forward task: one of 11 speeds per episode, held (after the onset).
+    "forward": Task("forward", vx=(-0.925, 0.925), cmd_levels=11, **PERTURB),
+    # Uniform speeds re-drawn every 2-5 s (the paper's changing-command experiment, Fig. 4(b)).
+    "forward-changing": Task("forward-changing", vx=(-0.925, 0.925), cmd_change=(2.0, 5.0), **PERTURB),
+    "lateral": Task("lateral", vy=(-0.83, 0.83), **PERTURB),
+    "turning": Task("turning", yaw_rate=(-1.27, 1.27), **PERTURB),
+    "push": Task("push", vx=(-0.3, 0.3), push=True, **PERTURB),
+    "slope": Task("slope", vx=(-0.3, 0.3), slope_deg=11.5, **PERTURB),
+    "no-mpc": Task("no-mpc", vx=(-0.925, 0.925), cmd_levels=11, prior="none", **PERTURB),
 }
 MODES = ("high", "low")
 

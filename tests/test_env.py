@@ -49,7 +49,7 @@ def test_reset_every_task(mode):
       with pytest.raises(NotImplementedError):
         env_mod.make(name, mode=mode)
       continue
-    env = env_mod.make(name, mode=mode)
+    env = env_mod.make(name, mode=mode, cmd_onset=(0.0, 0.0))  # the command from the first step
     st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 16))
     assert st.obs.shape == (16, env.observation_size) == (16, 23 if mode == "high" else 19)
     assert len(env.obs_layout) == env.observation_size
@@ -70,6 +70,35 @@ def test_reset_every_task(mode):
     np.testing.assert_allclose(np.asarray(st.obs)[:, lay.index("Ly_des")], ap.mzh * cmd[:, 0], rtol=1e-5, atol=1e-5)
 
 
+def test_command_levels_onset_and_initial_perturbation():
+  """The forward task's draws: one of 11 speeds (the authors' L_y^des set, 5 kg m^2/s apart), zero until
+  the onset; every episode starts from its own perturbed state, within the task's bounds."""
+  task = tasks.TASKS["forward"]
+  assert task.cmd_levels == 11 and task.vx == (-0.925, 0.925) and task.cmd_change is None
+  env = env_mod.make("forward")
+  keys = jax.random.split(jax.random.PRNGKey(5), 64)
+  st = jax.vmap(env.reset)(keys)
+  t_on = np.asarray(st.info["cmd_t"])
+  assert ((t_on > 0.0) & (t_on <= 1.0)).all() and t_on.std() > 0.2
+  assert (np.asarray(st.info["cmd"]) == 0.0).all()
+  cmd = np.asarray(jax.vmap(env._draw_cmd, in_axes=(0, None))(keys, env.spec()))[:, 0]
+  ly = cmd * env.ap.mzh  # kg m^2 / s
+  np.testing.assert_allclose(ly, np.round(ly / 5.0) * 5.0, atol=0.02)  # 0.925 m/s = 24.99 kg m^2/s
+  assert len(np.unique(np.round(ly))) >= 9 and abs(ly).max() == pytest.approx(25.0, abs=0.05)
+  d, d0 = st.pipeline_state, env.d0
+  dv = np.asarray(d.qvel)[:, :2] - np.asarray(d0.qvel)[:2]
+  assert (np.abs(dv) <= 0.1 + 1e-6).all() and dv.std() > 0.03
+  assert (np.abs(np.asarray(d.qvel)[:, 5]) <= 0.1 + 1e-6).all()
+  adr = env.idx.upper_qadr
+  dq = np.asarray(d.qpos)[:, adr] - np.asarray(d0.qpos)[adr]
+  assert (np.abs(dq) <= 0.1 + 1e-6).all() and dq.std() > 0.03
+  legs = np.setdiff1d(np.arange(7, env.m.nq), adr)
+  np.testing.assert_array_equal(np.asarray(d.qpos)[:, legs], np.broadcast_to(np.asarray(d0.qpos)[legs], (64, len(legs))))
+  calm = env_mod.make("forward", **tasks.NO_PERTURB)
+  st0 = jax.vmap(calm.reset)(keys)
+  np.testing.assert_array_equal(np.asarray(st0.pipeline_state.qvel), np.zeros((64, env.m.nv)))
+
+
 def test_terminated_set():
   env = env_mod.make("forward")
   t = lambda z, f=True: bool(env.terminated(jnp.float32(z), jnp.array(f)))  # noqa: E731
@@ -84,7 +113,7 @@ HF_EPISODE = 60  # the HF tests share one compiled program: 2 envs, this episode
 def hf_walk():
   """Forward at 0.3 m/s, right stance, zero residual (env 0 of a brax-wrapped batch of 2), and the plain
   controller's rollout from the same start."""
-  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right")
+  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", **tasks.NO_PERTURB)
   n = 52
   batch = _rollout(env, 2, n, HF_EPISODE, action_fn=lambda i: jnp.zeros((2, 3)))
   _HF.update(step=_rollout.step, last=batch[-1])
@@ -200,7 +229,8 @@ def _check_batch(env, states):
 
 def test_hf_push_slope_commands_and_redraw():
   """Pushes, a random slope and command changes together; brax's auto-reset re-draws the episode."""
-  env = env_mod.make("push", slope_deg=11.5, cmd_change=(0.1, 0.2), push_gap=(0.0, 0.1), stance="random")
+  env = env_mod.make("push", slope_deg=11.5, cmd_change=(0.1, 0.2), push_gap=(0.0, 0.1), stance="random",
+                     cmd_onset=(0.0, 0.0))
   ep = HF_EPISODE
   states = _rollout(env, 2, ep + 4, ep)
   _check_batch(env, states)

@@ -7,14 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_draco import env as env_mod
+from mjx_draco import env as env_mod, tasks
 
 
 @pytest.mark.slow
 def test_gradient_matches_finite_differences():
   """d(sum of rewards of 3 HF steps)/d(residuals) through MPC, swing, WBC (unrolled ADMM) and MJX physics
   is finite and agrees with central finite differences."""
-  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True)
+  env = env_mod.make("forward", vx=(0.3, 0.3), cmd_change=None, stance="right", differentiable=True,
+                     **tasks.NO_PERTURB)
   step = jax.jit(env.step)
   st = env.reset(jax.random.PRNGKey(0))
   for _ in range(16):
