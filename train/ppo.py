@@ -58,6 +58,13 @@ def parse_args(argv=None):
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
   p.add_argument("--timesteps", type=int, default=None, help="env steps in all (default 16M; 16384 on CPU)")
   p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--seeds", default=None, metavar="S0,S1,...",
+                 help="train one independent policy per seed in ONE compiled program (vmapped training states, "
+                      "--envs envs each); --out DIR gets DIR/seed<S>/ per seed and DIR/learning_curves.png")
+  p.add_argument("--probe-envs", type=int, default=None,
+                 help="extra envs per policy stepped with the zero residual and with the deterministic policy, "
+                      "their reward per step logged (probe/*) so the curve shows the gain over the MPC "
+                      "(default 64; 4 on a CPU-only machine; 0: none)")
   p.add_argument("--out", default=None, help="run folder (default runs/<task>-<mode>-<time>)")
   p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps per episode (0: 1120 high / 35 low)")
@@ -75,9 +82,9 @@ def parse_args(argv=None):
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
   p.add_argument("--devices", type=int, default=None,
                  help="local devices to spread the envs over (default: all, jax.local_device_count())")
-  p.add_argument("--stagger", action="store_true",
-                 help="spread the envs' episode phases: each first episode is cut after a random share of "
-                      "--episode-length, so later resets (and an update's samples) are out of phase")
+  p.add_argument("--stagger", action=argparse.BooleanOptionalAction, default=True,
+                 help="spread the envs' episode phases (default on): each first episode is cut after a random "
+                      "share of --episode-length, so later resets (and an update's samples) are out of phase")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="ControllerConfig override, e.g. --ctrl wbc_cfg.rho_segments=1 (repeatable; recorded in the "
                       "run and the exported policy, so eval.compare / eval.rollout --policy use the same controller)")
@@ -97,9 +104,12 @@ def resolve(args):
     if out is None:
       _err("--resume needs --out RUN_FOLDER")
     cfg_path = out / "config.json"
-    if not (out / "checkpoints").is_dir() or not any((out / "checkpoints").iterdir()) or not cfg_path.exists():
+    if not cfg_path.exists():
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
     run = json.loads(cfg_path.read_text())["run"]
+    run["out"] = str(out)  # the folder given now, wherever the run was made
+    if not all(_has_checkpoints(pathlib.Path(m["out"])) for m in member_runs(run)):
+      _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
     if args.timesteps is not None:
       if args.timesteps <= 0:
         _err(f"--timesteps must be > 0, got {args.timesteps}")
@@ -134,8 +144,14 @@ def resolve(args):
     _err(f"--init-noise-std must be > 0, got {args.init_noise_std}")
   if (args.batch_size is None) != (args.num_minibatches is None):
     _err("give both --batch-size and --num-minibatches, or neither (then they adapt to --envs)")
-  n_dev = args.devices if args.devices is not None else jax.local_device_count()
+  seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed]
+  if len(seeds) > 1 and args.devices is not None and args.devices > 1:
+    _err("--seeds trains its policies on one device (vmapped); drop --devices or pass --devices 1")
+  n_dev = 1 if len(seeds) > 1 else (args.devices if args.devices is not None else jax.local_device_count())
   check_devices(n_dev, envs)
+  probe = args.probe_envs if args.probe_envs is not None else (4 if cpu else 64)
+  if probe < 0:
+    _err(f"--probe-envs must be >= 0, got {probe}")
   if args.batch_size is None:
     bs, nmb = adapt_batch(envs, args.unroll_length, steps, n_dev)
   else:
@@ -146,7 +162,7 @@ def resolve(args):
     check_devices(n_dev, envs, bs, nmb)
   if out is None:
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-  if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
+  if _has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
@@ -158,10 +174,35 @@ def resolve(args):
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
              discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost,
              init_noise_std=args.init_noise_std)
-  return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=args.seed,
+  return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
+              seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
               ctrl=ctrl, solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
+
+
+def parse_seeds(text: str) -> list:
+  try:
+    seeds = [int(v) for v in text.split(",") if v.strip()]
+  except ValueError:
+    _err(f"--seeds expects comma-separated integers, got '{text}'")
+  if not seeds or len(set(seeds)) != len(seeds):
+    _err(f"--seeds needs distinct integers, got '{text}'")
+  return seeds
+
+
+def _has_checkpoints(folder: pathlib.Path) -> bool:
+  return (folder / "checkpoints").is_dir() and any((folder / "checkpoints").iterdir())
+
+
+def member_runs(run: dict) -> list:
+  """The run of each policy: the run itself for one seed; for several (--seeds) one run per seed, in
+  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own)."""
+  seeds = run.get("seeds") or [run["seed"]]
+  if len(seeds) == 1:
+    return [run]
+  out = pathlib.Path(run["out"])
+  return [dict(run, seed=k, seeds=[k], out=str(out / f"seed{k}"), population=str(out)) for k in seeds]
 
 
 def env_overrides(run: dict) -> dict:
@@ -234,12 +275,15 @@ class Trainer:
         vf_coefficient=c["vf_loss_coefficient"])
     self.n_devices = int(run.get("devices", 1))
     self.axis = AXIS if self.n_devices > 1 else None  # None: the single-device (jit) path
+    self.pop = len(run.get("seeds") or [run["seed"]])  # policies trained together (vmapped), --seeds
+    self.n_probe = int(run.get("probe_envs", 0))
     self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=self.axis, has_aux=True)
     self.rs = running_statistics
     self.TrainingState, self.PPONetworkParams = brax_ppo.TrainingState, ppo_losses.PPONetworkParams
     self.n_envs, self.unroll = c["num_envs"], c["unroll_length"]
     self.bs, self.nmb, self.n_sgd = c["batch_size"], c["num_minibatches"], c["num_updates_per_batch"]
     self.n_unrolls = self.bs * self.nmb // self.n_envs  # on every device: envs / devices envs each
+    self.envs_local = self.n_envs // max(1, self.n_devices)  # training envs on each device
     msg = tconfig.device_error(self.n_devices, jax.local_device_count(), self.n_envs, self.bs, self.nmb)
     if msg:  # the CLI checks this first; a Trainer built from Python gets the same message
       raise ValueError(msg)
@@ -252,18 +296,35 @@ class Trainer:
     reset = self.wrapped.reset
     if run.get("stagger"):  # runs written before --stagger existed start in phase
       reset = functools.partial(stagger_reset, self.wrapped.reset, episode_length=self.episode_length)
+    self._reset_one = reset
     if self.axis is None:
       self.devices = jax.local_devices()[:1]
-      self._epoch = jax.jit(self._epoch_fn, donate_argnums=(0, 1))
-      self._reset = jax.jit(reset)
+      vm = jax.vmap if self.pop > 1 else (lambda f: f)
+      self._epoch = jax.jit(vm(self._epoch_fn), donate_argnums=(0, 1))
+      self._reset = jax.jit(vm(self._reset_all))
     else:
       self.devices = jax.local_devices()[:self.n_devices]
       self._per_device = jax.sharding.NamedSharding(jax.sharding.Mesh(np.asarray(self.devices), (AXIS,)),
                                                     jax.sharding.PartitionSpec(AXIS))
       self._epoch = jax.pmap(self._epoch_fn, axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
-      self._reset = jax.pmap(reset, axis_name=AXIS, devices=self.devices)
+      self._reset = jax.pmap(self._reset_all, axis_name=AXIS, devices=self.devices)
+
+  def _reset_all(self, keys):
+    """Env states of one policy: the training envs (keys) and, with probes, n_probe envs stepped with the zero
+    residual and n_probe with the deterministic policy (keys drawn from the first training key), in one batch
+    (training envs first), so that one compiled env step serves all of them."""
+    if not self.n_probe:
+      return self._reset_one(keys)
+    probe_keys = jax.random.split(jax.random.fold_in(keys[0], 0x9B0E), 2 * self.n_probe)
+    return self._reset_one(jnp.concatenate([keys, probe_keys]))
 
   def init_state(self, key):
+    """A fresh training state; with several seeds `key` holds one key per policy and the state is stacked."""
+    if self.pop > 1:
+      return jax.vmap(self._init_one)(key)
+    return self._init_one(key)
+
+  def _init_one(self, key):
     from brax.training import types
 
     k_pol, k_val = jax.random.split(key)
@@ -289,6 +350,8 @@ class Trainer:
     return jax.tree_util.tree_map(lambda x: x.addressable_shards[0].data.squeeze(0), tree)
 
   def reset_envs(self, key):
+    if self.pop > 1:  # one key per policy
+      return self._reset(jax.vmap(lambda k: jax.random.split(k, self.n_envs))(key))
     keys = jax.random.split(key, self.n_envs)
     if self.axis is not None:  # the same env keys as one device, envs / devices per device
       keys = self._split_over_devices(jnp.reshape(keys, (self.n_devices, -1) + keys.shape[1:]))
@@ -304,6 +367,13 @@ class Trainer:
 
     k_unroll, k_sgd = jax.random.split(key)
     policy = self.make_policy((ts.normalizer_params, ts.params.policy))
+    if self.n_probe:  # the probe envs after the training envs: zero residual, then the deterministic policy
+      sample, det = policy, self.make_policy((ts.normalizer_params, ts.params.policy), deterministic=True)
+      kind = jnp.asarray(np.repeat([0, 1, 2], [self.envs_local, self.n_probe, self.n_probe]))[:, None]
+
+      def policy(obs, k):
+        a, extras = sample(obs, k)
+        return jnp.where(kind == 0, a, jnp.where(kind == 1, 0.0, det(obs, k)[0])), extras
     extra = ("truncation", "episode_metrics", "episode_done")
 
     def collect(carry, _):
@@ -313,6 +383,12 @@ class Trainer:
       return (st, k_next), data
 
     (env_state, _), data = jax.lax.scan(collect, (env_state, k_unroll), (), length=self.n_unrolls)
+    probe = {}
+    if self.n_probe:
+      e, p = self.envs_local, self.n_probe
+      probe["probe/zero_reward_per_step"] = jnp.mean(data.reward[:, :, e:e + p])
+      probe["probe/policy_reward_per_step"] = jnp.mean(data.reward[:, :, e + p:])
+      data = jax.tree_util.tree_map(lambda x: x[:, :, :e], data)
     # (n_unrolls, unroll, envs, ...) -> (n_unrolls * envs, unroll, ...)
     data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 1, 2), data)
     data = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
@@ -344,6 +420,7 @@ class Trainer:
     stats["episodes"] = jnp.sum(done)
     stats["reward_per_step"] = jnp.mean(data.reward)
     stats.update({f"loss/{k}": jnp.mean(v) for k, v in loss_m.items()})
+    stats.update(probe)
     return ts, env_state, stats
 
   def _epoch_fn(self, ts, env_state, key):
@@ -354,15 +431,20 @@ class Trainer:
       return (ts, st), stats
 
     (ts, env_state), stats = jax.lax.scan(body, (ts, env_state), jax.random.split(key, self.epoch_updates))
-    means = ("loss/", "reward_per_step")
+    means = ("loss/", "reward_per_step", "probe/")
     summed = {k: (jnp.sum(v) if not k.startswith(means) else jnp.mean(v)) for k, v in stats.items()}
     if self.axis is not None:  # episode sums and counts add up over the devices; equal batches: mean of means
       summed = {k: (jax.lax.pmean(v, AXIS) if k.startswith(means) else jax.lax.psum(v, AXIS))
                 for k, v in summed.items()}
     return ts, env_state, summed
 
+  def member(self, tree, k: int):
+    """Policy k's slice of a population pytree (the tree itself for one seed)."""
+    return tree if self.pop == 1 else jax.tree_util.tree_map(lambda x: x[k], tree)
+
   def epoch(self, ts, env_state, key):
-    """One compiled epoch; (training state, env states, stats), stats un-replicated."""
+    """One compiled epoch; (training state, env states, stats), stats un-replicated (with several seeds every
+    input and output carries a leading policy axis, key included)."""
     ts, env_state = _strip_weak_type((ts, env_state))  # one compile whatever the arrays' origin
     if self.axis is None:
       return self._epoch(ts, env_state, key)
@@ -399,6 +481,10 @@ def epoch_metrics(stats: dict) -> dict:
   for k in list(s):
     if k.startswith("loss/"):
       out[f"train/{k}"] = s.pop(k)
+    elif k.startswith("probe/"):
+      out[k] = s.pop(k)
+  if "probe/policy_reward_per_step" in out:
+    out["probe/gain_per_step"] = out["probe/policy_reward_per_step"] - out["probe/zero_reward_per_step"]
   if n > 0:
     out["train/episode_reward"] = s.pop("sum_reward") / n
     out["train/episode_length"] = s.pop("length") / n
@@ -458,7 +544,33 @@ def write_outputs(out: pathlib.Path, run: dict, trainer: Trainer, ts, history: l
   plot_curve(history, out / "learning_curve.png")
 
 
+def _curve_axes(plt):
+  fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+  ax[0].set_ylabel("reward per env step")
+  ax[0].set_title("training envs (exploring) and probes (deterministic / zero residual)", fontsize=9)
+  ax[1].set_ylabel("deterministic policy - zero residual, per step")
+  ax[1].axhline(0.0, color="k", lw=0.8)
+  for a in ax:
+    a.set_xlabel("env steps (per policy)")
+    a.grid(alpha=0.3)
+  return fig, ax
+
+
+def _save_fig(fig, plt, path: pathlib.Path):
+  fig.tight_layout()
+  tmp = pathlib.Path(str(path) + ".tmp.png")
+  fig.savefig(tmp, dpi=100)
+  plt.close(fig)
+  os.replace(tmp, path)
+
+
+CURVES = (("train/reward_per_step", "training (with exploration noise)", "C0"),
+          ("probe/policy_reward_per_step", "deterministic policy (probe)", "C2"),
+          ("probe/zero_reward_per_step", "zero residual = MPC (probe)", "C3"))
+
+
 def plot_curve(history: list, path: pathlib.Path):
+  """learning_curve.png of one policy: reward per step of the training envs and of the probes, and the gain."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -467,19 +579,38 @@ def plot_curve(history: list, path: pathlib.Path):
   if not history:
     return
   x = np.array([h["env_steps"] for h in history])
-  fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-  ax[0].plot(x, [h.get("train/episode_reward", np.nan) for h in history], "o-", ms=3)
-  ax[0].set_ylabel("mean episode reward (episodes ended in the epoch)")
-  ax[1].plot(x, [h["train/reward_per_step"] for h in history], "o-", ms=3)
-  ax[1].set_ylabel("mean reward per env step")
-  for a in ax:
-    a.set_xlabel("env steps")
-    a.grid(alpha=0.3)
-  fig.tight_layout()
-  tmp = pathlib.Path(str(path) + ".tmp.png")
-  fig.savefig(tmp, dpi=100)
-  plt.close(fig)
-  os.replace(tmp, path)
+  fig, ax = _curve_axes(plt)
+  for k, label, col in CURVES:
+    if k in history[-1]:
+      ax[0].plot(x, [h.get(k, np.nan) for h in history], "o-", ms=2, color=col, label=label)
+  if "probe/gain_per_step" in history[-1]:
+    ax[1].plot(x, [h.get("probe/gain_per_step", np.nan) for h in history], "o-", ms=2, color="C2")
+  ax[0].legend(fontsize=8)
+  _save_fig(fig, plt, path)
+
+
+def plot_population(histories: list, seeds: list, path: pathlib.Path):
+  """learning_curves.png of several seeds: the mean over seeds and its min-max band."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  n = min(len(h) for h in histories)
+  if n == 0:
+    return
+  x = np.array([h["env_steps"] for h in histories[0][:n]])
+  fig, ax = _curve_axes(plt)
+  series = [(ax[0], k, label, col) for k, label, col in CURVES] + [(ax[1], "probe/gain_per_step", "gain", "C2")]
+  for a, k, label, col in series:
+    if k not in histories[0][n - 1]:
+      continue
+    y = np.array([[r.get(k, np.nan) for r in h[:n]] for h in histories])
+    a.plot(x, np.nanmean(y, 0), "-", color=col, label=f"{label}, mean of {len(seeds)} seeds")
+    a.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), color=col, alpha=0.2)
+  ax[0].legend(fontsize=8)
+  ax[0].set_title(f"seeds {', '.join(map(str, seeds))}: mean and min-max band", fontsize=9)
+  _save_fig(fig, plt, path)
 
 
 def load_history(out: pathlib.Path, upto_steps: int) -> list:
@@ -496,87 +627,126 @@ def load_history(out: pathlib.Path, upto_steps: int) -> list:
 
 
 def train(run: dict, progress: bool = True, env=None):
-  """Run (or resume) a training; returns (trainer, un-replicated training state, history)."""
+  """Run (or resume) a training of one policy, or of one per seed of run["seeds"] in one program; returns
+  (trainer, un-replicated training state (stacked over seeds), history (a list per seed for several))."""
   out = pathlib.Path(run["out"])
-  out.mkdir(parents=True, exist_ok=True)
+  members = member_runs(run)
+  pop = len(members)
+  for m in members:
+    pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
   t_start = time.time()
   trainer = Trainer(run, env=env)
-  key = jax.random.PRNGKey(run["seed"])
-  k_init, key = jax.random.split(key)
-  ts = trainer.init_state(k_init)
-  mgr = _manager(out)
+  stack = (lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)) if pop > 1 else (lambda xs: xs[0])
+  keys = [jax.random.split(jax.random.PRNGKey(m["seed"])) for m in members]  # (init, loop) per policy
+  ts = trainer.init_state(stack([k[0] for k in keys]))
+  key = stack([k[1] for k in keys])
+  mgrs = [_manager(pathlib.Path(m["out"])) for m in members]
   epoch0 = 0
   if run.get("resume"):
-    ts, key, epoch0 = restore_checkpoint(mgr, ts, key)
-    print(f"resumed {out} at {env_steps(ts)} env steps (epoch {epoch0})", flush=True)
+    restored = [restore_checkpoint(mgr, trainer.member(ts, i), trainer.member(key, i)) for i, mgr in enumerate(mgrs)]
+    epochs = {r[2] for r in restored}
+    if len(epochs) > 1:
+      _err(f"--resume: the seeds' checkpoints are at different epochs {sorted(epochs)}")
+    ts, key, epoch0 = stack([r[0] for r in restored]), stack([r[1] for r in restored]), restored[0][2]
+    print(f"resumed {out} at {env_steps(trainer.member(ts, 0))} env steps (epoch {epoch0})", flush=True)
   host_ts = ts  # un-replicated (device 0's copy): step count, checkpoints, outputs
-  history = load_history(out, env_steps(ts))
-  key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
+  histories = [load_history(pathlib.Path(m["out"]), env_steps(trainer.member(ts, 0))) for m in members]
+  split = jax.vmap(jax.random.split) if pop > 1 else jax.random.split
+  fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if pop > 1 else jax.random.fold_in
+  ks = split(fold(key, epoch0))
+  key, k_env = (ks[:, 0], ks[:, 1]) if pop > 1 else (ks[0], ks[1])
   env_state = trainer.reset_envs(k_env)
   ts = trainer.replicate(ts)
   from tensorboardX import SummaryWriter
 
-  tb = SummaryWriter(str(out / "tb"))
+  tbs = [SummaryWriter(str(pathlib.Path(m["out"]) / "tb")) for m in members]
   c = run["ppo"]
   n_dev = trainer.n_devices
   on_devices = f" ({c['num_envs'] // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
-  print(f"task {run['task']} mode {run['mode']}{' (no MPC prior)' if run['no_mpc'] else ''}: {c['num_envs']} envs"
-        f"{on_devices}, "
+  seeds = f"{pop} policies (seeds {', '.join(str(m['seed']) for m in members)}) of " if pop > 1 else ""
+  probes = f" + {2 * trainer.n_probe} probe envs" if trainer.n_probe else ""
+  print(f"task {run['task']} mode {run['mode']}{' (no MPC prior)' if run['no_mpc'] else ''}: {seeds}{c['num_envs']} envs"
+        f"{probes}{on_devices}, "
         f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
         f"unroll {c['unroll_length']}), {trainer.epoch_updates} updates/epoch, episode {trainer.episode_length} steps"
         f"{' (staggered first episodes)' if run.get('stagger') else ''}; "
-        f"target {run['timesteps']} env steps -> {out}", flush=True)
+        f"target {run['timesteps']} env steps{' each' if pop > 1 else ''} -> {out}", flush=True)
   bar = None
   if progress:
     from tqdm import tqdm
 
-    bar = tqdm(total=run["timesteps"], initial=min(env_steps(host_ts), run["timesteps"]), unit="step",
-               unit_scale=True, dynamic_ncols=True)
+    bar = tqdm(total=run["timesteps"], initial=min(env_steps(trainer.member(host_ts, 0)), run["timesteps"]),
+               unit="step", unit_scale=True, dynamic_ncols=True)
   epoch = epoch0
-  last = {}
-  while env_steps(host_ts) < run["timesteps"]:
-    key, k_ep = jax.random.split(key)
+  last = None
+  while env_steps(trainer.member(host_ts, 0)) < run["timesteps"]:
+    ks = split(key)
+    key, k_ep = (ks[:, 0], ks[:, 1]) if pop > 1 else (ks[0], ks[1])
     t0 = time.time()
     ts, env_state, stats = trainer.epoch(ts, env_state, k_ep)
     stats = jax.device_get(stats)
     dt = time.time() - t0
     host_ts = trainer.unreplicate(ts)
     epoch += 1
-    m = epoch_metrics(stats)
-    n = env_steps(host_ts)
-    m.update(env_steps=n, epoch=epoch, sps=trainer.epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
-    history.append(m)
-    with open(out / "metrics.jsonl", "a") as f:
-      f.write(json.dumps(m) + "\n")
-    for k, v in m.items():
-      if k not in ("env_steps", "epoch"):
-        tb.add_scalar(k, v, n)
-    tb.flush()
-    last = m
+    n = env_steps(trainer.member(host_ts, 0))
+    rows = []
+    for i, m in enumerate(members):
+      row = epoch_metrics(trainer.member(stats, i))
+      row.update(env_steps=n, epoch=epoch, sps=pop * trainer.epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
+      histories[i].append(row)
+      with open(pathlib.Path(m["out"]) / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+      for k, v in row.items():
+        if k not in ("env_steps", "epoch"):
+          tbs[i].add_scalar(k, v, n)
+      tbs[i].flush()
+      rows.append(row)
+    last = rows
+    mean = lambda k: float(np.mean([r.get(k, np.nan) for r in rows]))  # noqa: E731
+    gain = f", gain/step {mean('probe/gain_per_step'):+.4f}" if trainer.n_probe else ""
     if bar is not None:
       bar.update(min(n, run["timesteps"]) - bar.n)
-      bar.set_postfix_str(f"{m['sps']:.0f} steps/s, r/step {m['train/reward_per_step']:.3f}, "
-                          f"ep_len {m.get('train/episode_length', float('nan')):.0f}, "
-                          f"ep_r {m.get('train/episode_reward', float('nan')):.2f}")
+      bar.set_postfix_str(f"{rows[0]['sps']:.0f} steps/s, r/step {mean('train/reward_per_step'):.3f}{gain}, "
+                          f"ep_len {mean('train/episode_length'):.0f}, ep_r {mean('train/episode_reward'):.2f}")
     else:
-      print(f"epoch {epoch}: {n} steps, {m['sps']:.0f} steps/s, r/step {m['train/reward_per_step']:.4f}, "
-            f"ep_len {m.get('train/episode_length', float('nan')):.1f}", flush=True)
+      print(f"epoch {epoch}: {n} steps, {rows[0]['sps']:.0f} steps/s, r/step {mean('train/reward_per_step'):.4f}"
+            f"{gain}, ep_len {mean('train/episode_length'):.1f}", flush=True)
     final = n >= run["timesteps"]
     if epoch % run["ckpt_every"] == 0 or final:
-      save_checkpoint(mgr, epoch, host_ts, key)
-      write_outputs(out, run, trainer, host_ts, history)
+      _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories)
   if bar is not None:
     bar.close()
-  if not last:  # nothing left to do (resumed a finished run)
-    write_outputs(out, run, trainer, host_ts, history)
+  if last is None:  # nothing left to do (resumed a finished run)
+    _save_all(run, members, mgrs, trainer, host_ts, None, epoch, histories, checkpoint=False)
   if trainer.axis is not None:
     from brax.training import pmap
 
     pmap.assert_is_replicated(ts, "train.ppo: the devices' training states diverged")
-  tb.close()
-  print(f"done: {env_steps(host_ts)} env steps in {time.time() - t_start:.0f} s; wrote {out}/policy.npz, config.json, "
-        f"learning_curve.png, metrics.jsonl, checkpoints/", flush=True)
-  return trainer, host_ts, history
+  for tb in tbs:
+    tb.close()
+  where = f"{out}/seed<S>/" if pop > 1 else f"{out}/"
+  print(f"done: {env_steps(trainer.member(host_ts, 0))} env steps{' per policy' if pop > 1 else ''} in "
+        f"{time.time() - t_start:.0f} s; wrote {where}policy.npz, config.json, learning_curve.png, metrics.jsonl, "
+        f"checkpoints/{' and ' + str(out) + '/learning_curves.png' if pop > 1 else ''}", flush=True)
+  return trainer, host_ts, (histories if pop > 1 else histories[0])
+
+
+def _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, checkpoint=True):
+  """Checkpoint and outputs of every policy; with several seeds also the run's own config.json (for
+  --resume) and the learning curves with their spread."""
+  for i, (m, mgr) in enumerate(zip(members, mgrs)):
+    ts_i = trainer.member(host_ts, i)
+    if checkpoint:
+      save_checkpoint(mgr, epoch, ts_i, trainer.member(key, i))
+    write_outputs(pathlib.Path(m["out"]), m, trainer, ts_i, histories[i])
+  if len(members) > 1:
+    out = pathlib.Path(run["out"])
+    cfg = dict(run=run, members=[m["out"] for m in members], env_steps=env_steps(trainer.member(host_ts, 0)),
+               written=time.strftime("%Y-%m-%d %H:%M:%S"))
+    tmp = out / "config.json.tmp"
+    tmp.write_text(json.dumps(cfg, indent=1, default=str))
+    os.replace(tmp, out / "config.json")
+    plot_population(histories, [m["seed"] for m in members], out / "learning_curves.png")
 
 
 def main(argv=None):
