@@ -43,7 +43,8 @@ def ppo_config() -> ml_collections.ConfigDict:
       normalize_advantage=True,
       normalize_observations=True,
       reward_scaling=1.0,
-      init_noise_std=0.3,
+      init_noise_std=0.5,
+      noise="footstep",
       clip_obs=60.0,
   ))
 

@@ -5,7 +5,7 @@
   python -m train.ppo --envs 8192 --devices 2 ...  # data-parallel over 2 local GPUs (default: all of them)
   python -m train.ppo                       # CPU only: a small complete demo run (says so)
 
-The loop is brax's PPO (`ppo_losses.compute_ppo_loss`, `acting.generate_unroll`, running
+The loop is brax's PPO (`ppo_losses.compute_ppo_loss`, an unroll like `acting.generate_unroll`, running
 observation statistics, `envs.training.wrap`), driven here instead of through `ppo.train` so that
 the FULL training state (params, Adam state, normaliser, env-step count, rng) is checkpointed with
 orbax and a resumed run continues where it stopped (brax's own checkpoints keep inference params
@@ -79,6 +79,9 @@ def parse_args(argv=None):
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
   p.add_argument("--init-noise-std", type=float, default=d.init_noise_std,
                  help=f"initial exploration std in action units (default {d.init_noise_std}; x the residual scale)")
+  p.add_argument("--noise", default=d.noise, choices=("footstep", "step"),
+                 help=f"exploration noise held for a footstep (redrawn after each leg switch) or drawn every RL "
+                      f"step as in brax (default {d.noise})")
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
   p.add_argument("--devices", type=int, default=None,
                  help="local devices to spread the envs over (default: all, jax.local_device_count())")
@@ -173,7 +176,7 @@ def resolve(args):
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
              discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost,
-             init_noise_std=args.init_noise_std)
+             init_noise_std=args.init_noise_std, noise=args.noise)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
@@ -277,6 +280,7 @@ class Trainer:
     self.axis = AXIS if self.n_devices > 1 else None  # None: the single-device (jit) path
     self.pop = len(run.get("seeds") or [run["seed"]])  # policies trained together (vmapped), --seeds
     self.n_probe = int(run.get("probe_envs", 0))
+    self.noise = run["ppo"].get("noise", "step")  # runs written before --noise existed drew it every step
     self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=self.axis, has_aux=True)
     self.rs = running_statistics
     self.TrainingState, self.PPONetworkParams = brax_ppo.TrainingState, ppo_losses.PPONetworkParams
@@ -313,10 +317,10 @@ class Trainer:
     """Env states of one policy: the training envs (keys) and, with probes, n_probe envs stepped with the zero
     residual and n_probe with the deterministic policy (keys drawn from the first training key), in one batch
     (training envs first), so that one compiled env step serves all of them."""
-    if not self.n_probe:
-      return self._reset_one(keys)
-    probe_keys = jax.random.split(jax.random.fold_in(keys[0], 0x9B0E), 2 * self.n_probe)
-    return self._reset_one(jnp.concatenate([keys, probe_keys]))
+    if self.n_probe:
+      keys = jnp.concatenate([keys, jax.random.split(jax.random.fold_in(keys[0], 0x9B0E), 2 * self.n_probe)])
+    eps = jax.random.normal(jax.random.fold_in(keys[0], 0xE95), (keys.shape[0], self.env.action_size))
+    return dict(st=self._reset_one(keys), eps=eps)
 
   def init_state(self, key):
     """A fresh training state; with several seeds `key` holds one key per policy and the state is stacked."""
@@ -363,23 +367,14 @@ class Trainer:
     return jax.device_put(x, self._per_device)
 
   def _update(self, ts, env_state, key):
-    from brax.training import acting
-
     k_unroll, k_sgd = jax.random.split(key)
-    policy = self.make_policy((ts.normalizer_params, ts.params.policy))
-    if self.n_probe:  # the probe envs after the training envs: zero residual, then the deterministic policy
-      sample, det = policy, self.make_policy((ts.normalizer_params, ts.params.policy), deterministic=True)
-      kind = jnp.asarray(np.repeat([0, 1, 2], [self.envs_local, self.n_probe, self.n_probe]))[:, None]
-
-      def policy(obs, k):
-        a, extras = sample(obs, k)
-        return jnp.where(kind == 0, a, jnp.where(kind == 1, 0.0, det(obs, k)[0])), extras
     extra = ("truncation", "episode_metrics", "episode_done")
+    step = functools.partial(self._actor_step, ts.normalizer_params, ts.params.policy, extra=extra)
 
     def collect(carry, _):
       st, k = carry
       k, k_next = jax.random.split(k)
-      st, data = acting.generate_unroll(self.wrapped, st, policy, k, self.unroll, extra_fields=extra)
+      st, data = jax.lax.scan(step, st, jax.random.split(k, self.unroll))
       return (st, k_next), data
 
     (env_state, _), data = jax.lax.scan(collect, (env_state, k_unroll), (), length=self.n_unrolls)
@@ -422,6 +417,35 @@ class Trainer:
     stats.update({f"loss/{k}": jnp.mean(v) for k, v in loss_m.items()})
     stats.update(probe)
     return ts, env_state, stats
+
+  def _actor_step(self, normalizer_params, policy_params, env, key, extra=()):
+    """One env step of every env of a policy (brax's `acting.actor_step` with two additions): the exploration
+    noise is drawn afresh every step (noise "step", brax's) or held from one footstep to the next (noise
+    "footstep": redrawn after a leg switch and at an episode's start), and the probe envs after the training
+    envs take the zero residual and the deterministic action."""
+    st, eps = env["st"], env["eps"]
+    loc, scale = self.nets.policy_network.apply(normalizer_params, policy_params, st.obs)
+    fresh = jax.random.normal(key, loc.shape, loc.dtype)
+    if self.noise == "footstep":
+      switched = st.metrics.get("switch", jnp.zeros_like(st.done))  # the last step ended a footstep
+      redraw = (switched > 0) | (st.done > 0)
+      eps = jnp.where(redraw[:, None], fresh, eps)
+    else:
+      eps = fresh
+    raw = loc + scale * eps
+    dist = self.nets.parametric_action_distribution
+    extras = dict(log_prob=dist.log_prob((loc, scale), raw), raw_action=raw, distribution_params=(loc, scale))
+    action = dist.postprocess(raw)
+    if self.n_probe:
+      kind = jnp.asarray(np.repeat([0, 1, 2], [self.envs_local, self.n_probe, self.n_probe]))[:, None]
+      action = jnp.where(kind == 0, action, jnp.where(kind == 1, 0.0, dist.postprocess(loc)))
+    nst = self.wrapped.step(st, action)
+    from brax.training import types
+
+    tr = types.Transition(observation=st.obs, action=action, reward=nst.reward, discount=1 - nst.done,
+                          next_observation=nst.obs,
+                          extras=dict(policy_extras=extras, state_extras={x: nst.info[x] for x in extra}))
+    return dict(st=nst, eps=eps), tr
 
   def _epoch_fn(self, ts, env_state, key):
     self.epoch_traces += 1  # at trace time only: more than 1 means a recompile
