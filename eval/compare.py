@@ -1,15 +1,26 @@
-"""Held-out comparison: a trained residual policy vs the zero residual (the MPC-only controller).
+"""Held-out comparison: trained residual policies (one or several seeds) vs the zero residual (MPC only).
 
-  python -m eval.compare --policy runs/fwd/policy.npz --episodes 64 --out out/compare_fwd
+  python -m eval.compare --policy runs/fwd/policy.npz --episodes 32 --out out/compare_fwd
+  python -m eval.compare --policy runs/pop --out out/compare_pop      # every runs/pop/seed*/policy.npz
 
-Both run through the same env (the policy's task and mode) from the same held-out seeds, so each
-pair of episodes starts from the same stance and sees the same pushes and slopes; the command is
-held fixed per episode at each of --commands (default, by task: forward -0.6 ... 0.9 m/s, lateral
-+-0.3/0.6 m/s, turning +-0.6/1.27 rad/s; push and slope: forward speeds). Per command it reports the
-mean episode reward, the survival rate (no termination within the episode) and the speed-tracking
-error: |mean heading-frame speed - command| over the surviving part of the episode after its
-first second (the commanded component: vx, vy or the yaw rate). For an RL-only (no-MPC) policy the
-baseline is the MPC prior with zero residual. Writes compare.json and compare.md in --out.
+Every episode is distinct: each draws its initial stance, its initial-state perturbation (base velocity,
+yaw rate, upper-body joint angles; the task's `init_*`), the command onset (zero command until a time in
+the task's `cmd_onset`) and, with --pushes, a push schedule, all from held-out keys (--seed). The
+command is then held at each of --commands (default, by task: forward and no-mpc -0.9 ... 0.9 m/s in
+steps of 0.1; lateral +-0.3/0.6 m/s; turning +-0.6/1.27 rad/s; push and slope -0.3 ... 0.3 m/s).
+Every policy and the zero residual run the same episodes (same keys), so differences are paired.
+
+Per command it reports, for each policy and the zero residual:
+  * mean episode return with a bootstrap 95 % CI over episodes, and the paired difference to the zero
+    residual with its CI (with several seeds also pooled: seeds, then episodes, resampled);
+  * survival (no termination within the episode; the env's own termination rule), also per initial
+    stance;
+  * speed tracking as the command defines it: the command is the end-of-step speed L_y / (m z_H)
+    (forward) or -L_x^offset / (m z_H) (lateral), so the error is |mean of the measured L / (m z_H) at
+    the leg switches - command|, over switches from 1 s after the onset until a fall (turning: the
+    heading's mean rate);
+and the survival frontier: the largest forward and backward |command| up to which every command of the
+grid (0 included) keeps survival >= 95 %. Writes compare.json, compare.md and compare.png in --out.
 """
 
 import argparse
@@ -24,185 +35,389 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_draco import geometry, robot
+from mjx_draco import geometry
 
+_GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
 DEFAULT_COMMANDS = {
-    "forward": [-0.6, -0.3, 0.0, 0.3, 0.6, 0.9],
-    "no-mpc": [-0.6, -0.3, 0.0, 0.3, 0.6, 0.9],
+    "forward": _GRID,
+    "forward-changing": _GRID,
+    "no-mpc": _GRID,
     "push": [-0.3, 0.0, 0.3],
     "slope": [-0.3, 0.0, 0.3],
     "lateral": [-0.6, -0.3, 0.3, 0.6],
     "turning": [-1.27, -0.6, 0.6, 1.27],
 }
 COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (default vx)
-SETTLE_S = 1.0
+SETTLE_S = 1.0  # tracking is measured from this long after the command onset
+SURVIVAL_OK = 0.95
+ZERO = "zero_residual"
+
+
+def _err(msg):
+  raise SystemExit(f"eval.compare: error: {msg}")
 
 
 def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--policy", required=True, help="policy.npz written by train.ppo")
-  p.add_argument("--episodes", type=int, default=32, help="episodes per command (each run with and without policy)")
+  p.add_argument("--policy", required=True, action="append",
+                 help="policy.npz written by train.ppo, or a run folder of --seeds (its seed*/policy.npz); "
+                      "repeat or comma-separate for several seeds of one recipe")
+  p.add_argument("--episodes", type=int, default=32, help="distinct episodes per command (default 32)")
   p.add_argument("--out", required=True)
   p.add_argument("--commands", default=None, help="comma-separated commanded values of the task's component")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's, 1120 high / 35 low)")
-  p.add_argument("--seed", type=int, default=10_000, help="held-out seed (training draws from jax keys of --seed)")
-  p.add_argument("--task", default=None, help="must match the policy's task if given")
+  p.add_argument("--seed", type=int, default=10_000, help="held-out seed (training draws from keys of its --seed)")
+  p.add_argument("--task", default=None, help="must match the policies' task if given")
+  p.add_argument("--pushes", action="store_true", help="also push the torso (the push task's schedule)")
+  p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs (default 2000)")
   args = p.parse_args(argv)
   if args.episodes < 1:
-    raise SystemExit("eval.compare: error: --episodes must be >= 1")
+    _err("--episodes must be >= 1")
   if args.episode_length < 0:
-    raise SystemExit("eval.compare: error: --episode-length must be >= 0")
+    _err("--episode-length must be >= 0")
+  if args.bootstrap < 100:
+    _err("--bootstrap must be >= 100")
   return args
 
 
-def _set_command(env, state, cmd):
-  """Hold `cmd` (3,) for the whole episode and observe it from the first step."""
-  info = dict(state.info, cmd=cmd, cmd_t=jnp.float32(jnp.inf))
-  s, d = info["ctrl"], state.pipeline_state
-  obs = env.observation(env.measure(env.model(info["pitch"]), d, s, cmd))
+def policy_paths(specs) -> list:
+  """--policy values -> policy files (a folder gives its policy.npz or its seed*/policy.npz)."""
+  paths = []
+  for spec in specs:
+    for item in (s for s in spec.split(",") if s):
+      p = pathlib.Path(item)
+      if p.is_dir():
+        found = sorted(p.glob("seed*/policy.npz"), key=lambda q: q.parent.name) or sorted(p.glob("policy.npz"))
+        if not found:
+          _err(f"{p} holds no policy.npz (nor seed*/policy.npz)")
+        paths += found
+      else:
+        paths.append(p)
+  return paths
+
+
+def _load(paths):
+  from mjx_draco import policy as pol
+
+  pols = []
+  for p in paths:
+    try:
+      pols.append(pol.load_policy(p))
+    except (FileNotFoundError, ValueError) as e:
+      _err(str(e))
+  first = pols[0]
+  for p, path in zip(pols[1:], paths[1:]):
+    if (p.task, p.mode, p.obs_layout) != (first.task, first.mode, first.obs_layout):
+      _err(f"{path} is a policy of task {p.task} / mode {p.mode}, {paths[0]} of {first.task} / {first.mode} "
+           "(or their observation layouts differ): compare seeds of one recipe")
+    if p.env_config.get("ctrl", {}) != first.env_config.get("ctrl", {}):
+      _err(f"{path} was trained with another controller than {paths[0]}: compare seeds of one recipe")
+  return pols
+
+
+def _hold(env, state, cmd, t_on):
+  """Zero command until t_on (inf: never), then `cmd` (3,) for the rest of the episode; no command changes."""
+  sp = dict(state.info["spec"], lo=cmd, hi=cmd, levels=jnp.int32(0), gap=jnp.full(2, jnp.inf, jnp.float32))
+  delayed = t_on > 0.0
+  info = dict(state.info, spec=sp, cmd=jnp.where(delayed, 0.0, cmd), cmd_t=jnp.where(delayed, t_on, jnp.inf))
+  obs = env.observation(env.measure(env.model(info["pitch"]), state.pipeline_state, info["ctrl"], info["cmd"]))
   return state.replace(info=info, obs=obs)
 
 
-def make_runner(env, n_steps):
-  """jitted (policy params, keys (B,), cmds (B, 3), use_policy (B,)) -> per-step records (B, n_steps)."""
+def make_runner(env, n_steps, pushes: bool):
+  """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index or -1 for the
+  zero residual) -> per-step records (B, n_steps) and per-episode draws."""
   from mjx_draco import policy as pol
 
+  lay = env.obs_layout
+  i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
 
-  def one(params, key, cmd, use):
-    st = _set_command(env, env.reset(key), cmd)
+  def one(params, key, cmd, which):
+    k_reset, k_on = jax.random.split(key)
+    st = env.reset(k_reset)
+    if pushes:
+      sp = dict(st.info["spec"], push=jnp.float32(1.0))
+      st = st.replace(info=dict(st.info, spec=sp, **env._draw_push(jax.random.fold_in(key, 7),
+                                                                     jnp.float32(env.ctrl.cfg.balance_time), sp)))
+    onset = st.info["spec"]["onset"]
+    t_on = jax.random.uniform(k_on, (), jnp.float32, onset[0], onset[1])
+    st = _hold(env, st, cmd, t_on)
+    mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
 
-    def body(carry, k):
+    def body(carry, _):
       st, alive = carry
-      a = jnp.where(use, pol.jax_apply(params, st.obs), 0.0)
+      a = jnp.where(which >= 0, pol.jax_apply(mine, st.obs), 0.0)
       nxt = env.step(st, a)
       d = nxt.pipeline_state
-      yaw = geometry.heading(d.site_xmat[idx.torso_site].reshape(3, 3))
-      v = robot.com_vel(env.mx, d)
-      vh = jnp.stack([jnp.cos(yaw) * v[0] + jnp.sin(yaw) * v[1], -jnp.sin(yaw) * v[0] + jnp.cos(yaw) * v[1]])
       alive_new = alive & (nxt.done == 0)
-      rec = dict(r=jnp.where(alive, nxt.reward, 0.0), alive=alive_new, vh=vh, yaw=yaw, t=d.time)
+      rec = dict(r=jnp.where(alive, nxt.reward, 0.0), alive=alive_new, switch=nxt.metrics["switch"] > 0,
+                 lx=nxt.obs[i_lx], ly=nxt.obs[i_ly], yaw=geometry.heading(d.site_xmat[idx.torso_site].reshape(3, 3)),
+                 t=d.time)
       return (nxt, alive_new), rec
 
-    (_, alive), rec = jax.lax.scan(body, (st, jnp.array(True)), jnp.arange(n_steps))
-    return rec
+    _, rec = jax.lax.scan(body, (st, jnp.array(True)), None, length=n_steps)
+    return rec, dict(stance=st.info["ctrl"].stance, t_on=t_on)
 
   return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
 
 
-def summarize(rec, cmds, comp: int, settle: int):
-  """Per-episode (reward, survived, tracking error) from the stacked records."""
+def episode_metrics(rec, draws, cmds, comp: int, mzh: float):
+  """Per episode: return, survived, tracking error (as the command defines it; NaN without enough switches)."""
   r = np.asarray(rec["r"]).sum(1)
   alive = np.asarray(rec["alive"])
   survived = alive[:, -1]
-  err = np.full(len(r), np.nan)
   t = np.asarray(rec["t"])
+  t_on = np.asarray(draws["t_on"])
+  err = np.full(len(r), np.nan)
   for e in range(len(r)):
-    win = alive[e].copy()
-    win[:settle] = False
-    if win.sum() < 2:
-      continue
+    win = alive[e] & (t[e] >= t_on[e] + SETTLE_S)
     if comp == 2:
+      if win.sum() < 2:
+        continue
       yaw = np.unwrap(np.asarray(rec["yaw"][e])[win])
       tw = t[e][win]
       meas = (yaw[-1] - yaw[0]) / max(tw[-1] - tw[0], 1e-9)
     else:
-      meas = float(np.asarray(rec["vh"][e])[win, comp].mean())
+      at = win & np.asarray(rec["switch"][e])
+      if comp == 1:  # L_x alternates +-main about the offset: an even number of switches
+        lx = np.asarray(rec["lx"][e])[at]
+        lx = lx[:len(lx) // 2 * 2]
+        if len(lx) < 2:
+          continue
+        meas = -lx.mean() / mzh
+      else:
+        ly = np.asarray(rec["ly"][e])[at]
+        if len(ly) < 2:
+          continue
+        meas = ly.mean() / mzh
     err[e] = abs(meas - float(cmds[e, comp]))
-  return r, survived, err
+  return r, survived.astype(bool), err
+
+
+def bootstrap_ci(x, n_boot: int, rng) -> tuple:
+  """(mean, lo, hi): the mean of x and its 95 % percentile-bootstrap interval."""
+  x = np.asarray(x, np.float64)
+  if len(x) == 0:
+    return (float("nan"),) * 3
+  means = x[rng.integers(0, len(x), (n_boot, len(x)))].mean(1)
+  return float(x.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def pooled_ci(diffs, n_boot: int, rng) -> tuple:
+  """(mean, lo, hi) of the mean over seeds of per-seed mean differences, resampling seeds and then episodes
+  within each drawn seed. diffs: (seeds, episodes)."""
+  d = np.asarray(diffs, np.float64)
+  k, n = d.shape
+  s = rng.integers(0, k, (n_boot, k))
+  e = rng.integers(0, n, (n_boot, k, n))
+  means = d[s[..., None], e].mean((1, 2))
+  return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def frontier(values, survival) -> dict:
+  """The largest forward (> 0) and backward (< 0) |command| up to which every grid command, 0 included,
+  survives >= SURVIVAL_OK (None: already the smallest one, or 0, does not)."""
+  surv = dict(zip(values, survival))
+  out = {}
+  for name, sign in (("forward", 1), ("backward", -1)):
+    best = None
+    if surv.get(0.0, 1.0) >= SURVIVAL_OK:
+      for v in sorted((v for v in values if sign * v > 0), key=abs):
+        if surv[v] < SURVIVAL_OK:
+          break
+        best = abs(v)
+    out[name] = best
+  return out
+
+
+def _summary(r, surv, err, stance, n_boot, rng) -> dict:
+  m, lo, hi = bootstrap_ci(r, n_boot, rng)
+  fin = np.isfinite(err)
+  out = dict(mean_return=m, return_ci=[lo, hi], survival=float(surv.mean()),
+             tracking_error=float(err[fin].mean()) if fin.any() else None, episodes=int(len(r)))
+  for name, sign in (("right", 1.0), ("left", -1.0)):
+    sel = stance == sign
+    if sel.any():
+      out[f"survival_{name}_stance"] = float(surv[sel].mean())
+  return out
 
 
 def compare(args):
   from mjx_draco import env as env_mod
-  from mjx_draco import policy as pol
 
-  try:
-    p = pol.load_policy(args.policy)
-  except (FileNotFoundError, ValueError) as e:
-    raise SystemExit(f"eval.compare: error: {e}")
-  task = p.task
+  paths = policy_paths(args.policy)
+  pols = _load(paths)
+  p0 = pols[0]
+  task = p0.task
   if args.task is not None and args.task != task:
-    raise SystemExit(f"eval.compare: error: task mismatch: the policy was trained on '{task}', --task is '{args.task}'")
+    _err(f"task mismatch: the policy was trained on '{task}', --task is '{args.task}'")
   over = dict(episode_length=args.episode_length) if args.episode_length else {}
-  over.update(env_mod.dynamics_overrides(p.env_config))  # the controller and solver it was trained with
-  env = env_mod.make(task, mode=p.mode, **over)
+  over.update(env_mod.dynamics_overrides(p0.env_config))  # the controller and solver it was trained with
   try:
-    p.check_env(env.obs_layout, task=env.task.name, mode=env.cfg.mode)
-  except ValueError as e:
-    raise SystemExit(f"eval.compare: error: {e}")
-  base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p.mode,
+    env = env_mod.make(task, mode=p0.mode, **over)
+    p0.check_env(env.obs_layout, task=env.task.name, mode=env.cfg.mode)
+  except (ValueError, NotImplementedError) as e:
+    _err(str(e))
+  base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p0.mode,
                                                                prior="mpc", **over)
   comp = COMPONENT.get(task, 0)
   if args.commands:
     try:
       values = [float(v) for v in args.commands.split(",")]
     except ValueError:
-      raise SystemExit(f"eval.compare: error: --commands expects comma-separated numbers, got '{args.commands}'")
+      _err(f"--commands expects comma-separated numbers, got '{args.commands}'")
   else:
     values = DEFAULT_COMMANDS.get(task, [0.0])
-  n = args.episodes
+  n, n_pol = args.episodes, len(pols)
   cmds = np.zeros((len(values) * n, 3), np.float32)
   cmds[:, comp] = np.repeat(values, n)
-  keys = jax.random.split(jax.random.PRNGKey(args.seed), len(values) * n)  # same keys for both runs
+  keys = jax.random.split(jax.random.PRNGKey(args.seed), len(values) * n)  # the same episodes for every run
   steps = env.episode_length
-  settle = int(round(SETTLE_S / env.dt_plan)) if env.high else 3
-  params = p.jax_params()
+  params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   t0 = time.time()
-  out = {}
   B = len(cmds)
-  if base_env is env:  # one batch: the first half with the policy, the second with zero residual
-    rec = make_runner(env, steps)(params, jnp.concatenate([keys, keys]), jnp.asarray(np.concatenate([cmds, cmds])),
-                                      jnp.arange(2 * B) < B)
-    rec = jax.device_get(rec)
-    for name, sl in (("policy", slice(0, B)), ("zero_residual", slice(B, 2 * B))):
-      out[name] = summarize({k: v[sl] for k, v in rec.items()}, cmds, comp, settle)
+  runs = {}
+  if base_env is env:  # one batch: each policy, then the zero residual, on the same keys
+    which = np.repeat(np.arange(-1, n_pol), B).astype(np.int32)  # -1 first
+    rec, draws = make_runner(env, steps, args.pushes)(params, jnp.tile(keys, (n_pol + 1, 1)),
+                                                      jnp.asarray(np.tile(cmds, (n_pol + 1, 1))), jnp.asarray(which))
+    rec, draws = jax.device_get((rec, draws))
+    for j in range(-1, n_pol):
+      sl = slice((j + 1) * B, (j + 2) * B)
+      runs[j] = ({k: v[sl] for k, v in rec.items()}, {k: v[sl] for k, v in draws.items()})
   else:
-    for name, e, use in (("policy", env, True), ("zero_residual", base_env, False)):
-      rec = make_runner(e, steps)(params, keys, jnp.asarray(cmds), jnp.full(B, use))
-      out[name] = summarize(jax.device_get(rec), cmds, comp, settle)
+    for j, e in [(-1, base_env)] + [(i, env) for i in range(n_pol)]:
+      rec, draws = make_runner(e, steps, args.pushes)(params, keys, jnp.asarray(cmds), jnp.full(B, j, jnp.int32))
+      runs[j] = jax.device_get((rec, draws))
+  mzh = env.ap.mzh
+  per = {j: episode_metrics(rec, draws, cmds, comp, mzh) + (np.asarray(draws["stance"]),)
+         for j, (rec, draws) in runs.items()}
+  rng = np.random.default_rng(args.seed)
+  names = {-1: ZERO, **{i: f"seed{_seed_of(pols[i], paths[i], i)}" for i in range(n_pol)}}
   rows = []
-  for i, v in enumerate(values):
-    sl = slice(i * n, (i + 1) * n)
+  for c, v in enumerate(values):
+    sl = slice(c * n, (c + 1) * n)
     row = dict(command=v)
-    for name, (r, surv, err) in out.items():
-      row[name] = dict(mean_episode_reward=float(r[sl].mean()), std_episode_reward=float(r[sl].std()),
-                       survival=float(surv[sl].mean()),
-                       tracking_error=float(np.nanmean(err[sl])) if np.isfinite(err[sl]).any() else None)
+    for j, name in names.items():
+      r, surv, err, stance = (x[sl] for x in per[j])
+      row[name] = _summary(r, surv, err, stance, args.bootstrap, rng)
+      if j >= 0:
+        m, lo, hi = bootstrap_ci(r - per[-1][0][sl], args.bootstrap, rng)
+        row[name]["diff_vs_zero"] = dict(mean=m, ci=[lo, hi])
+    diffs = np.stack([per[j][0][sl] - per[-1][0][sl] for j in range(n_pol)])
+    m, lo, hi = pooled_ci(diffs, args.bootstrap, rng)
+    row["seeds"] = dict(mean_return=float(np.mean([per[j][0][sl].mean() for j in range(n_pol)])),
+                        survival=float(np.mean([per[j][1][sl].mean() for j in range(n_pol)])),
+                        diff_vs_zero=dict(mean=m, ci=[lo, hi]))
     rows.append(row)
+  overall = {}
+  for j in range(n_pol):
+    m, lo, hi = bootstrap_ci(per[j][0] - per[-1][0], args.bootstrap, rng)
+    overall[names[j]] = dict(mean_return=float(per[j][0].mean()), diff_vs_zero=dict(mean=m, ci=[lo, hi]),
+                             survival=float(per[j][1].mean()),
+                             frontier=frontier(values, [r[names[j]]["survival"] for r in rows]))
+  m, lo, hi = pooled_ci(np.stack([per[j][0] - per[-1][0] for j in range(n_pol)]), args.bootstrap, rng)
+  overall[ZERO] = dict(mean_return=float(per[-1][0].mean()), survival=float(per[-1][1].mean()),
+                       frontier=frontier(values, [r[ZERO]["survival"] for r in rows]))
+  overall["seeds"] = dict(diff_vs_zero=dict(mean=m, ci=[lo, hi]), n=n_pol)
   unit = {0: "m/s", 1: "m/s", 2: "rad/s"}[comp]
-  res = dict(policy=str(args.policy), task=task, mode=p.mode, episodes_per_command=n, episode_length=steps,
-             seed=args.seed, component=["vx", "vy", "yaw_rate"][comp], unit=unit, rows=rows,
-             wall_s=round(time.time() - t0, 1), trained_env_steps=p.meta.get("extra", {}).get("env_steps"))
-  return res
+  return dict(policies=[str(p) for p in paths], names=[names[i] for i in range(n_pol)], task=task, mode=p0.mode,
+              episodes_per_command=n, episode_length=steps, seed=args.seed, pushes=bool(args.pushes),
+              component=["vx", "vy", "yaw_rate"][comp], unit=unit, rows=rows, overall=overall,
+              wall_s=round(time.time() - t0, 1),
+              trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
+
+
+def _seed_of(p, path, i):
+  run = p.meta.get("extra", {}).get("run") or ""
+  for part in (pathlib.Path(path).parent.name, pathlib.Path(run).name):
+    if part.startswith("seed") and part[4:].isdigit():
+      return part[4:]
+  return f"_{i}"
 
 
 def markdown(res) -> str:
-  c = res["component"]
-  lines = [f"Policy `{res['policy']}` (task {res['task']}, mode {res['mode']}) vs zero residual, "
-           f"{res['episodes_per_command']} held-out episodes of {res['episode_length']} steps per command "
-           f"(seed {res['seed']}). Tracking error: |mean {c} - command| [{res['unit']}] after the first {SETTLE_S:.0f} s.",
-           "",
-           f"| command {c} | policy reward | zero-res. reward | policy survival | zero-res. survival | "
-           "policy tracking err | zero-res. tracking err |",
-           "|---|---|---|---|---|---|---|"]
+  c, names = res["component"], res["names"]
   f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
+  ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
+  lines = [f"{len(names)} polic{'y' if len(names) == 1 else 'ies'} ({', '.join(names)}; task {res['task']}, mode "
+           f"{res['mode']}) vs the zero residual, {res['episodes_per_command']} distinct held-out episodes of "
+           f"{res['episode_length']} steps per command (seed {res['seed']}{', with pushes' if res['pushes'] else ''}). "
+           f"Return difference: policy - zero residual, mean [bootstrap 95 % CI]"
+           f"{'; seeds pooled (seeds, then episodes resampled)' if len(names) > 1 else ''}. Tracking error: "
+           f"|measured - command| [{res['unit']}] as the command is defined, from {SETTLE_S:.0f} s after the onset.",
+           "",
+           f"| {c} | zero-res. return | zero-res. survival | zero-res. track err | "
+           + " | ".join(f"{n} return diff | {n} survival | {n} track err" for n in names)
+           + (" | seeds: return diff |" if len(names) > 1 else " |"),
+           "|---" * (4 + 3 * len(names) + (1 if len(names) > 1 else 0)) + "|"]
   for r in res["rows"]:
-    a, b = r["policy"], r["zero_residual"]
-    lines.append(f"| {r['command']:+.2f} | {a['mean_episode_reward']:.2f} | {b['mean_episode_reward']:.2f} | "
-                 f"{a['survival']:.2f} | {b['survival']:.2f} | {f(a['tracking_error'])} | {f(b['tracking_error'])} |")
+    z = r[ZERO]
+    cells = [f"{r['command']:+.2f}", f"{z['mean_return']:.1f}", f"{z['survival']:.2f}", f(z["tracking_error"])]
+    for n in names:
+      a = r[n]
+      cells += [ci(a["diff_vs_zero"]), f"{a['survival']:.2f}", f(a["tracking_error"])]
+    if len(names) > 1:
+      cells.append(ci(r["seeds"]["diff_vs_zero"]))
+    lines.append("| " + " | ".join(cells) + " |")
+  o = res["overall"]
+  fr = lambda d: f"forward {d['forward'] if d['forward'] is not None else '–'}, backward " \
+                 f"{d['backward'] if d['backward'] is not None else '–'}"  # noqa: E731
+  lines += ["", f"All commands: zero residual mean return {o[ZERO]['mean_return']:.1f}, survival "
+            f"{o[ZERO]['survival']:.2f}, survival frontier ({SURVIVAL_OK:.0%}) {fr(o[ZERO]['frontier'])}."]
+  for n in names:
+    lines.append(f"{n}: mean return {o[n]['mean_return']:.1f}, difference {ci(o[n]['diff_vs_zero'])}, survival "
+                 f"{o[n]['survival']:.2f}, frontier {fr(o[n]['frontier'])}.")
+  if len(names) > 1:
+    lines.append(f"Seeds pooled: difference {ci(o['seeds']['diff_vs_zero'])}.")
   return "\n".join(lines) + "\n"
+
+
+def plot(res, path):
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  x = np.array([r["command"] for r in res["rows"]])
+  fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+  for k, (name, style) in enumerate([(ZERO, dict(color="k", lw=2, label="zero residual (MPC)"))]
+                                    + [(n, dict(color=f"C{i}", label=f"MPC+RL {n}")) for i, n in enumerate(res["names"])]):
+    ret = np.array([r[name]["mean_return"] for r in res["rows"]])
+    lo = np.array([r[name]["return_ci"][0] for r in res["rows"]])
+    hi = np.array([r[name]["return_ci"][1] for r in res["rows"]])
+    ax[0].plot(x, [r[name]["survival"] for r in res["rows"]], "o-", ms=3, **style)
+    ax[1].errorbar(x + 0.006 * k, ret, yerr=[ret - lo, hi - ret], fmt="o-", ms=3, capsize=2, **style)
+    ax[2].plot(x, [np.nan if r[name]["tracking_error"] is None else r[name]["tracking_error"] for r in res["rows"]],
+               "o-", ms=3, **style)
+  ax[0].axhline(SURVIVAL_OK, color="grey", ls=":", lw=1)
+  for a, lab in zip(ax, ("survival", "mean episode return (95 % CI)", f"tracking error [{res['unit']}]")):
+    a.set_xlabel(f"command {res['component']} [{res['unit']}]")
+    a.set_ylabel(lab)
+    a.grid(alpha=0.3)
+  ax[0].legend(fontsize=8)
+  fig.suptitle(f"{res['task']} ({res['mode']}): {res['episodes_per_command']} distinct held-out episodes per command",
+               fontsize=10)
+  fig.tight_layout()
+  fig.savefig(path, dpi=100)
+  plt.close(fig)
 
 
 def main(argv=None):
   args = parse_args(argv)
   res = compare(args)
   out = pathlib.Path(args.out)
-  out.mkdir(parents=True, exist_ok=True)
+  try:
+    out.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    _err(f"cannot write --out {out}: {e}")
   (out / "compare.json").write_text(json.dumps(res, indent=1))
   md = markdown(res)
   (out / "compare.md").write_text(md)
+  plot(res, out / "compare.png")
   print(md)
-  print(f"wrote {out}/compare.json and {out}/compare.md")
+  print(f"wrote {out}/compare.json, compare.md and compare.png")
   return 0
 
 

@@ -144,8 +144,9 @@ def test_train_resume_export(tmp_path):
 
 @pytest.mark.slow
 def test_compare_zero_policy_equals_baseline(tmp_path):
-  """eval.compare runs policy and zero residual on the same held-out episodes: a zero-weight policy
-  gives the baseline's numbers exactly; a non-zero one runs and reports every field."""
+  """eval.compare runs the policies and the zero residual on the same distinct held-out episodes: a zero-weight
+  policy gives the baseline's numbers exactly (difference 0, CI [0, 0]); a policy that always steps 5 cm further
+  differs; two seeds are reported each and pooled; a mid-episode fall counts against survival."""
   from brax.training.acme import running_statistics
 
   from eval import compare
@@ -158,23 +159,56 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
   params = (running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32)),
             nets.policy_network.init(k1), nets.value_network.init(k2))
   zero = pol.export_npz(tmp_path / "zero.npz", params, env.config_dict())
-  common = ["--episodes", "2", "--commands", "0.0,0.4", "--episode-length", "24"]
-  assert compare.main(["--policy", str(zero), "--out", str(tmp_path / "c0")] + common) == 0
-  res = json.loads((tmp_path / "c0" / "compare.json").read_text())
-  assert [r["command"] for r in res["rows"]] == [0.0, 0.4]
-  for r in res["rows"]:
-    assert r["policy"] == r["zero_residual"]
-    assert 0.0 <= r["policy"]["survival"] <= 1.0 and r["policy"]["mean_episode_reward"] != 0.0
-  assert "| +0.40 |" in (tmp_path / "c0" / "compare.md").read_text()
-  # a policy that always steps 5 cm further forward: same episodes, different numbers
   pushed = jax.tree_util.tree_map_with_path(
       lambda path, x: jnp.array([1.0, 0.0, 0.0]) if "Dense_0" in jax.tree_util.keystr(path) and
       "bias" in jax.tree_util.keystr(path) else x, params[1])
-  fwd = pol.export_npz(tmp_path / "fwd.npz", (params[0], pushed, params[2]), env.config_dict())
-  assert compare.main(["--policy", str(fwd), "--out", str(tmp_path / "c1")] + common) == 0
-  res1 = json.loads((tmp_path / "c1" / "compare.json").read_text())
-  for r0, r1 in zip(res["rows"], res1["rows"]):
-    assert r1["zero_residual"] == r0["zero_residual"]  # the same held-out episodes
-    assert r1["policy"]["mean_episode_reward"] != r0["policy"]["mean_episode_reward"]
+  (tmp_path / "pop" / "seed3").mkdir(parents=True)
+  (tmp_path / "pop" / "seed4").mkdir()
+  pol.export_npz(tmp_path / "pop" / "seed3" / "policy.npz", params, env.config_dict())
+  pol.export_npz(tmp_path / "pop" / "seed4" / "policy.npz", (params[0], pushed, params[2]), env.config_dict())
+  common = ["--episodes", "3", "--commands", "0.0,0.4", "--episode-length", "24", "--bootstrap", "200"]
+  assert compare.main(["--policy", str(tmp_path / "pop"), "--out", str(tmp_path / "c")] + common) == 0
+  res = json.loads((tmp_path / "c" / "compare.json").read_text())
+  assert res["names"] == ["seed3", "seed4"] and [r["command"] for r in res["rows"]] == [0.0, 0.4]
+  for r in res["rows"]:
+    z, a, b = r["zero_residual"], r["seed3"], r["seed4"]
+    assert a["mean_return"] == z["mean_return"] and a["survival"] == z["survival"]
+    assert a["diff_vs_zero"] == dict(mean=0.0, ci=[0.0, 0.0])
+    assert b["mean_return"] != z["mean_return"] and b["diff_vs_zero"]["ci"][0] <= b["diff_vs_zero"]["mean"]
+    assert z["return_ci"][0] <= z["mean_return"] <= z["return_ci"][1]
+    assert r["seeds"]["diff_vs_zero"]["mean"] == pytest.approx(0.5 * b["diff_vs_zero"]["mean"])
+  assert "| +0.40 |" in (tmp_path / "c" / "compare.md").read_text() and (tmp_path / "c" / "compare.png").exists()
   with pytest.raises(SystemExit, match="task mismatch"):
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
+  with pytest.raises(SystemExit, match="holds no policy"):
+    compare.main(["--policy", str(tmp_path / "c"), "--out", str(tmp_path / "c3")] + common)
+
+
+def test_compare_statistics():
+  """Survival counts a fall mid-episode, tracking reads L_y / (m z_H) at the switches after the onset, the
+  bootstrap interval covers the mean and shrinks with n, the frontier stops at the first failing command."""
+  from eval import compare
+
+  n_ep, n_t = 2, 6
+  rec = dict(r=np.ones((n_ep, n_t)), alive=np.ones((n_ep, n_t), bool), switch=np.zeros((n_ep, n_t), bool),
+             lx=np.zeros((n_ep, n_t)), ly=np.zeros((n_ep, n_t)), yaw=np.zeros((n_ep, n_t)),
+             t=np.tile(np.arange(n_t, dtype=float), (n_ep, 1)))
+  rec["alive"][1, 5:] = False  # episode 1 falls at step 5
+  rec["switch"][:, [0, 2, 4, 5]] = True
+  rec["ly"][:] = 10.0
+  rec["ly"][:, 0] = 99.0  # before onset + settle: not counted
+  draws = dict(t_on=np.array([0.5, -0.5]))
+  cmds = np.array([[0.4, 0, 0], [0.4, 0, 0]], np.float32)
+  r, surv, err = compare.episode_metrics(rec, draws, cmds, 0, mzh=20.0)
+  np.testing.assert_array_equal(surv, [True, False])
+  np.testing.assert_allclose(err, [0.1, 0.1])  # 10 / 20 = 0.5 against 0.4 (switches 2, 4, 5 and 2, 4)
+  rec["ly"][1, 5] = 99.0  # after the fall: not counted
+  draws["t_on"][1] = 3.5  # onset + settle past every switch before the fall: no measurement
+  assert np.isnan(compare.episode_metrics(rec, draws, cmds, 0, mzh=20.0)[2][1])
+  rng = np.random.default_rng(0)
+  x = rng.normal(3.0, 1.0, 400)
+  m, lo, hi = compare.bootstrap_ci(x, 2000, rng)
+  assert lo < m < hi and hi - lo == pytest.approx(2 * 1.96 / 20, rel=0.2)
+  assert compare.frontier([-0.4, -0.2, 0.0, 0.2, 0.4, 0.6], [0.5, 1.0, 1.0, 1.0, 0.9, 1.0]) == dict(forward=0.2,
+                                                                                                   backward=0.2)
+  assert compare.frontier([-0.2, 0.0, 0.2], [1.0, 0.5, 1.0]) == dict(forward=None, backward=None)
