@@ -110,7 +110,7 @@ def policy_dynamics(args):
     from mjx_draco import env as env_mod
 
     p_it, p_ls = env_mod.solver_settings(cfg.get("env", {}))
-    over = over or cfg.get("ctrl", {})
+    over = over or env_mod.policy_ctrl(cfg)
     it = it if it is not None else p_it
     ls = ls if ls is not None else p_ls
   return over, it, ls

@@ -164,7 +164,8 @@ class DracoEnv(brax_base.Env):
   def config_dict(self) -> dict:
     """Everything that defines this env (for config.json and policy export)."""
     return dict(env=dataclasses.asdict(self.cfg), task=dataclasses.asdict(self.task),
-                reward=dataclasses.asdict(self.rew), ctrl=controller.config_overrides(self.ctrl.cfg),
+                reward=dataclasses.asdict(self.rew),
+                ctrl=dict(controller.config_overrides(self.ctrl.cfg), residual_box=self.ctrl.cfg.residual_box),
                 obs_layout=list(self.obs_layout),
                 residual_scale=self.residual_scale.tolist(), episode_length=self.episode_length,
                 dt=self.dt_plan if self.high else None)
@@ -450,13 +451,22 @@ def solver_settings(env: dict) -> tuple:
   return it, env.get("solver_ls_iterations") or None
 
 
+def policy_ctrl(env_config: dict) -> dict:
+  """The controller overrides an exported env config records (`config_dict()["ctrl"]`). `residual_box` is
+  recorded since it exists; a policy exported before was trained inside the MPC's own box ("mpc")."""
+  ctrl = dict(env_config.get("ctrl", {}))
+  ctrl.setdefault("residual_box", "mpc")
+  return ctrl
+
+
 def dynamics_overrides(env_config: dict) -> dict:
   """`make` overrides that rebuild the dynamics a policy was trained with, from its exported env config
   (`DracoEnv.config_dict`): the controller (`ctrl`: the fields that differed from ControllerConfig()'s) and
   the MJX solver settings. Task and reward stay the caller's. Configs written before these were recorded
-  give the defaults."""
+  give the defaults, except the footstep box: a policy exported before `residual_box` existed was trained
+  inside the MPC's own box ("mpc")."""
   env = env_config.get("env", {})
-  out = dict(ctrl_cfg=controller.config_with(env_config.get("ctrl", {})))
+  out = dict(ctrl_cfg=controller.config_with(policy_ctrl(env_config)))
   for k in ("solver_iterations", "solver_ls_iterations", "differentiable"):
     if env.get(k):
       out[k] = env[k]

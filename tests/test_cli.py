@@ -142,7 +142,7 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   assert env.ctrl.cfg.wbc_cfg.rho_segments == 1 and env.ctrl.wbc.cfg.rho_segments == 1
   assert (env.m.opt.iterations, env.m.opt.ls_iterations, env.mx.opt.iterations) == (1, 3, 1)
   info = env.config_dict()
-  assert info["ctrl"] == {"wbc_cfg": {"rho_segments": 1}}
+  assert info["ctrl"] == {"wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}
 
   norm = running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32))
   actor = pol.make_networks(env.observation_size, 3).policy_network.init(jax.random.PRNGKey(0))
@@ -151,7 +151,9 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   again = env_mod.make("forward", **env_mod.dynamics_overrides(p.env_config))  # eval.compare's env
   assert again.ctrl.cfg == env.ctrl.cfg and (again.m.opt.iterations, again.m.opt.ls_iterations) == (1, 3)
   over, it, ls = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path)]))
-  assert (over, it, ls) == ({"wbc_cfg": {"rho_segments": 1}}, 1, 3)
+  assert (over, it, ls) == ({"wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}, 1, 3)
+  old = dict(info, ctrl={"wbc_cfg": {"rho_segments": 1}})  # exported before residual_box was recorded
+  assert env_mod.dynamics_overrides(old)["ctrl_cfg"].residual_box == "mpc"
   over, it, _ = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path), "--ctrl", "plan_midstep=false",
                                                             "--mjx-iterations", "2"]))
   assert (over, it) == ({"plan_midstep": False}, 2)  # the command line wins

@@ -94,13 +94,70 @@ def test_stagger_spreads_first_episodes():
   np.testing.assert_array_equal(second, length)
 
 
+class _Tick:
+  """A brax Env of no physics whose 'footstep' ends every 3 steps (the `switch` metric DracoEnv reports)."""
+
+  def __new__(cls):
+    from brax.envs import base
+
+    class Env(base.Env):
+      observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 50, ("switch",)
+
+      def reset(self, rng):
+        z = jnp.zeros(())
+        return base.State(pipeline_state=z, obs=jnp.zeros(2), reward=z, done=z, metrics={"switch": z}, info={})
+
+      def step(self, state, action):
+        t = state.pipeline_state + 1
+        return state.replace(pipeline_state=t, obs=jnp.stack([t, 0.0 * t]), reward=-jnp.sum(action ** 2),
+                             metrics={"switch": (t % 3 == 0).astype(jnp.float32)})
+
+    return Env()
+
+
+@pytest.mark.parametrize("noise", ["footstep", "step"])
+def test_exploration_noise_and_probes(noise):
+  """--noise footstep holds the exploration draw from one leg switch to the next (redrawn right after it);
+  --noise step draws anew every step; the probe envs take exactly the zero residual and the mean action."""
+  args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
+                         "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--noise", noise])
+  trainer = ppo.Trainer(ppo.resolve(args), env=_Tick())
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  bias = jnp.array([0.3, -0.2, 0.1])  # a non-zero mean action
+  pol = jax.tree_util.tree_map_with_path(
+      lambda p, x: bias if "Dense_0" in jax.tree_util.keystr(p) and "bias" in jax.tree_util.keystr(p) else x,
+      ts.params.policy)
+  st = trainer.reset_envs(jax.random.PRNGKey(1))
+  step = jax.jit(lambda env, k: trainer._actor_step(ts.normalizer_params, pol, env, k))
+  acts, raws = [], []
+  for i in range(9):
+    st, tr = step(st, jax.random.PRNGKey(10 + i))
+    acts.append(np.asarray(tr.action))
+    raws.append(np.asarray(tr.extras["policy_extras"]["raw_action"]))
+  acts, raws = np.array(acts), np.array(raws)  # (steps, 4 + 2 + 2 envs, 3)
+  np.testing.assert_array_equal(acts[:, 4:6], 0.0)  # zero-residual probes
+  np.testing.assert_allclose(acts[:, 6:], np.broadcast_to(np.asarray(bias), (9, 2, 3)), atol=1e-6)  # deterministic
+  train = raws[:, :4]
+  assert np.abs(train - np.asarray(bias)).std() > 0.2  # exploring, about init_noise_std
+  same = np.abs(np.diff(train, axis=0)).max(axis=(1, 2)) < 1e-7  # step i -> i + 1 kept the draw
+  if noise == "footstep":  # switches after steps 3, 6 (the metric of the state the action is taken in)
+    np.testing.assert_array_equal(same, [True, True, False, True, True, False, True, True])
+  else:
+    assert not same.any()
+
+
+_RUNS = {}  # the single-seed run of test_train_resume_export, for the population test
+
+
 @pytest.mark.slow
 def test_train_resume_export(tmp_path):
   out = tmp_path / "run"
   base = ["--envs", "2", "--unroll-length", "4", "--batch-size", "8", "--num-minibatches", "2", "--episode-length",
           "20", "--epoch-updates", "1", "--no-progress", "--out", str(out), "--seed", "1", "--stagger"]
-  trainer, _, _ = ppo.train(ppo.resolve(ppo.parse_args(base + ["--timesteps", "128"])), progress=False)
+  trainer, ts1, _ = ppo.train(ppo.resolve(ppo.parse_args(base + ["--timesteps", "128"])), progress=False)
   assert trainer._epoch._cache_size() == 1  # 2 epochs of one 64-sample update, one compile
+  _RUNS["seed1"] = (base, jax.device_get(ts1.params.policy))
+  _RUNS["seed1_first_row"] = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])["train/reward_per_step"]
   for f in ("policy.npz", "config.json", "learning_curve.png", "metrics.jsonl"):
     assert (out / f).exists(), f
   rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
@@ -140,6 +197,50 @@ def test_train_resume_export(tmp_path):
   assert epoch2 == 3 and int(ts2.optimizer_state[1][0].count) == 3 * 10 * run["ppo"]["num_minibatches"]
   with pytest.raises(SystemExit, match="already holds a run"):
     ppo.main(base + ["--timesteps", "128"])
+
+
+@pytest.mark.slow
+def test_seeds_train_in_one_program(tmp_path):
+  """--seeds 1,2: two policies in one compiled program, a folder each; seed 1's policy is the one the plain
+  single-seed run of seed 1 trains (vmapped arithmetic, float tolerance), seed 2's another; resume continues both."""
+  first = lambda d: json.loads((d / "metrics.jsonl").read_text().splitlines()[0])  # noqa: E731
+  if "seed1" not in _RUNS:
+    single = tmp_path / "single"
+    base = ["--envs", "2", "--unroll-length", "4", "--batch-size", "8", "--num-minibatches", "2", "--episode-length",
+            "20", "--epoch-updates", "1", "--no-progress", "--out", str(single), "--seed", "1", "--stagger"]
+    _, ts1, _ = ppo.train(ppo.resolve(ppo.parse_args(base + ["--timesteps", "128"])), progress=False)
+    _RUNS["seed1"] = (base, jax.device_get(ts1.params.policy))
+    _RUNS["seed1_first_row"] = first(single)["train/reward_per_step"]
+  base, single_params = _RUNS["seed1"]
+  out = tmp_path / "pop"
+  i = base.index("--seed")
+  argv = base[:i] + base[i + 2:]
+  argv[argv.index("--out") + 1] = str(out)
+  trainer, ts, hist = ppo.train(ppo.resolve(ppo.parse_args(argv + ["--seeds", "1,2", "--timesteps", "128"])),
+                                progress=False)
+  assert trainer._epoch._cache_size() == 1 and len(hist) == 2
+  for k in (1, 2):
+    for f in ("policy.npz", "config.json", "learning_curve.png", "metrics.jsonl"):
+      assert (out / f"seed{k}" / f).exists(), (k, f)
+  assert (out / "learning_curves.png").exists() and (out / "config.json").exists()
+  # The first epoch's rollouts (initial parameters, same keys) are the single run's; after the updates the
+  # parameters agree up to Adam's sign-sensitive first steps (float rounding differs under vmap).
+  assert first(out / "seed1")["train/reward_per_step"] == pytest.approx(_RUNS["seed1_first_row"], rel=1e-5)
+  pop = jax.device_get(ts.params.policy)
+  flat1, flat_pop = jax.tree_util.tree_leaves(single_params), jax.tree_util.tree_leaves(pop)
+  init = jax.tree_util.tree_leaves(jax.device_get(trainer._init_one(jax.random.split(jax.random.PRNGKey(1))[0])
+                                                  .params.policy))
+  step1 = np.concatenate([(a - c).ravel() for a, c in zip(flat1, init)])  # what the single run learned
+  d1 = np.concatenate([(b[0] - a).ravel() for a, b in zip(flat1, flat_pop)])
+  d2 = np.concatenate([(b[1] - a).ravel() for a, b in zip(flat1, flat_pop)])
+  assert np.linalg.norm(step1) > 1e-2
+  assert np.linalg.norm(d1) < 0.15 * np.linalg.norm(step1) < np.linalg.norm(d2), (np.linalg.norm(d1), np.linalg.norm(d2))
+  rows = [json.loads(r) for r in (out / "seed2" / "metrics.jsonl").read_text().splitlines()]
+  assert "probe/gain_per_step" in rows[-1] and np.isfinite(rows[-1]["probe/zero_reward_per_step"])
+  assert ppo.main(["--resume", "--out", str(out), "--timesteps", "192", "--no-progress"]) == 0
+  for k in (1, 2):
+    rows = [json.loads(r) for r in (out / f"seed{k}" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [64, 128, 192]
 
 
 @pytest.mark.slow
