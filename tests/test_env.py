@@ -230,7 +230,7 @@ def _check_batch(env, states):
 def test_hf_push_slope_commands_and_redraw():
   """Pushes, a random slope and command changes together; brax's auto-reset re-draws the episode."""
   env = env_mod.make("push", slope_deg=11.5, cmd_change=(0.1, 0.2), push_gap=(0.0, 0.1), stance="random",
-                     cmd_onset=(0.0, 0.0))
+                     **tasks.NO_PERTURB)  # the start exactly the table's crouch (its feet are checked below)
   ep = HF_EPISODE
   states = _rollout(env, 2, ep + 4, ep)
   _check_batch(env, states)

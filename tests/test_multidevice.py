@@ -172,7 +172,7 @@ def _child_train(out: str) -> dict:
   rep, st, stats = trainer.epoch(trainer.replicate(ts), trainer.reset_envs(jax.random.PRNGKey(7)),
                                  jax.random.PRNGKey(8))
   leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(rep)]
-  obs = np.asarray(st.obs)
+  obs = np.asarray(st["st"].obs)[:, :trainer.envs_local]  # each device: its training envs, then its probes
   host = trainer.unreplicate(rep)
   kernel = lambda t: np.asarray(t.params.policy["params"]["Dense_0"]["kernel"])  # noqa: E731
   r.update(leading_axes=sorted({x.shape[0] for x in leaves}),
