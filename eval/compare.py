@@ -294,7 +294,7 @@ def compare(args):
   per = {j: episode_metrics(rec, draws, cmds, comp, mzh) + (np.asarray(draws["stance"]),)
          for j, (rec, draws) in runs.items()}
   rng = np.random.default_rng(args.seed)
-  names = {-1: ZERO, **{i: f"seed{_seed_of(pols[i], paths[i], i)}" for i in range(n_pol)}}
+  names = {-1: ZERO, **{i: _name(pols[i], paths[i], i, n_pol) for i in range(n_pol)}}
   rows = []
   for c, v in enumerate(values):
     sl = slice(c * n, (c + 1) * n)
@@ -329,12 +329,13 @@ def compare(args):
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
 
 
-def _seed_of(p, path, i):
+def _name(p, path, i: int, n: int) -> str:
+  """seed<S> for a policy of a --seeds run folder, else "policy" (one) or "policy<i>" (several)."""
   run = p.meta.get("extra", {}).get("run") or ""
   for part in (pathlib.Path(path).parent.name, pathlib.Path(run).name):
     if part.startswith("seed") and part[4:].isdigit():
-      return part[4:]
-  return f"_{i}"
+      return part
+  return "policy" if n == 1 else f"policy{i}"
 
 
 def markdown(res) -> str:

@@ -198,6 +198,30 @@ def test_train_resume_export(tmp_path):
   with pytest.raises(SystemExit, match="already holds a run"):
     ppo.main(base + ["--timesteps", "128"])
 
+  # A copy resumed with --out COPY continues in the copy and leaves the original byte for byte; a damaged
+  # newest checkpoint is reported in one line and the older one taken.
+  import hashlib
+  import shutil
+
+  copy = tmp_path / "copy"
+  shutil.copytree(out, copy)
+  digest = lambda root: {str(f.relative_to(root)): hashlib.sha256(f.read_bytes()).hexdigest()  # noqa: E731
+                         for f in sorted(root.rglob("*")) if f.is_file()}
+  before = digest(out)
+  for f in (copy / "checkpoints" / "3").rglob("*"):
+    if f.is_file() and f.stat().st_size > 10:
+      f.write_bytes(f.read_bytes()[:10])
+  r = subprocess.run([sys.executable, "-m", "train.ppo", "--resume", "--out", str(copy), "--timesteps", "256",
+                      "--no-progress"], capture_output=True, text=True,
+                     env=dict(__import__("os").environ, PYTHONPATH=str(__import__("pathlib").Path(__file__).parents[1])))
+  assert r.returncode == 0, r.stderr[-3000:]
+  notes = [ln for ln in r.stderr.splitlines() if "does not restore" in ln]
+  assert len(notes) == 1 and "checkpoint 3 " in notes[0], r.stderr[-3000:]
+  rows = [json.loads(x) for x in (copy / "metrics.jsonl").read_text().splitlines()]
+  assert [x["env_steps"] for x in rows] == [64, 128, 192, 256]
+  assert json.loads((copy / "config.json").read_text())["run"]["out"] == str(copy)
+  assert digest(out) == before
+
 
 @pytest.mark.slow
 def test_seeds_train_in_one_program(tmp_path):

@@ -537,16 +537,29 @@ def save_checkpoint(mgr, epoch: int, ts, key):
 
 
 def restore_checkpoint(mgr, ts_template, key_template):
+  """(training state, key, epoch) of the newest checkpoint that restores completely. A damaged newer one is
+  reported in one line and deleted (the run continues from the older one and writes its epochs again)."""
   import orbax.checkpoint as ocp
 
-  step = mgr.latest_step()
-  if step is None:
+  steps = sorted(mgr.all_steps(), reverse=True)
+  if not steps:
     _err("--resume: the checkpoint folder holds no complete checkpoint")
   abstract = jax.tree_util.tree_map(
       lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype),
       dict(ts=ts_template, key=key_template, epoch=np.int64(0)))
-  tree = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
-  return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"])
+  for i, step in enumerate(steps):
+    try:
+      tree = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+    except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this checkpoint")
+      lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()] or [type(e).__name__]
+      why = next((ln for ln in lines if "OUT_OF_RANGE" in ln or "not valid" in ln or "corrupt" in ln.lower()), lines[-1])
+      print(f"train.ppo: checkpoint {step} in {mgr.directory} does not restore ({why[:200]}); "
+            f"{'trying the one before' if i + 1 < len(steps) else 'no older one'}", file=sys.stderr, flush=True)
+      continue
+    for bad in steps[:i]:
+      mgr.delete(bad)
+    return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"])
+  _err(f"--resume: none of the checkpoints {sorted(steps)} in {mgr.directory} restores (see the lines above)")
 
 
 def env_steps(ts) -> int:
