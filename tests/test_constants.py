@@ -128,3 +128,32 @@ def test_qp_defaults_are_osqp():
   for fn in (qp.solve, qp.factorize, qp.factorize_host):
     assert inspect.signature(fn).parameters["sigma"].default == 1e-6
   assert qp.RHO_INIT == 0.1 and qp.RHO_RANGE == (1e-6, 1e6) and qp.RHO_SEGMENT == 25
+
+
+def test_task_ranges_and_reward_weights():
+  """The MDP's numbers [A 6.4, 6.5]: command ranges, push magnitudes and the authors' reward weights and widths
+  (the one documented departure: r_pi 20 times wider, README)."""
+  from mjx_draco import tasks
+
+  t = tasks.TASKS
+  assert t["forward"].vx == (-0.925, 0.925) and t["forward"].cmd_levels == 11 and t["forward"].cmd_change is None
+  assert t["forward-changing"].vx == (-0.925, 0.925) and t["forward-changing"].cmd_change == (2.0, 5.0)
+  assert t["lateral"].vy == (-0.83, 0.83) and t["turning"].yaw_rate == (-1.27, 1.27)
+  assert t["push"].push and t["push"].vx == (-0.3, 0.3) and t["slope"].slope_deg == 11.5
+  assert t["no-mpc"].prior == "none" and all(v.prior == "mpc" for k, v in t.items() if k != "no-mpc")
+  assert tasks.PUSH_SHORT == (350.0, 0.0175) and tasks.PUSH_LONG == (35.0, 1.0)
+  assert tasks.PERTURB == dict(cmd_onset=(0.0, 1.0), init_base_vel=0.1, init_yaw_rate=0.1, init_upper_q=0.1)
+  hf = tasks.reward_config(t["forward"], "high")
+  assert (hf.alive, hf.w_ly, hf.s_ly, hf.w_lx, hf.w_yaw, hf.s_yaw, hf.w_zh, hf.w_rp) == (0.3, 2.0, 0.1, 1.5, 1.0, 0.1,
+                                                                                       1.0, 1.0)
+  assert hf.s_lx == pytest.approx(math.sqrt(0.1))
+  assert (hf.w_res_xy, hf.p_res_xy, hf.w_res_yaw, hf.p_res_yaw) == (1.0, 2.0, 3.0, 2.0)
+  assert (hf.w_lx_sw, hf.s_lx_sw, hf.w_ly_sw, hf.s_ly_sw, hf.w_pi, hf.s_pi) == (0.01, 0.01, 0.005, 0.2, 0.04, 2.0)
+  turn = tasks.reward_config(t["turning"], "high")
+  assert (turn.alive, turn.w_yaw, turn.w_lx, turn.s_lx, turn.w_pi) == (2.0, 1.5, 0.6, 0.05, 0.1)
+  assert turn.s_pi == pytest.approx(20.0 * math.sqrt(0.001))
+  lf = tasks.reward_config(t["forward"], "low")
+  assert (lf.w_ly, lf.w_lx, lf.w_lx_sym, lf.s_lx_sym, lf.w_res_xy, lf.p_res_xy, lf.w_res_yaw, lf.p_res_yaw) == (
+      1.5, 0.0, 0.75, 0.01, 0.5, 1.0, 2.0, 1.0)
+  assert (lf.w_lx_sw, lf.w_ly_sw, lf.w_pi) == (0.0, 0.0, 0.0)
+  assert CTRL.residual_scale == (0.05, 0.05, 0.05) and CTRL.residual_box == "extended"  # [A 6.3]

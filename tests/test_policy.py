@@ -75,6 +75,24 @@ def test_export_and_numpy_inference(tmp_path):
   np.testing.assert_allclose(np.asarray(p.as_jax()(jnp.asarray(obs))), a_np, atol=1e-5)  # jnp twin (rollouts)
 
 
+def test_numpy_policy_clips_after_normalising(tmp_path):
+  """Observations far outside the normaliser's range (a fall, a blown-up state): NumPy clips the normalised
+  value at +-60 as brax's JAX policy does, not the raw one. A small first layer keeps tanh out of saturation,
+  so clipping in the wrong place changes the action."""
+  nets, (norm, policy, value) = _params(jax.random.PRNGKey(4), random_weights=True)
+  policy = jax.tree_util.tree_map_with_path(
+      lambda p, x: 0.01 * x if "hidden_0" in jax.tree_util.keystr(p) and "kernel" in jax.tree_util.keystr(p) else x,
+      policy)
+  p = pol.load_policy(pol.export_npz(tmp_path / "far.npz", (norm, policy, value), _env_info()))
+  sign = np.where(np.random.default_rng(1).random((64, N_OBS)) < 0.5, -1.0, 1.0)
+  far = (np.asarray(norm.mean) + 500.0 * np.asarray(norm.std) * sign).astype(np.float32)
+  a_jax = np.clip(np.asarray(pol.jax_inference(nets, (norm, policy, value))(jnp.asarray(far))), -1.0, 1.0)
+  np.testing.assert_allclose(p(far), a_jax, atol=1e-5)
+  raw_clipped = np.clip(far, -60.0, 60.0)  # the wrong order gives other actions
+  wrong = np.clip(np.asarray(pol.jax_inference(nets, (norm, policy, value))(jnp.asarray(raw_clipped))), -1, 1)
+  assert np.abs(wrong - a_jax).max() > 1e-2
+
+
 def test_policy_file_errors(tmp_path):
   nets, params = _params(jax.random.PRNGKey(3), random_weights=False)
   p = pol.load_policy(pol.export_npz(tmp_path / "p.npz", params, _env_info()))
