@@ -372,6 +372,12 @@ def markdown(res) -> str:
                  f"{o[n]['survival']:.2f}, frontier {fr(o[n]['frontier'])}.")
   if len(names) > 1:
     lines.append(f"Seeds pooled: difference {ci(o['seeds']['diff_vs_zero'])}.")
+  split = [f"{n} at {r['command']:+.2f}: right stance {r[n]['survival_right_stance']:.2f}, left "
+           f"{r[n]['survival_left_stance']:.2f}" for r in res["rows"] for n in [ZERO] + names
+           if "survival_right_stance" in r[n] and "survival_left_stance" in r[n]
+           and abs(r[n]["survival_right_stance"] - r[n]["survival_left_stance"]) >= 0.25]
+  if split:
+    lines += ["", "Survival that depends on the initial stance (a difference of 0.25 or more): " + "; ".join(split) + "."]
   return "\n".join(lines) + "\n"
 
 
