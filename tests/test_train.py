@@ -146,6 +146,41 @@ def test_exploration_noise_and_probes(noise):
     assert not same.any()
 
 
+def test_nonfinite_steps_are_reset_and_counted():
+  """An env whose observation turns NaN (every 4th step of this toy env) is ended and restarted within the
+  step; the transition carries reward 0 and a finite observation, the update stays finite, and the epoch
+  counts every such step (training and probe envs)."""
+  from brax.envs import base
+
+  class Blowup(base.Env):
+    observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 50, ("switch",)
+
+    def reset(self, rng):
+      z = jnp.zeros(())
+      return base.State(pipeline_state=z, obs=jnp.zeros(2), reward=z, done=z, metrics={"switch": z}, info={})
+
+    def step(self, state, action):
+      t = state.pipeline_state + 1
+      obs = jnp.where(t % 4 == 0, jnp.nan, jnp.stack([t, 1.0]))
+      return state.replace(pipeline_state=t, obs=obs, reward=1.0 - jnp.sum(action ** 2),
+                           metrics={"switch": jnp.zeros(())})
+
+  args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
+                         "--timesteps", "96", "--probe-envs", "2", "--no-stagger"])
+  trainer = ppo.Trainer(ppo.resolve(args), env=Blowup())
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  st = trainer.reset_envs(jax.random.PRNGKey(1))
+  step = jax.jit(lambda env, k: trainer._actor_step(ts.normalizer_params, ts.params.policy, env, k))
+  for i in range(4):
+    st, tr = step(st, jax.random.PRNGKey(i))
+  assert np.isfinite(np.asarray(tr.next_observation)).all() and (np.asarray(tr.reward) == 0.0).all()
+  assert (np.asarray(tr.discount) == 0.0).all() and (np.asarray(st["st"].pipeline_state) == 0.0).all()
+  ts2, _, stats = trainer.epoch(ts, trainer.reset_envs(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+  assert float(stats["count/nonfinite"]) == 3 * (4 + 2 * 2)  # steps 4, 8, 12 of every env
+  assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(ts2.params))
+  assert ppo.epoch_metrics(stats)["train/nonfinite"] == 24.0
+
+
 _RUNS = {}  # the single-seed run of test_train_resume_export, for the population test
 
 
@@ -171,7 +206,7 @@ def test_train_resume_export(tmp_path):
   assert run["stagger"]  # kept for --resume
   trainer = ppo.Trainer(run)
   template = trainer.init_state(jax.random.PRNGKey(0))
-  ts, key, epoch = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
+  ts, key, epoch, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
   assert epoch == 2 and ppo.env_steps(ts) == 128
   adam = ts.optimizer_state[1][0]
   assert int(adam.count) == 2 * run["ppo"]["num_updates_per_batch"] * run["ppo"]["num_minibatches"]
@@ -193,10 +228,18 @@ def test_train_resume_export(tmp_path):
   assert ppo.main(["--resume", "--out", str(out), "--timesteps", "192", "--no-progress"]) == 0
   rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
   assert [r["env_steps"] for r in rows] == [64, 128, 192] and rows[-1]["epoch"] == 3
-  ts2, _, epoch2 = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
+  ts2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
   assert epoch2 == 3 and int(ts2.optimizer_state[1][0].count) == 3 * 10 * run["ppo"]["num_minibatches"]
   with pytest.raises(SystemExit, match="already holds a run"):
     ppo.main(base + ["--timesteps", "128"])
+  # Exact continuation: the checkpoint holds the env states and the key, so 128 steps + resume to 192 is the
+  # uninterrupted 192-step run.
+  straight = tmp_path / "straight"
+  argv = list(base)
+  argv[argv.index("--out") + 1] = str(straight)
+  _, ts_straight, _ = ppo.train(ppo.resolve(ppo.parse_args(argv + ["--timesteps", "192"])), progress=False)
+  for a, b in zip(jax.tree_util.tree_leaves(ts2.params), jax.tree_util.tree_leaves(ts_straight.params)):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-6)
 
   # A copy resumed with --out COPY continues in the copy and leaves the original byte for byte; a damaged
   # newest checkpoint is reported in one line and the older one taken.

@@ -13,8 +13,9 @@ only). One jitted epoch = several updates; nothing syncs with the host inside it
 the progress bar (env steps/s, reward per step, episode length and reward of the episodes that
 ended), TensorBoard scalars (every reward term as `reward/<term>`, episode sums), a line of
 `metrics.jsonl`; at each checkpoint and at the end: `checkpoints/`, `policy.npz`, `config.json`
-and `learning_curve.png` in the run folder. A resumed run re-initialises the env states (new
-episodes) and keeps everything else.
+and `learning_curve.png` in the run folder. A checkpoint also holds the env states and the loop key, so a
+resumed run continues exactly as the uninterrupted one would (checkpoints without env states, from older
+runs, resume with new episodes); a damaged newest checkpoint is skipped for the one before.
 
 Several local devices (`--devices N`, default all of them) train data-parallel the way brax's
 `ppo.train` does: each device steps envs / N envs, the epoch is `jax.pmap`ed over the axis `i`,
@@ -361,6 +362,12 @@ class Trainer:
       keys = self._split_over_devices(jnp.reshape(keys, (self.n_devices, -1) + keys.shape[1:]))
     return self._reset(keys)
 
+  def place_envs(self, env):
+    """Env states restored on the host, laid out as `reset_envs` lays them out (sharded over the devices)."""
+    if self.axis is None:
+      return jax.tree_util.tree_map(jnp.asarray, env)
+    return jax.tree_util.tree_map(self._split_over_devices, env)
+
   def _split_over_devices(self, x):
     """Slice i of x's leading axis onto device i (pmap refuses an input committed to one device, e.g. a
     key restored from a checkpoint)."""
@@ -378,7 +385,7 @@ class Trainer:
       return (st, k_next), data
 
     (env_state, _), data = jax.lax.scan(collect, (env_state, k_unroll), (), length=self.n_unrolls)
-    probe = {}
+    probe = {"count/nonfinite": jnp.sum(data.extras["state_extras"]["nonfinite"])}  # training and probe envs
     if self.n_probe:
       e, p = self.envs_local, self.n_probe
       probe["probe/zero_reward_per_step"] = jnp.mean(data.reward[:, :, e:e + p])
@@ -440,11 +447,19 @@ class Trainer:
       kind = jnp.asarray(np.repeat([0, 1, 2], [self.envs_local, self.n_probe, self.n_probe]))[:, None]
       action = jnp.where(kind == 0, action, jnp.where(kind == 1, 0.0, dist.postprocess(loc)))
     nst = self.wrapped.step(st, action)
+    # A non-finite observation or reward (an env that blew up) ends that env's episode here: reward 0, done,
+    # and the env restarts from its first state (as brax's auto-reset does), so no update sees the values.
+    bad = ~(jnp.isfinite(nst.obs).all(-1) & jnp.isfinite(nst.reward))
+    where = lambda first, x: jnp.where(jnp.reshape(bad, bad.shape + (1,) * (x.ndim - 1)), first, x)  # noqa: E731
+    nst = nst.replace(pipeline_state=jax.tree_util.tree_map(where, nst.info["first_pipeline_state"], nst.pipeline_state),
+                      obs=where(nst.info["first_obs"], nst.obs), reward=jnp.where(bad, 0.0, nst.reward),
+                      done=jnp.where(bad, 1.0, nst.done))
     from brax.training import types
 
+    state_extras = {x: nst.info[x] for x in extra}
+    state_extras["nonfinite"] = bad.astype(jnp.float32)
     tr = types.Transition(observation=st.obs, action=action, reward=nst.reward, discount=1 - nst.done,
-                          next_observation=nst.obs,
-                          extras=dict(policy_extras=extras, state_extras={x: nst.info[x] for x in extra}))
+                          next_observation=nst.obs, extras=dict(policy_extras=extras, state_extras=state_extras))
     return dict(st=nst, eps=eps), tr
 
   def _epoch_fn(self, ts, env_state, key):
@@ -507,6 +522,8 @@ def epoch_metrics(stats: dict) -> dict:
       out[f"train/{k}"] = s.pop(k)
     elif k.startswith("probe/"):
       out[k] = s.pop(k)
+    elif k.startswith("count/"):  # totals over the epoch
+      out[f"train/{k[len('count/'):]}"] = s.pop(k)
   if "probe/policy_reward_per_step" in out:
     out["probe/gain_per_step"] = out["probe/policy_reward_per_step"] - out["probe/zero_reward_per_step"]
   if n > 0:
@@ -527,38 +544,50 @@ def _manager(out: pathlib.Path):
                                options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
 
 
-def save_checkpoint(mgr, epoch: int, ts, key):
+def save_checkpoint(mgr, epoch: int, ts, key, env=None):
+  """The training state, the loop key and (for an exact continuation) the env states after `epoch`."""
   import orbax.checkpoint as ocp
 
   tree = dict(ts=ts, key=jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key,
               epoch=np.int64(epoch))
+  if env is not None:
+    tree["env"] = env
   mgr.save(epoch, args=ocp.args.StandardSave(tree))
   mgr.wait_until_finished()
 
 
-def restore_checkpoint(mgr, ts_template, key_template):
-  """(training state, key, epoch) of the newest checkpoint that restores completely. A damaged newer one is
-  reported in one line and deleted (the run continues from the older one and writes its epochs again)."""
+def _abstract(tree):
+  return jax.tree_util.tree_map(
+      lambda x: x if isinstance(x, jax.ShapeDtypeStruct) else jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype),
+      tree)
+
+
+def restore_checkpoint(mgr, ts_template, key_template, env_template=None):
+  """(training state, key, epoch, env states or None) of the newest checkpoint that restores completely
+  (env states: with env_template, from checkpoints that hold them). A damaged newer checkpoint is reported
+  in one line and deleted (the run continues from the older one and writes its epochs again)."""
   import orbax.checkpoint as ocp
 
   steps = sorted(mgr.all_steps(), reverse=True)
   if not steps:
     _err("--resume: the checkpoint folder holds no complete checkpoint")
-  abstract = jax.tree_util.tree_map(
-      lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype),
-      dict(ts=ts_template, key=key_template, epoch=np.int64(0)))
+  base = dict(ts=ts_template, key=key_template, epoch=np.int64(0))
+  layouts = ([dict(base, env=env_template)] if env_template is not None else []) + [base]
   for i, step in enumerate(steps):
-    try:
-      tree = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
-    except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this checkpoint")
-      lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()] or [type(e).__name__]
-      why = next((ln for ln in lines if "OUT_OF_RANGE" in ln or "not valid" in ln or "corrupt" in ln.lower()), lines[-1])
-      print(f"train.ppo: checkpoint {step} in {mgr.directory} does not restore ({why[:200]}); "
-            f"{'trying the one before' if i + 1 < len(steps) else 'no older one'}", file=sys.stderr, flush=True)
-      continue
-    for bad in steps[:i]:
-      mgr.delete(bad)
-    return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"])
+    why = None
+    for layout in layouts:  # with env states first; checkpoints written before they were saved hold none
+      try:
+        tree = mgr.restore(step, args=ocp.args.StandardRestore(_abstract(layout)))
+      except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this layout")
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()] or [type(e).__name__]
+        why = why or next((ln for ln in lines if "OUT_OF_RANGE" in ln or "not valid" in ln or "corrupt" in ln.lower()),
+                          lines[-1])
+        continue
+      for bad in steps[:i]:
+        mgr.delete(bad)
+      return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), tree.get("env")
+    print(f"train.ppo: checkpoint {step} in {mgr.directory} does not restore ({why[:200]}); "
+          f"{'trying the one before' if i + 1 < len(steps) else 'no older one'}", file=sys.stderr, flush=True)
   _err(f"--resume: none of the checkpoints {sorted(steps)} in {mgr.directory} restores (see the lines above)")
 
 
@@ -679,20 +708,28 @@ def train(run: dict, progress: bool = True, env=None):
   key = stack([k[1] for k in keys])
   mgrs = [_manager(pathlib.Path(m["out"])) for m in members]
   epoch0 = 0
+  split = jax.vmap(jax.random.split) if pop > 1 else jax.random.split
+  env_state = None
   if run.get("resume"):
-    restored = [restore_checkpoint(mgr, trainer.member(ts, i), trainer.member(key, i)) for i, mgr in enumerate(mgrs)]
+    env_shape = jax.eval_shape(trainer.reset_envs, key)  # the layout of this run's env states
+    restored = [restore_checkpoint(mgr, trainer.member(ts, i), trainer.member(key, i), trainer.member(env_shape, i))
+                for i, mgr in enumerate(mgrs)]
     epochs = {r[2] for r in restored}
     if len(epochs) > 1:
       _err(f"--resume: the seeds' checkpoints are at different epochs {sorted(epochs)}")
     ts, key, epoch0 = stack([r[0] for r in restored]), stack([r[1] for r in restored]), restored[0][2]
-    print(f"resumed {out} at {env_steps(trainer.member(ts, 0))} env steps (epoch {epoch0})", flush=True)
+    exact = all(r[3] is not None for r in restored)
+    if exact:  # the env states and the key as the uninterrupted run had them: the same continuation
+      env_state = trainer.place_envs(stack([r[3] for r in restored]))
+    print(f"resumed {out} at {env_steps(trainer.member(ts, 0))} env steps (epoch {epoch0})"
+          f"{'' if exact else '; the checkpoint holds no env states: new episodes'}", flush=True)
   host_ts = ts  # un-replicated (device 0's copy): step count, checkpoints, outputs
   histories = [load_history(pathlib.Path(m["out"]), env_steps(trainer.member(ts, 0))) for m in members]
-  split = jax.vmap(jax.random.split) if pop > 1 else jax.random.split
-  fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if pop > 1 else jax.random.fold_in
-  ks = split(fold(key, epoch0))
-  key, k_env = (ks[:, 0], ks[:, 1]) if pop > 1 else (ks[0], ks[1])
-  env_state = trainer.reset_envs(k_env)
+  if env_state is None:
+    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if pop > 1 else jax.random.fold_in
+    ks = split(fold(key, epoch0))
+    key, k_env = (ks[:, 0], ks[:, 1]) if pop > 1 else (ks[0], ks[1])
+    env_state = trainer.reset_envs(k_env)
   ts = trainer.replicate(ts)
   from tensorboardX import SummaryWriter
 
@@ -750,7 +787,7 @@ def train(run: dict, progress: bool = True, env=None):
             f"{gain}, ep_len {mean('train/episode_length'):.1f}", flush=True)
     final = n >= run["timesteps"]
     if epoch % run["ckpt_every"] == 0 or final:
-      _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories)
+      _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, env=jax.device_get(env_state))
   if bar is not None:
     bar.close()
   if last is None:  # nothing left to do (resumed a finished run)
@@ -768,13 +805,13 @@ def train(run: dict, progress: bool = True, env=None):
   return trainer, host_ts, (histories if pop > 1 else histories[0])
 
 
-def _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, checkpoint=True):
+def _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, checkpoint=True, env=None):
   """Checkpoint and outputs of every policy; with several seeds also the run's own config.json (for
   --resume) and the learning curves with their spread."""
   for i, (m, mgr) in enumerate(zip(members, mgrs)):
     ts_i = trainer.member(host_ts, i)
     if checkpoint:
-      save_checkpoint(mgr, epoch, ts_i, trainer.member(key, i))
+      save_checkpoint(mgr, epoch, ts_i, trainer.member(key, i), None if env is None else trainer.member(env, i))
     write_outputs(pathlib.Path(m["out"]), m, trainer, ts_i, histories[i])
   if len(members) > 1:
     out = pathlib.Path(run["out"])
