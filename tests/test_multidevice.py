@@ -185,7 +185,8 @@ def _child_train(out: str) -> dict:
 
   # checkpoint and export: device 0's copy
   template = trainer.init_state(jax.random.PRNGKey(0))
-  ck, _, epoch, _ = ppo.restore_checkpoint(ppo._manager(out_p), template, jax.random.PRNGKey(0))
+  ck, _, epoch, _ = ppo.restore_checkpoint(ppo._manager(out_p), template, jax.random.PRNGKey(0),
+                                           jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   r.update(ckpt_epoch=epoch, ckpt_equals_host=all(
       np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(ck), jax.tree_util.tree_leaves(ts))))
   p = pol.load_policy(out_p / "policy.npz")
@@ -198,7 +199,8 @@ def _child_train(out: str) -> dict:
   # resume with the same (default: all) device count
   assert ppo.main(["--resume", "--out", out, "--timesteps", "192", "--no-progress"]) == 0
   rows = [json.loads(x) for x in (out_p / "metrics.jsonl").read_text().splitlines()]
-  ck2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out_p), template, jax.random.PRNGKey(0))
+  ck2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out_p), template, jax.random.PRNGKey(0),
+                                           jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   r.update(resume_steps=[x["env_steps"] for x in rows], resume_epoch=epoch2,
            resume_adam_count=int(ck2.optimizer_state[1][0].count),
            timing=dict(train_s=round(t_train, 1), checks_s=round(t1 - t0 - t_train, 1),

@@ -206,7 +206,8 @@ def test_train_resume_export(tmp_path):
   assert run["stagger"]  # kept for --resume
   trainer = ppo.Trainer(run)
   template = trainer.init_state(jax.random.PRNGKey(0))
-  ts, key, epoch, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
+  ts, key, epoch, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0),
+                                           jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   assert epoch == 2 and ppo.env_steps(ts) == 128
   adam = ts.optimizer_state[1][0]
   assert int(adam.count) == 2 * run["ppo"]["num_updates_per_batch"] * run["ppo"]["num_minibatches"]
@@ -228,7 +229,8 @@ def test_train_resume_export(tmp_path):
   assert ppo.main(["--resume", "--out", str(out), "--timesteps", "192", "--no-progress"]) == 0
   rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
   assert [r["env_steps"] for r in rows] == [64, 128, 192] and rows[-1]["epoch"] == 3
-  ts2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0))
+  ts2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0),
+                                           jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   assert epoch2 == 3 and int(ts2.optimizer_state[1][0].count) == 3 * 10 * run["ppo"]["num_minibatches"]
   with pytest.raises(SystemExit, match="already holds a run"):
     ppo.main(base + ["--timesteps", "128"])

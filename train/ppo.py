@@ -551,9 +551,22 @@ def save_checkpoint(mgr, epoch: int, ts, key, env=None):
   tree = dict(ts=ts, key=jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key,
               epoch=np.int64(epoch))
   if env is not None:
-    tree["env"] = env
+    tree["env"] = _flat_env(env)
   mgr.save(epoch, args=ocp.args.StandardSave(tree))
   mgr.wait_until_finished()
+
+
+def _flat_env(env) -> dict:
+  """Env states as {leaf index: array} without the empty leaves (orbax cannot store zero-size arrays; MJX
+  data has some), `_unflat_env` restores the tree from a template of the same layout."""
+  return {str(i): x for i, x in enumerate(jax.tree_util.tree_leaves(env))
+          if int(np.prod(getattr(x, "shape", np.shape(x)))) > 0}
+
+
+def _unflat_env(flat: dict, template):
+  leaves, treedef = jax.tree_util.tree_flatten(template)
+  return jax.tree_util.tree_unflatten(treedef, [flat[str(i)] if str(i) in flat else np.zeros(x.shape, x.dtype)
+                                                for i, x in enumerate(leaves)])
 
 
 def _abstract(tree):
@@ -562,17 +575,18 @@ def _abstract(tree):
       tree)
 
 
-def restore_checkpoint(mgr, ts_template, key_template, env_template=None):
-  """(training state, key, epoch, env states or None) of the newest checkpoint that restores completely
-  (env states: with env_template, from checkpoints that hold them). A damaged newer checkpoint is reported
-  in one line and deleted (the run continues from the older one and writes its epochs again)."""
+def restore_checkpoint(mgr, ts_template, key_template, env_template):
+  """(training state, key, epoch, env states or None) of the newest checkpoint that restores completely; the
+  templates give the layout (env_template: `jax.eval_shape(trainer.reset_envs, key)`; checkpoints of older runs
+  hold no env states: None). A damaged newer checkpoint is reported in one line and deleted (the run
+  continues from the older one and writes its epochs again)."""
   import orbax.checkpoint as ocp
 
   steps = sorted(mgr.all_steps(), reverse=True)
   if not steps:
     _err("--resume: the checkpoint folder holds no complete checkpoint")
   base = dict(ts=ts_template, key=key_template, epoch=np.int64(0))
-  layouts = ([dict(base, env=env_template)] if env_template is not None else []) + [base]
+  layouts = [dict(base, env=_flat_env(env_template)), base]
   for i, step in enumerate(steps):
     why = None
     for layout in layouts:  # with env states first; checkpoints written before they were saved hold none
@@ -585,7 +599,8 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template=None):
         continue
       for bad in steps[:i]:
         mgr.delete(bad)
-      return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), tree.get("env")
+      env = _unflat_env(tree["env"], env_template) if "env" in tree else None
+      return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), env
     print(f"train.ppo: checkpoint {step} in {mgr.directory} does not restore ({why[:200]}); "
           f"{'trying the one before' if i + 1 < len(steps) else 'no older one'}", file=sys.stderr, flush=True)
   _err(f"--resume: none of the checkpoints {sorted(steps)} in {mgr.directory} restores (see the lines above)")
