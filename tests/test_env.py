@@ -149,6 +149,21 @@ def test_zero_residual_is_the_mpc_controller(hf_walk):
   np.testing.assert_array_equal(q_env, qpos)
 
 
+def test_turning_previous_action_yaw_is_relative_to_the_step_start():
+  """Turning at 1 rad/s with zero residual: the footstep the swing follows is turned by the MPC's per-step yaw
+  gamma = yaw_rate T_s, so the observed previous-action yaw, measured from the step's start heading yaw0,
+  reads gamma (from the MPC frame, already turned by gamma, it would read about 0)."""
+  env = env_mod.make("forward", vx=(0.0, 0.0), yaw_rate=(1.0, 1.0), cmd_change=None, stance="right",
+                     **tasks.NO_PERTURB)  # forward's reward constants: the HF tests' compiled program
+  states = _rollout(env, 2, 40, HF_EPISODE, action_fn=lambda i: jnp.zeros((2, 3)))
+  i_yaw = env.obs_layout.index("prev_yaw")
+  gamma = 1.0 * env.ctrl.cfg.t_s
+  planned = [s for s in states[20:] if bool(np.asarray(s.info["ctrl"].planned)[0])]
+  assert len(planned) >= 5
+  for s in planned:
+    np.testing.assert_allclose(float(np.asarray(s.obs)[0, i_yaw]), gamma, atol=0.02)
+
+
 def test_hf_rewards_vs_numpy(hf_walk):
   env, states, _, _ = hf_walk
   lay = env.obs_layout
