@@ -413,12 +413,12 @@ def plot(res, path):
 
 def main(argv=None):
   args = parse_args(argv)
-  res = compare(args)
   out = pathlib.Path(args.out)
-  try:
+  try:  # before the rollouts, so that a bad --out costs nothing
     out.mkdir(parents=True, exist_ok=True)
   except OSError as e:
-    _err(f"cannot write --out {out}: {e}")
+    _err(f"cannot write --out {out}: {e.strerror or e}")
+  res = compare(args)
   (out / "compare.json").write_text(json.dumps(res, indent=1))
   md = markdown(res)
   (out / "compare.md").write_text(md)

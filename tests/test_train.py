@@ -31,6 +31,23 @@ def test_arguments_are_validated(tmp_path):
   assert "cannot be used with batch_size" in _cli_error("--envs", "3", "--batch-size", "4", "--num-minibatches", "2",
                                                           tmp_path=tmp_path)
   assert "no checkpoint in" in _cli_error("--resume", "--out", str(tmp_path / "empty"), tmp_path=tmp_path)
+  assert "--seeds expects comma-separated integers" in _cli_error("--seeds", "1,b", tmp_path=tmp_path)
+  assert "--seeds needs distinct integers" in _cli_error("--seeds", "1,1", tmp_path=tmp_path)
+  assert "--probe-envs must be >= 0" in _cli_error("--probe-envs", "-1", tmp_path=tmp_path)
+  (tmp_path / "file").write_text("")
+  assert "cannot write --out" in _cli_error("--out", str(tmp_path / "file" / "run"), tmp_path=tmp_path)
+
+
+def test_compare_arguments_are_validated(tmp_path):
+  from eval import compare
+
+  for argv, msg in ((["--episodes", "0"], "--episodes must be >= 1"), (["--bootstrap", "10"], "--bootstrap must be"),
+                    (["--out", str(tmp_path / "f" / "x")], "cannot write --out"),
+                    (["--policy", str(tmp_path / "missing.npz")], "policy file not found")):
+    (tmp_path / "f").write_text("")
+    full = ["--policy", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "o")] + argv
+    with pytest.raises(SystemExit, match=msg):
+      compare.main(full)
 
 
 def test_batch_adaptation():

@@ -168,6 +168,10 @@ def resolve(args):
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   if _has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+  try:
+    out.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    _err(f"cannot write --out {out}: {e.strerror or e}")
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
   from eval import rollout as rollout_mod  # pylint: disable=import-outside-toplevel
