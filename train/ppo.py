@@ -483,7 +483,10 @@ class Trainer:
 
   def member(self, tree, k: int):
     """Policy k's slice of a population pytree (the tree itself for one seed)."""
-    return tree if self.pop == 1 else jax.tree_util.tree_map(lambda x: x[k], tree)
+    if self.pop == 1:
+      return tree
+    return jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x[k], tree)
 
   def epoch(self, ts, env_state, key):
     """One compiled epoch; (training state, env states, stats), stats un-replicated (with several seeds every
