@@ -320,10 +320,11 @@ class Trainer:
 
   def _reset_all(self, keys):
     """Env states of one policy: the training envs (keys) and, with probes, n_probe envs stepped with the zero
-    residual and n_probe with the deterministic policy (keys drawn from the first training key), in one batch
-    (training envs first), so that one compiled env step serves all of them."""
-    if self.n_probe:
-      keys = jnp.concatenate([keys, jax.random.split(jax.random.fold_in(keys[0], 0x9B0E), 2 * self.n_probe)])
+    residual and n_probe with the deterministic policy (the same keys for both groups, drawn from the first
+    training key), in one batch (training envs first), so that one compiled env step serves all of them."""
+    if self.n_probe:  # both probe groups start the same episodes, so their difference is paired
+      probe = jax.random.split(jax.random.fold_in(keys[0], 0x9B0E), self.n_probe)
+      keys = jnp.concatenate([keys, probe, probe])
     eps = jax.random.normal(jax.random.fold_in(keys[0], 0xE95), (keys.shape[0], self.env.action_size))
     return dict(st=self._reset_one(keys), eps=eps)
 
