@@ -369,6 +369,15 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
   with pytest.raises(SystemExit, match="holds no policy"):
     compare.main(["--policy", str(tmp_path / "c"), "--out", str(tmp_path / "c3")] + common)
+  low = dict(env.config_dict(), obs_layout=list(env_mod.LOW_OBS))  # a policy of another observation layout
+  nets_low = pol.make_networks(len(env_mod.LOW_OBS), 3, preprocess_observations_fn=running_statistics.normalize)
+  p_low = (running_statistics.init_state(jax.ShapeDtypeStruct((len(env_mod.LOW_OBS),), jnp.float32)),
+           nets_low.policy_network.init(k1), nets_low.value_network.init(k2))
+  other = pol.export_npz(tmp_path / "low.npz", p_low, low)
+  with pytest.raises(SystemExit, match="observation layout mismatch"):
+    compare.main(["--policy", str(other), "--out", str(tmp_path / "c4")] + common)
+  with pytest.raises(SystemExit, match="compare seeds of one recipe"):
+    compare.main(["--policy", f"{zero},{other}", "--out", str(tmp_path / "c5")] + common)
 
 
 def test_compare_statistics():
