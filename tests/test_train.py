@@ -111,25 +111,29 @@ def test_stagger_spreads_first_episodes():
   np.testing.assert_array_equal(second, length)
 
 
-class _Tick:
-  """A brax Env of no physics whose 'footstep' ends every 3 steps (the `switch` metric DracoEnv reports)."""
+def _toy_env(obs_reward_switch):
+  """A brax Env of no physics: the state is a step count t; obs_reward_switch(t, action) -> (obs (2,), reward,
+  switch) gives what a step shows (`switch`: the leg-switch metric DracoEnv reports)."""
+  from brax.envs import base
 
-  def __new__(cls):
-    from brax.envs import base
+  class Env(base.Env):
+    observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 50, ("switch",)
 
-    class Env(base.Env):
-      observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 50, ("switch",)
+    def reset(self, rng):
+      z = jnp.zeros(())
+      return base.State(pipeline_state=z, obs=jnp.zeros(2), reward=z, done=z, metrics={"switch": z}, info={})
 
-      def reset(self, rng):
-        z = jnp.zeros(())
-        return base.State(pipeline_state=z, obs=jnp.zeros(2), reward=z, done=z, metrics={"switch": z}, info={})
+    def step(self, state, action):
+      t = state.pipeline_state + 1
+      obs, reward, switch = obs_reward_switch(t, action)
+      return state.replace(pipeline_state=t, obs=obs, reward=reward, metrics={"switch": switch})
 
-      def step(self, state, action):
-        t = state.pipeline_state + 1
-        return state.replace(pipeline_state=t, obs=jnp.stack([t, 0.0 * t]), reward=-jnp.sum(action ** 2),
-                             metrics={"switch": (t % 3 == 0).astype(jnp.float32)})
+  return Env()
 
-    return Env()
+
+def _Tick():
+  """A toy env whose 'footstep' ends every 3 steps."""
+  return _toy_env(lambda t, a: (jnp.stack([t, 0.0 * t]), -jnp.sum(a ** 2), (t % 3 == 0).astype(jnp.float32)))
 
 
 @pytest.mark.parametrize("noise", ["footstep", "step"])
@@ -167,24 +171,11 @@ def test_nonfinite_steps_are_reset_and_counted():
   """An env whose observation turns NaN (every 4th step of this toy env) is ended and restarted within the
   step; the transition carries reward 0 and a finite observation, the update stays finite, and the epoch
   counts every such step (training and probe envs)."""
-  from brax.envs import base
-
-  class Blowup(base.Env):
-    observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 50, ("switch",)
-
-    def reset(self, rng):
-      z = jnp.zeros(())
-      return base.State(pipeline_state=z, obs=jnp.zeros(2), reward=z, done=z, metrics={"switch": z}, info={})
-
-    def step(self, state, action):
-      t = state.pipeline_state + 1
-      obs = jnp.where(t % 4 == 0, jnp.nan, jnp.stack([t, 1.0]))
-      return state.replace(pipeline_state=t, obs=obs, reward=1.0 - jnp.sum(action ** 2),
-                           metrics={"switch": jnp.zeros(())})
-
+  blowup = _toy_env(lambda t, a: (jnp.where(t % 4 == 0, jnp.nan, jnp.stack([t, 1.0])), 1.0 - jnp.sum(a ** 2),
+                                  jnp.zeros(())))
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger"])
-  trainer = ppo.Trainer(ppo.resolve(args), env=Blowup())
+  trainer = ppo.Trainer(ppo.resolve(args), env=blowup)
   ts = trainer.init_state(jax.random.PRNGKey(0))
   st = trainer.reset_envs(jax.random.PRNGKey(1))
   step = jax.jit(lambda env, k: trainer._actor_step(ts.normalizer_params, ts.params.policy, env, k))
