@@ -283,7 +283,7 @@ class Trainer:
         vf_coefficient=c["vf_loss_coefficient"])
     self.n_devices = int(run.get("devices", 1))
     self.axis = AXIS if self.n_devices > 1 else None  # None: the single-device (jit) path
-    self.pop = len(run.get("seeds") or [run["seed"]])  # policies trained together (vmapped), --seeds
+    self.pop = len(member_runs(run))  # policies trained together (vmapped), --seeds
     self.n_probe = int(run.get("probe_envs", 0))
     self.noise = run["ppo"].get("noise", "step")  # runs written before --noise existed drew it every step
     self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=self.axis, has_aux=True)
@@ -660,26 +660,11 @@ CURVES = (("train/reward_per_step", "training (with exploration noise)", "C0"),
 
 def plot_curve(history: list, path: pathlib.Path):
   """learning_curve.png of one policy: reward per step of the training envs and of the probes, and the gain."""
-  import matplotlib
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-
-  if not history:
-    return
-  x = np.array([h["env_steps"] for h in history])
-  fig, ax = _curve_axes(plt)
-  for k, label, col in CURVES:
-    if k in history[-1]:
-      ax[0].plot(x, [h.get(k, np.nan) for h in history], "o-", ms=2, color=col, label=label)
-  if "probe/gain_per_step" in history[-1]:
-    ax[1].plot(x, [h.get("probe/gain_per_step", np.nan) for h in history], "o-", ms=2, color="C2")
-  ax[0].legend(fontsize=8)
-  _save_fig(fig, plt, path)
+  plot_population([history], None, path)
 
 
-def plot_population(histories: list, seeds: list, path: pathlib.Path):
-  """learning_curves.png of several seeds: the mean over seeds and its min-max band."""
+def plot_population(histories: list, seeds, path: pathlib.Path):
+  """The learning curves of one policy (seeds None) or of several seeds: their mean and min-max band."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -695,10 +680,14 @@ def plot_population(histories: list, seeds: list, path: pathlib.Path):
     if k not in histories[0][n - 1]:
       continue
     y = np.array([[r.get(k, np.nan) for r in h[:n]] for h in histories])
+    if seeds is None:
+      a.plot(x, y[0], "o-", ms=2, color=col, label=label)
+      continue
     a.plot(x, np.nanmean(y, 0), "-", color=col, label=f"{label}, mean of {len(seeds)} seeds")
     a.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), color=col, alpha=0.2)
   ax[0].legend(fontsize=8)
-  ax[0].set_title(f"seeds {', '.join(map(str, seeds))}: mean and min-max band", fontsize=9)
+  if seeds is not None:
+    ax[0].set_title(f"seeds {', '.join(map(str, seeds))}: mean and min-max band", fontsize=9)
   _save_fig(fig, plt, path)
 
 
