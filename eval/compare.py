@@ -26,6 +26,7 @@ grid (0 included) keeps survival >= 95 %. Writes compare.json, compare.md and co
 import argparse
 import json
 import pathlib
+import re
 import sys
 import time
 
@@ -73,7 +74,7 @@ def parse_args(argv=None):
   p.add_argument("--task", default=None, help="must match the policies' task if given")
   p.add_argument("--pushes", action="store_true", help="also push the torso (the push task's schedule)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs (default 2000)")
-  args = p.parse_args(argv)
+  args = p.parse_args(glue_negative_lists(argv))
   if args.episodes < 1:
     _err("--episodes must be >= 1")
   if args.episode_length < 0:
@@ -131,6 +132,25 @@ def parse_commands(text: str) -> list[float]:
     return [float(v) for v in text.split(",")]
   except ValueError:
     raise ValueError(f"--commands expects comma-separated numbers, got '{text}'") from None
+
+
+# A list of numbers whose first one is negative: argparse takes '-0.9,0.9' for an option, not a value.
+_NEGATIVE_LIST = re.compile(r"-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,[-+]?\d*\.?\d*(?:[eE][-+]?\d+)?)+")
+
+
+def glue_negative_lists(argv, flags=("--commands",)):
+  """argv with '--commands -0.9,0.9' rewritten to '--commands=-0.9,0.9' (for each of `flags`), so a list
+  that starts with a negative number reaches the flag instead of failing as 'expected one argument'."""
+  argv = list(sys.argv[1:] if argv is None else argv)
+  out, i = [], 0
+  while i < len(argv):
+    if argv[i] in flags and i + 1 < len(argv) and _NEGATIVE_LIST.fullmatch(argv[i + 1]):
+      out.append(f"{argv[i]}={argv[i + 1]}")
+      i += 2
+    else:
+      out.append(argv[i])
+      i += 1
+  return out
 
 
 def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):

@@ -172,3 +172,17 @@ def test_learning_curves_bad_input_is_one_line(tmp_path, capsys):
       learning_curves.main(argv + ["--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert msg in err and err.count("\n") == 1
+
+
+def test_negative_lists_reach_their_flags():
+  """'--commands -0.9,0.9' is a value, not an unknown option (argparse alone fails it with 'expected one
+  argument'); the same for a law with a negative gain."""
+  from eval import compare
+  args = residual_laws.parse_args(["--law", "-0.1,0.02", "--commands", "-0.9,-0.6,0.3", "--out", "x"])
+  assert args.values == [-0.9, -0.6, 0.3]
+  assert args.law[0][:2] == (-0.1, 0.02)
+  args = compare.parse_args(["--policy", "p.npz", "--out", "x", "--commands", "-1e-1,-0.5"])
+  assert compare.parse_commands(args.commands) == [-0.1, -0.5]
+  # A lone negative number and other flags' values pass through untouched.
+  assert compare.glue_negative_lists(["--commands", "-0.5", "--out", "-0.9,0.9"]) == [
+      "--commands", "-0.5", "--out", "-0.9,0.9"]

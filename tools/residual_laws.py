@@ -55,7 +55,7 @@ def parse_args(argv=None):
   p.add_argument("--seed", type=int, default=10_000, help="held-out seed (default eval.compare's, 10000)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
   p.add_argument("--out", default="out/residual_laws", help="output folder (default out/residual_laws)")
-  args = p.parse_args(argv)
+  args = p.parse_args(compare.glue_negative_lists(argv, ("--commands", "--law")))
   try:
     args.values = compare.parse_commands(args.commands)
     args.ctrl = controller.parse_overrides(args.ctrl)
