@@ -48,10 +48,11 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("wbc_push_stats", ["plan0"], "variant 'plan0' sets plan_midstep, which is not a WbcConfig field"),
     ("wbc_push_stats", ["--start", "8"], "--start (8.0 s) must be before the end of the run (--seconds 7.0)"),
     ("wbc_push_stats", ["--out", "pyproject.toml"], "--out: pyproject.toml is a file, not a folder"),
-    ("residual_laws", ["--law", "0.2"], "--law: expected K,B[,A] (gains in s, bias in m)"),
+    ("residual_laws", ["--law", "0.2"], "--law: expected K,B[,A[,V]] (gains in s, bias in m, gate in m/s)"),
     ("residual_laws", ["--law", "0,0", "--commands", "0.3,fast"], "--commands expects comma-separated numbers"),
     ("residual_laws", ["--law", "0,0", "--ctrl", "residual_box=wide"], "residual_box"),
     ("residual_laws", ["--law", "0,0.05", "--law", "0,0.05,0"], "the same law is given twice"),
+    ("residual_laws", ["--law", "0,0,0.05,inf"], "--law: expected finite K,B[,A[,V]]"),
 ])
 def test_bad_input_is_one_line(name, argv, message, capsys, monkeypatch):
   monkeypatch.chdir(ROOT)
@@ -82,16 +83,22 @@ def test_seg1_stress_writes_its_table(tmp_path):
 
 @pytest.mark.slow
 def test_residual_laws_pair_with_the_zero_residual(tmp_path):
-  """A law of zero gain and bias is the zero residual exactly (same held-out episodes); a +5 cm bias changes the
-  return; the table names each law."""
-  residual_laws.main(["--law", "0,0", "--law", "0,0.05", "--commands", "0.0", "--episodes", "2",
-                      "--episode-length", "24", "--bootstrap", "200", "--out", str(tmp_path)])
+  """A law of zero gain and bias is the zero residual exactly (same held-out episodes), and so is a feed-forward
+  gated off at this command; a +5 cm bias and the ungated feed-forward change the return; the table names each
+  law. 120 steps (1.05 s) so that every episode's command onset (within 1 s) has passed."""
+  residual_laws.main(["--law", "0,0", "--law", "0,0.05", "--law", "0,0,0.1", "--law", "0,0,0.1,0.5",
+                      "--commands", "0.3", "--episodes", "2", "--episode-length", "120", "--bootstrap", "200",
+                      "--out", str(tmp_path)])
   res = json.loads((tmp_path / "laws.json").read_text())
   row = res["rows"][0]
-  assert res["names"] == ["K0_B0", "K0_B0.05"] and res["footstep_box"][0] == pytest.approx(0.30)
+  assert res["names"] == ["K0_B0", "K0_B0.05", "K0_B0_A0.1", "K0_B0_A0.1_V0.5"]
+  assert res["footstep_box"][0] == pytest.approx(0.30) and res["laws"][3]["V"] == 0.5 and res["laws"][2]["V"] is None
   assert row["K0_B0"]["diff_vs_zero"] == dict(mean=0.0, ci=[0.0, 0.0])
+  assert row["K0_B0_A0.1_V0.5"]["diff_vs_zero"] == dict(mean=0.0, ci=[0.0, 0.0])
   assert abs(row["K0_B0.05"]["diff_vs_zero"]["mean"]) > 1e-3
-  assert "| K0_B0.05 return diff |" in (tmp_path / "laws.md").read_text() and (tmp_path / "laws.png").exists()
+  assert abs(row["K0_B0_A0.1"]["diff_vs_zero"]["mean"]) > 1e-3
+  md = (tmp_path / "laws.md").read_text()
+  assert "| K0_B0.05 return diff |" in md and "(the A term at v_cmd >= 0.5)" in md and (tmp_path / "laws.png").exists()
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ Runs hand-written residual laws in place of a policy through eval.compare's held
 episodes, survival, tracking as the command defines it, paired return differences against the zero residual).
 Each law is one line of speed feedback on the forward footstep, dx = B + A v_cmd + K (v - v_cmd) metres, with
 v = L_y / (m z_H) and v_cmd = L_y^des / (m z_H) read from the observation (dy = dyaw = 0), clipped to the action
-range. It asks what
+range; a fourth number V gates the feed-forward, A v_cmd only at commands v_cmd >= V. It asks what
 the action space allows before a policy is trained: whether a residual of the configured scale, leaving the MPC's
 box as far as the controller permits, can keep the robot up at commands where the MPC alone falls. Writes
 laws.json, laws.md and laws.png in --out (the layout of eval.compare's files). One batch holds (laws + 1) x
@@ -28,23 +28,26 @@ CPU problem")."""
 
 
 def law(text: str) -> tuple:
-  """argparse type: 'K,B' or 'K,B,A' -> (K [s], B [m], A [s]; A = 0 when left out)."""
+  """argparse type: 'K,B[,A[,V]]' -> (K [s], B [m], A [s], V [m/s]); A = 0 and V = -inf (the feed-forward at
+  every command) when left out."""
   try:
     vals = [float(tok) for tok in text.split(",")]
-    if len(vals) not in (2, 3):
+    if len(vals) not in (2, 3, 4):
       raise ValueError
   except ValueError:
-    raise argparse.ArgumentTypeError(f"expected K,B[,A] (gains in s, bias in m), e.g. 0.2,0.0; got '{text}'") from None
+    raise argparse.ArgumentTypeError(
+        f"expected K,B[,A[,V]] (gains in s, bias in m, gate in m/s), e.g. 0.2,0.0; got '{text}'") from None
   if not np.all(np.isfinite(vals)):
-    raise argparse.ArgumentTypeError(f"expected finite K,B[,A], got '{text}'")
-  return tuple(vals) if len(vals) == 3 else (*vals, 0.0)
+    raise argparse.ArgumentTypeError(f"expected finite K,B[,A[,V]], got '{text}'")
+  return tuple(vals) + (0.0, -np.inf)[len(vals) - 2:]
 
 
 def parse_args(argv=None):
   p = tools.parser("residual_laws", DESCRIPTION,
                    "python -m tools.residual_laws --law 0,0.05 --law 0.2,0 --commands 0.3,0.6,0.9 --out out/laws")
-  p.add_argument("--law", type=law, action="append", required=True, metavar="K,B[,A]",
-                 help="a law dx = B + A v_cmd + K (v - v_cmd) [m]; repeat for several")
+  p.add_argument("--law", type=law, action="append", required=True, metavar="K,B[,A[,V]]",
+                 help="a law dx = B + A v_cmd + K (v - v_cmd) [m], the A term only at v_cmd >= V if V is given; "
+                      "repeat for several")
   p.add_argument("--commands", default="0.3,0.6,0.9", help="forward speeds [m/s] (default 0.3,0.6,0.9)")
   p.add_argument("--episodes", type=tools.positive_int, default=8, help="distinct episodes per command (default 8)")
   p.add_argument("--episode-length", type=tools.positive_int, default=None,
@@ -70,18 +73,24 @@ def parse_args(argv=None):
   return args
 
 
-def law_name(k: float, b: float, a: float) -> str:
-  return f"K{k:g}_B{b:g}" + (f"_A{a:g}" if a else "")
+def law_name(k: float, b: float, a: float, v: float = -np.inf) -> str:
+  return f"K{k:g}_B{b:g}" + (f"_A{a:g}" if a else "") + (f"_V{v:g}" if np.isfinite(v) else "")
+
+
+def law_text(k: float, b: float, a: float, v: float = -np.inf) -> str:
+  gate = f" (the A term at v_cmd >= {v:g})" if np.isfinite(v) else ""
+  return f"dx = {b:g} + {a:g} v_cmd + {k:g} (v - v_cmd) m{gate}"
 
 
 def make_act(env):
-  """act(params, obs) -> action for the laws, params = dict(k=(), b=(), a=()) of one law."""
+  """act(params, obs) -> action for the laws, params = dict(k=(), b=(), a=(), v=()) of one law."""
   lay = env.obs_layout
   i_ly, i_des = lay.index("L_y"), lay.index("Ly_des")
   mzh, scale = float(env.ap.mzh), float(env.residual_scale[0])
 
   def act(params, obs):
-    dx = params["b"] + (params["a"] * obs[i_des] + params["k"] * (obs[i_ly] - obs[i_des])) / mzh
+    ff = jnp.where(obs[i_des] / mzh >= params["v"], params["a"] * obs[i_des], 0.0)
+    dx = params["b"] + (ff + params["k"] * (obs[i_ly] - obs[i_des])) / mzh
     return jnp.stack([jnp.clip(dx / scale, -1.0, 1.0), 0.0, 0.0])
 
   return act
@@ -92,16 +101,16 @@ def run(args) -> dict:
   if args.episode_length:
     over["episode_length"] = args.episode_length
   env = menv.make("forward", mode=args.mode, **over)
-  params = {name: jnp.asarray([lw[i] for lw in args.law], jnp.float32) for i, name in enumerate("kba")}
+  params = {name: jnp.asarray([lw[i] for lw in args.law], jnp.float32) for i, name in enumerate("kbav")}
   names = [law_name(*lw) for lw in args.law]
   res = compare.evaluate(env, env, params, names, args.values, args.episodes, args.seed, False, args.bootstrap,
                          act=make_act(env))
-  res.update(laws=[dict(name=n, K=k, B=b, A=a) for n, (k, b, a) in zip(names, args.law)], ctrl=args.ctrl,
+  res.update(laws=[dict(name=n, K=k, B=b, A=a, V=v if np.isfinite(v) else None)
+                   for n, (k, b, a, v) in zip(names, args.law)], ctrl=args.ctrl,
              residual_scale=env.residual_scale.tolist(), footstep_box=list(env.ctrl.cfg.footstep_box()))
   tools.write_json(args.out / "laws.json", res)
   md = compare.markdown(res, noun=("law", "laws"))
-  md += "\n" + "; ".join(f"{n}: dx = {b:g} + {a:g} v_cmd + {k:g} (v - v_cmd) m"
-                         for n, (k, b, a) in zip(names, args.law)) + "\n"
+  md += "\n" + "; ".join(f"{n}: {law_text(*lw)}" for n, lw in zip(names, args.law)) + "\n"
   (pathlib.Path(args.out) / "laws.md").write_text(md)
   compare.plot(res, args.out / "laws.png", label="MPC + law")
   print(md)
