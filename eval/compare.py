@@ -26,7 +26,6 @@ grid (0 included) keeps survival >= 95 %. Writes compare.json, compare.md and co
 import argparse
 import json
 import pathlib
-import re
 import sys
 import time
 
@@ -40,6 +39,7 @@ from eval import rollout
 from mjx_draco import env as env_mod
 from mjx_draco import geometry
 from mjx_draco import policy as pol
+from mjx_draco.config import glue_negative_lists  # noqa: F401  (tools.residual_laws uses it from here)
 
 _GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
 DEFAULT_COMMANDS = {
@@ -55,6 +55,7 @@ COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (de
 SETTLE_S = 1.0  # tracking is measured from this long after the command onset
 SURVIVAL_OK = 0.95
 ZERO = "zero_residual"
+LAW = "law_alone"  # the scripted law a policy was trained on top of (train.ppo --residual-law), without the policy
 
 
 def _err(msg):
@@ -134,28 +135,10 @@ def parse_commands(text: str) -> list[float]:
     raise ValueError(f"--commands expects comma-separated numbers, got '{text}'") from None
 
 
-# A list of numbers whose first one is negative: argparse takes '-0.9,0.9' for an option, not a value.
-_NEGATIVE_LIST = re.compile(r"-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,[-+]?\d*\.?\d*(?:[eE][-+]?\d+)?)+")
-
-
-def glue_negative_lists(argv, flags=("--commands",)):
-  """argv with '--commands -0.9,0.9' rewritten to '--commands=-0.9,0.9' (for each of `flags`), so a list
-  that starts with a negative number reaches the flag instead of failing as 'expected one argument'."""
-  argv = list(sys.argv[1:] if argv is None else argv)
-  out, i = [], 0
-  while i < len(argv):
-    if argv[i] in flags and i + 1 < len(argv) and _NEGATIVE_LIST.fullmatch(argv[i + 1]):
-      out.append(f"{argv[i]}={argv[i + 1]}")
-      i += 2
-    else:
-      out.append(argv[i])
-      i += 1
-  return out
-
-
 def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):
-  """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index or -1 for the
-  zero residual) -> per-step records (B, n_steps) and per-episode draws. act(params, obs) -> action."""
+  """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
+  zero residual (the MPC alone) or -2 for the env's scripted law alone) -> per-step records (B, n_steps) and
+  per-episode draws. act(params, obs) -> action."""
   lay = env.obs_layout
   i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
@@ -170,6 +153,9 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):
     onset = st.info["spec"]["onset"]
     t_on = jax.random.uniform(k_on, (), jnp.float32, onset[0], onset[1])
     st = _hold(env, st, cmd, t_on)
+    # the zero residual is the MPC alone: a policy's scripted law under it (EnvConfig.residual_law) is off too
+    spec = dict(st.info["spec"], law=jnp.where(which == -1, 0.0, st.info["spec"]["law"]))
+    st = st.replace(info=dict(st.info, spec=spec))
     mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
 
     def body(carry, _):
@@ -291,16 +277,22 @@ def compare(args):
   n_pol = len(pols)
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = [_name(pols[i], paths[i], i, n_pol) for i in range(n_pol)]
-  res = evaluate(env, base_env, params, names, values, args.episodes, args.seed, args.pushes, args.bootstrap)
+  law = bool(env.cfg.residual_law)  # trained on a scripted law: the law alone runs too
+  res = evaluate(env, base_env, params, names, values, args.episodes, args.seed, args.pushes, args.bootstrap,
+                 law_alone=law)
+  if law:
+    res["residual_law"] = list(env.cfg.residual_law)
   return dict(policies=[str(p) for p in paths], **res,
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
 
 
 def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pushes: bool, n_boot: int,
-             act=pol.jax_apply) -> dict:
+             act=pol.jax_apply, law_alone: bool = False) -> dict:
   """Runs len(names) residual policies `act(params_i, obs) -> action` (params stacked on a leading axis) and
-  the zero residual (on `base_env`, the MPC-prior env) on the same `episodes` held-out episodes per command of
-  `values`; returns the rows, the overall summary and the run's settings (compare.json without the paths)."""
+  the zero residual (on `base_env`, the MPC-prior env; the MPC alone) on the same `episodes` held-out episodes
+  per command of `values`, and with `law_alone` the env's scripted law without a policy (LAW, which the
+  policies are also paired with: `diff_vs_law`); returns the rows, the overall summary and the run's settings
+  (compare.json without the paths)."""
   task = env.task.name
   comp = COMPONENT.get(task, 0)
   n, n_pol = episodes, len(names)
@@ -311,23 +303,25 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
   t0 = time.time()
   B = len(cmds)
   runs = {}
-  if base_env is env:  # one batch: each policy, then the zero residual, on the same keys
-    which = np.repeat(np.arange(-1, n_pol), B).astype(np.int32)  # -1 first
-    rec, draws = make_runner(env, steps, pushes, act)(params, jnp.tile(keys, (n_pol + 1, 1)),
-                                                      jnp.asarray(np.tile(cmds, (n_pol + 1, 1))), jnp.asarray(which))
+  js = ([-2] if law_alone else []) + list(range(-1, n_pol))
+  if base_env is env:  # one batch: (the law alone,) the zero residual, then each policy, on the same keys
+    which = np.repeat(np.asarray(js), B).astype(np.int32)
+    rec, draws = make_runner(env, steps, pushes, act)(params, jnp.tile(keys, (len(js), 1)),
+                                                      jnp.asarray(np.tile(cmds, (len(js), 1))), jnp.asarray(which))
     rec, draws = jax.device_get((rec, draws))
-    for j in range(-1, n_pol):
-      sl = slice((j + 1) * B, (j + 2) * B)
+    for q, j in enumerate(js):
+      sl = slice(q * B, (q + 1) * B)
       runs[j] = ({k: v[sl] for k, v in rec.items()}, {k: v[sl] for k, v in draws.items()})
   else:
-    for j, e in [(-1, base_env)] + [(i, env) for i in range(n_pol)]:
+    for j, e in [(j, base_env if j == -1 else env) for j in js]:
       rec, draws = make_runner(e, steps, pushes, act)(params, keys, jnp.asarray(cmds), jnp.full(B, j, jnp.int32))
       runs[j] = jax.device_get((rec, draws))
   mzh = env.ap.mzh
   per = {j: episode_metrics(rec, draws, cmds, comp, mzh) + (np.asarray(draws["stance"]),)
          for j, (rec, draws) in runs.items()}
   rng = np.random.default_rng(seed)
-  names = {-1: ZERO, **dict(enumerate(names))}
+  names = {**({-2: LAW} if law_alone else {}), -1: ZERO, **dict(enumerate(names))}
+  refs = {"diff_vs_zero": -1, **({"diff_vs_law": -2} if law_alone else {})}  # paired differences: to what
   rows = []
   for c, v in enumerate(values):
     sl = slice(c * n, (c + 1) * n)
@@ -335,25 +329,30 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
     for j, name in names.items():
       r, surv, err, stance = (x[sl] for x in per[j])
       row[name] = _summary(r, surv, err, stance, n_boot, rng)
-      if j >= 0:
-        m, lo, hi = bootstrap_ci(r - per[-1][0][sl], n_boot, rng)
-        row[name]["diff_vs_zero"] = dict(mean=m, ci=[lo, hi])
-    diffs = np.stack([per[j][0][sl] - per[-1][0][sl] for j in range(n_pol)])
-    m, lo, hi = pooled_ci(diffs, n_boot, rng)
+      for key, ref in refs.items():
+        if j >= 0 or (j == -2 and ref == -1):
+          m, lo, hi = bootstrap_ci(r - per[ref][0][sl], n_boot, rng)
+          row[name][key] = dict(mean=m, ci=[lo, hi])
     row["seeds"] = dict(mean_return=float(np.mean([per[j][0][sl].mean() for j in range(n_pol)])),
-                        survival=float(np.mean([per[j][1][sl].mean() for j in range(n_pol)])),
-                        diff_vs_zero=dict(mean=m, ci=[lo, hi]))
+                        survival=float(np.mean([per[j][1][sl].mean() for j in range(n_pol)])))
+    for key, ref in refs.items():
+      m, lo, hi = pooled_ci(np.stack([per[j][0][sl] - per[ref][0][sl] for j in range(n_pol)]), n_boot, rng)
+      row["seeds"][key] = dict(mean=m, ci=[lo, hi])
     rows.append(row)
   overall = {}
-  for j in range(n_pol):
-    m, lo, hi = bootstrap_ci(per[j][0] - per[-1][0], n_boot, rng)
-    overall[names[j]] = dict(mean_return=float(per[j][0].mean()), diff_vs_zero=dict(mean=m, ci=[lo, hi]),
-                             survival=float(per[j][1].mean()),
+  for j in [k for k in names if k != -1]:
+    overall[names[j]] = dict(mean_return=float(per[j][0].mean()), survival=float(per[j][1].mean()),
                              frontier=frontier(values, [r[names[j]]["survival"] for r in rows]))
-  m, lo, hi = pooled_ci(np.stack([per[j][0] - per[-1][0] for j in range(n_pol)]), n_boot, rng)
+    for key, ref in refs.items():
+      if j >= 0 or (j == -2 and ref == -1):
+        m, lo, hi = bootstrap_ci(per[j][0] - per[ref][0], n_boot, rng)
+        overall[names[j]][key] = dict(mean=m, ci=[lo, hi])
   overall[ZERO] = dict(mean_return=float(per[-1][0].mean()), survival=float(per[-1][1].mean()),
                        frontier=frontier(values, [r[ZERO]["survival"] for r in rows]))
-  overall["seeds"] = dict(diff_vs_zero=dict(mean=m, ci=[lo, hi]), n=n_pol)
+  overall["seeds"] = dict(n=n_pol)
+  for key, ref in refs.items():
+    m, lo, hi = pooled_ci(np.stack([per[j][0] - per[ref][0] for j in range(n_pol)]), n_boot, rng)
+    overall["seeds"][key] = dict(mean=m, ci=[lo, hi])
   unit = {0: "m/s", 1: "m/s", 2: "rad/s"}[comp]
   return dict(names=[names[i] for i in range(n_pol)], task=task, mode=env.cfg.mode, episodes_per_command=n,
               episode_length=steps, seed=seed, pushes=bool(pushes), component=["vx", "vy", "yaw_rate"][comp],
@@ -372,6 +371,8 @@ def _name(p, path, i: int, n: int) -> str:
 def markdown(res, noun: tuple = ("policy", "policies")) -> str:
   c, names = res["component"], res["names"]
   pooled = len(names) > 1 and noun[0] == "policy"  # seeds of one recipe
+  law = LAW in res["overall"]  # the policies' scripted law alone ran too
+  cols = ([LAW] if law else []) + names
   f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
   ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
   lines = [f"{len(names)} {noun[len(names) > 1]} ({', '.join(names)}; task {res['task']}, mode "
@@ -379,33 +380,40 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
            f"{res['episode_length']} steps per command (seed {res['seed']}{', with pushes' if res['pushes'] else ''}). "
            f"Return difference: policy - zero residual, mean [bootstrap 95 % CI]"
            f"{'; seeds pooled (seeds, then episodes resampled)' if pooled else ''}. Tracking error: "
-           f"|measured - command| [{res['unit']}] as the command is defined, from {SETTLE_S:.0f} s after the onset.",
+           f"|measured - command| [{res['unit']}] as the command is defined, from {SETTLE_S:.0f} s after the onset."
+           + (f" The policies act on top of the scripted law {','.join(f'{x:g}' for x in res['residual_law'])} "
+              f"(K,B[,A[,V]], train.ppo --residual-law); {LAW} is that law without a policy, and 'vs law' the "
+              f"paired difference policy - law." if law else ""),
            "",
            f"| {c} | zero-res. return | zero-res. survival | zero-res. track err | "
-           + " | ".join(f"{n} return diff | {n} survival | {n} track err" for n in names)
-           + (" | seeds: return diff |" if pooled else " |"),
-           "|---" * (4 + 3 * len(names) + pooled) + "|"]
+           + " | ".join(f"{n} return diff | {n} survival | {n} track err" for n in cols)
+           + (" | seeds: return diff" if pooled else "") + (" | seeds: vs law" if law else "") + " |",
+           "|---" * (4 + 3 * len(cols) + pooled + law) + "|"]
   for r in res["rows"]:
     z = r[ZERO]
     cells = [f"{r['command']:+.2f}", f"{z['mean_return']:.1f}", f"{z['survival']:.2f}", f(z["tracking_error"])]
-    for n in names:
+    for n in cols:
       a = r[n]
       cells += [ci(a["diff_vs_zero"]), f"{a['survival']:.2f}", f(a["tracking_error"])]
     if pooled:
       cells.append(ci(r["seeds"]["diff_vs_zero"]))
+    if law:
+      cells.append(ci(r["seeds"]["diff_vs_law"]))
     lines.append("| " + " | ".join(cells) + " |")
   o = res["overall"]
   fr = lambda d: f"forward {d['forward'] if d['forward'] is not None else '–'}, backward " \
                  f"{d['backward'] if d['backward'] is not None else '–'}"  # noqa: E731
   lines += ["", f"All commands: zero residual mean return {o[ZERO]['mean_return']:.1f}, survival "
             f"{o[ZERO]['survival']:.2f}, survival frontier ({SURVIVAL_OK:.0%}) {fr(o[ZERO]['frontier'])}."]
-  for n in names:
-    lines.append(f"{n}: mean return {o[n]['mean_return']:.1f}, difference {ci(o[n]['diff_vs_zero'])}, survival "
-                 f"{o[n]['survival']:.2f}, frontier {fr(o[n]['frontier'])}.")
-  if pooled:
-    lines.append(f"Seeds pooled: difference {ci(o['seeds']['diff_vs_zero'])}.")
+  for n in cols:
+    vs_law = f", vs law {ci(o[n]['diff_vs_law'])}" if "diff_vs_law" in o[n] else ""
+    lines.append(f"{n}: mean return {o[n]['mean_return']:.1f}, difference {ci(o[n]['diff_vs_zero'])}{vs_law}, "
+                 f"survival {o[n]['survival']:.2f}, frontier {fr(o[n]['frontier'])}.")
+  if pooled or law:
+    vs_law = f", vs law {ci(o['seeds']['diff_vs_law'])}" if law else ""
+    lines.append(f"Seeds pooled: difference {ci(o['seeds']['diff_vs_zero'])}{vs_law}.")
   split = [f"{n} at {r['command']:+.2f}: right stance {r[n]['survival_right_stance']:.2f}, left "
-           f"{r[n]['survival_left_stance']:.2f}" for r in res["rows"] for n in [ZERO] + names
+           f"{r[n]['survival_left_stance']:.2f}" for r in res["rows"] for n in [ZERO] + cols
            if "survival_right_stance" in r[n] and "survival_left_stance" in r[n]
            and abs(r[n]["survival_right_stance"] - r[n]["survival_left_stance"]) >= 0.25]
   if split:
@@ -423,6 +431,8 @@ def plot(res, path, label: str = "MPC+RL"):
   x = np.array([r["command"] for r in res["rows"]])
   fig, ax = plt.subplots(1, 3, figsize=(15, 4))
   styles = [(ZERO, dict(color="k", lw=2, label="zero residual (MPC)"))]
+  if LAW in res["overall"]:
+    styles.append((LAW, dict(color="grey", lw=2, ls="--", label="MPC + scripted law (no policy)")))
   styles += [(n, dict(color=f"C{i}", label=f"{label} {n}")) for i, n in enumerate(res["names"])]
   for k, (name, style) in enumerate(styles):
     ret = np.array([r[name]["mean_return"] for r in res["rows"]])

@@ -12,6 +12,8 @@ and eval.rollout are these functions on ControllerConfig.
 """
 
 import dataclasses
+import re
+import sys
 
 
 def diff(cfg, default) -> dict:
@@ -109,4 +111,23 @@ def parse(items, default, flag: str = "--ctrl") -> dict:
                        f"{'/'.join(top)}.FIELD; got '{item}'")
     node[parts[-1]] = _typed(path, cur, text, flag)
   apply(default, out)  # the dataclasses' own checks (e.g. residual_box's choices), before anything is built
+  return out
+
+
+# A list of numbers whose first one is negative: argparse takes '-0.9,0.9' for an option, not a value.
+_NEGATIVE_LIST = re.compile(r"-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,[-+]?\d*\.?\d*(?:[eE][-+]?\d+)?)+")
+
+
+def glue_negative_lists(argv, flags=("--commands",)):
+  """argv with '--commands -0.9,0.9' rewritten to '--commands=-0.9,0.9' (for each of `flags`), so a list
+  that starts with a negative number reaches the flag instead of failing as 'expected one argument'."""
+  argv = list(sys.argv[1:] if argv is None else argv)
+  out, i = [], 0
+  while i < len(argv):
+    if argv[i] in flags and i + 1 < len(argv) and _NEGATIVE_LIST.fullmatch(argv[i + 1]):
+      out.append(f"{argv[i]}={argv[i + 1]}")
+      i += 2
+    else:
+      out.append(argv[i])
+      i += 1
   return out

@@ -101,6 +101,31 @@ class EnvConfig:
   lf_max_plan_steps: int = 0  # low mode: control steps per RL step at most; 0: T_s + t_late + DS + 1
   solver_iterations: int = 0  # MJX Newton iterations; 0: the model's (differentiable forces 1)
   solver_ls_iterations: int = 0  # MJX line-search iterations; 0: the model's
+  # A scripted forward-footstep law under the policy: (K, B[, A[, V]]), dx = B + A v_cmd + K (v - v_cmd) m with the
+  # A term only at v_cmd >= V (tools.residual_laws' law), added to the action; () none. The policy learns on top.
+  residual_law: tuple = ()
+
+
+def law_params(law) -> np.ndarray:
+  """(K, B[, A[, V]]) -> float32 [K, B, A, V] (A 0, V -inf when left out; () is the zero law). ValueError on a
+  length other than 0, 2, 3, 4 or a non-finite K, B, A or NaN V."""
+  law = tuple(float(x) for x in law)
+  if len(law) not in (0, 2, 3, 4):
+    raise ValueError(f"residual_law takes K,B[,A[,V]] (2 to 4 numbers), got {len(law)}: {law}")
+  full = np.array((law + (0.0, 0.0, 0.0, -np.inf)[len(law):]) if law else (0.0, 0.0, 0.0, -np.inf), np.float32)
+  if not np.isfinite(full[:3]).all() or np.isnan(full[3]):
+    raise ValueError(f"residual_law needs finite K, B, A and a V that is a number, got {law}")
+  return full
+
+
+def law_action(obs, law, i_ly: int, i_des: int, mzh: float, scale: float):
+  """The scripted residual of `law_params` [K, B, A, V] at observation `obs`, in action units (3,) clipped to
+  [-1, 1]: dx = B + A v_cmd [v_cmd >= V] + K (v - v_cmd), v = L_y / (m z_H), v_cmd = L_y^des / (m z_H); dy = dyaw
+  = 0. The zero law gives exactly 0."""
+  k, b, a, v = law[0], law[1], law[2], law[3]
+  ff = jnp.where(obs[i_des] / mzh >= v, a * obs[i_des], 0.0)
+  dx = b + (ff + k * (obs[i_ly] - obs[i_des])) / mzh
+  return jnp.stack([jnp.clip(dx / scale, -1.0, 1.0), 0.0, 0.0])
 
 
 def _tree_where(c, a, b):
@@ -130,6 +155,7 @@ class DracoEnv(brax_base.Env):
     if task.prior not in ("mpc", "none"):
       raise ValueError(f"prior must be 'mpc' or 'none', got '{task.prior}'")
     self.cfg, self.task, self.rew = cfg, task, reward
+    self.law = law_params(cfg.residual_law)
     if cfg.solver_iterations < 0 or cfg.solver_ls_iterations < 0:
       raise ValueError("solver_iterations and solver_ls_iterations must be >= 0 (0: the model's)")
     m = robot.set_solver(robot.load_model(), *solver_settings(dataclasses.asdict(cfg)))
@@ -199,7 +225,8 @@ class DracoEnv(brax_base.Env):
                 levels=jnp.int32(t.cmd_levels), onset=jnp.array(t.cmd_onset, f32),
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
                 slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right),
-                init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32))
+                init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32),
+                law=jnp.asarray(self.law))
 
   def model(self, pitch, mx=None):
     """The MJX model (this env's, or `mx`) with the floor pitched by `pitch` (rad) about the world y axis
@@ -370,6 +397,13 @@ class DracoEnv(brax_base.Env):
 
   # ------------------------------------------------------------------ reset / step
 
+  def law_action(self, obs, law=None):
+    """The scripted law's residual at `obs` (action units, (3,)); `law` defaults to the env's own."""
+    lay = self.obs_layout
+    law = jnp.asarray(self.law) if law is None else law
+    return law_action(obs, law, lay.index("L_y"), lay.index("Ly_des"), float(self.ap.mzh),
+                      float(self.residual_scale[0]))
+
   def reset(self, rng: jax.Array) -> brax_base.State:
     rng, k = jax.random.split(rng)
     spec = self.spec()
@@ -407,7 +441,8 @@ class DracoEnv(brax_base.Env):
 
     s, cmd = info["ctrl"], info["cmd"]
     mx = self.model(info["pitch"])
-    a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+    a = jnp.clip(jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) + self.law_action(state.obs, spec["law"]),
+                 -1.0, 1.0)
     n_bad0 = s.n_mpc_bad
     if self.high:
       d2, s2, switched, n_fb, go = self._control(mx, d, s, cmd, info, info["push_go"], a, False)
@@ -482,7 +517,7 @@ def dynamics_overrides(env_config: dict) -> dict:
   stay the caller's. A config that lacks an entry gives its default (the footstep box: see `policy_ctrl`)."""
   env = env_config.get("env", {})
   out = dict(ctrl_cfg=controller.config_with(policy_ctrl(env_config)))
-  for k in ("solver_iterations", "solver_ls_iterations", "differentiable"):
+  for k in ("solver_iterations", "solver_ls_iterations", "differentiable", "residual_law"):
     if env.get(k):
       out[k] = env[k]
   return out

@@ -191,7 +191,13 @@ def rollout_residual(path, once_per_step: bool):
   fn = p.as_jax()
   prior = tasks.get_task(p.task).prior
   kw = {} if prior == "mpc" else {"prior": prior}
-  return (lambda mx, d, s, cmd: fn(env.observation(env.measure(mx, d, s, cmd)))), kw
+  import jax.numpy as jnp
+
+  def residual(mx, d, s, cmd):  # the policy on top of its scripted law, if it was trained on one (as env.step)
+    obs = env.observation(env.measure(mx, d, s, cmd))
+    return jnp.clip(fn(obs) + env.law_action(obs), -1.0, 1.0)
+
+  return residual, kw
 
 
 def jax_apply(params: dict, obs):

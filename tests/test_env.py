@@ -41,6 +41,35 @@ def test_make_errors():
     env_mod.make("forward", mode="medium")
   with pytest.raises(ValueError, match="unknown env override"):
     env_mod.make("forward", z_minn=0.3)
+  with pytest.raises(ValueError, match="residual_law takes K,B"):
+    env_mod.make("forward", residual_law=(0.1,))
+  with pytest.raises(ValueError, match="finite K, B, A"):
+    env_mod.make("forward", residual_law=(0.0, float("inf")))
+
+
+def test_scripted_law_against_numpy():
+  """The scripted law (train.ppo --residual-law) in action units against the formula written in NumPy, on random
+  observations: gated feed-forward, feedback on the speed error, clip at one action unit, zero law exactly 0."""
+  rng = np.random.default_rng(3)
+  lay = env_mod.HIGH_OBS
+  i_ly, i_des, mzh, scale = lay.index("L_y"), lay.index("Ly_des"), 33.0, 0.05
+  obs = rng.normal(0.0, 40.0, (200, len(lay))).astype(np.float32)  # speeds of about +-1.2 m/s
+  clipped = []
+  for law in ((0.03, 0.0, 0.05, 0.45), (0.0, 0.01), (-0.2, 0.02, 0.1)):
+    full = env_mod.law_params(law)
+    got = np.asarray(jax.vmap(lambda o: env_mod.law_action(o, jnp.asarray(full), i_ly, i_des, mzh, scale))(obs))
+    k, b = law[:2]
+    a = law[2] if len(law) > 2 else 0.0
+    v_cmd, v = obs[:, i_des] / mzh, obs[:, i_ly] / mzh
+    gate = v_cmd >= (law[3] if len(law) > 3 else -np.inf)
+    want = np.clip((b + np.where(gate, a * v_cmd, 0.0) + k * (v - v_cmd)) / scale, -1.0, 1.0)
+    np.testing.assert_allclose(got[:, 0], want, atol=2e-6)
+    assert (got[:, 1:] == 0.0).all()
+    clipped.append(np.mean(np.abs(got[:, 0]) == 1.0))
+  assert 0.0 < max(clipped) < 1.0 and min(clipped) == 0.0  # some laws reach the action bound, not all
+  zero = np.asarray(jax.vmap(lambda o: env_mod.law_action(o, jnp.asarray(env_mod.law_params(())), i_ly, i_des, mzh,
+                                                           scale))(obs))
+  assert (zero == 0.0).all()
 
 
 @pytest.mark.slow

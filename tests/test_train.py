@@ -45,6 +45,9 @@ def test_arguments_are_validated(tmp_path):
   assert "--reward" in _cli_error("--reward", "no_such_term=1", tmp_path=tmp_path)
   assert "--reward" in _cli_error("--reward", "s_pi=wide", tmp_path=tmp_path)
   assert "residual_box must be one of" in _cli_error("--ctrl", "residual_box=wide", tmp_path=tmp_path)
+  assert "--residual-law: expected K,B[,A[,V]]" in _cli_error("--residual-law", "0.2", tmp_path=tmp_path)
+  assert "--residual-law: expected K,B[,A[,V]]" in _cli_error("--residual-law", "0,nan", tmp_path=tmp_path)
+  assert "--residual-law: expected K,B[,A[,V]]" in _cli_error("--residual-law", "0,0,a", tmp_path=tmp_path)
   (tmp_path / "file").write_text("")
   assert "cannot write --out" in _cli_error("--out", str(tmp_path / "file" / "run"), tmp_path=tmp_path)
 
@@ -72,6 +75,13 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   assert (env.rew.s_pi, env.rew.w_res_xy, env.rew.w_pi) == (0.1, 0.5, env_mod.make("forward").rew.w_pi)
   assert env.config_dict()["reward"]["s_pi"] == 0.1
   assert "s_pi" not in env_mod.dynamics_overrides(env.config_dict())
+  # --residual-law (a list that may start with a negative gain) reaches the training env and the exported config
+  run = ppo.resolve(ppo.parse_args(["--residual-law", "-0.02,0,0.05,0.45", "--out", str(tmp_path / "l")]))
+  assert run["residual_law"] == [-0.02, 0.0, 0.05, 0.45]
+  env = env_mod.make(run["task"], mode=run["mode"], **ppo.env_overrides(run))
+  np.testing.assert_array_equal(env.law, np.float32([-0.02, 0.0, 0.05, 0.45]))
+  assert env_mod.dynamics_overrides(env.config_dict())["residual_law"] == (-0.02, 0.0, 0.05, 0.45)
+  assert not ppo.resolve(ppo.parse_args(["--out", str(tmp_path / "n")]))["residual_law"]
 
 
 def test_batch_adaptation():
@@ -425,6 +435,23 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
     assert z["return_ci"][0] <= z["mean_return"] <= z["return_ci"][1]
     assert r["seeds"]["diff_vs_zero"]["mean"] == pytest.approx(0.5 * b["diff_vs_zero"]["mean"])
   assert "| +0.40 |" in (tmp_path / "c" / "compare.md").read_text() and (tmp_path / "c" / "compare.png").exists()
+  # A zero policy trained on the scripted law dx = +5 cm (train.ppo --residual-law 0,0.05: one full action unit)
+  # walks exactly as the always-+1 policy on the plain env, and its zero residual stays the MPC alone.
+  law_env = env_mod.make("forward", episode_length=24, residual_law=(0.0, 0.05))
+  assert tuple(env_mod.dynamics_overrides(law_env.config_dict())["residual_law"]) == (0.0, 0.05)
+  law = pol.export_npz(tmp_path / "law.npz", params, law_env.config_dict())
+  assert compare.main(["--policy", str(law), "--out", str(tmp_path / "cl")] + common) == 0
+  res_law = json.loads((tmp_path / "cl" / "compare.json").read_text())
+  for r, q in zip(res_law["rows"], res["rows"]):  # equal up to float32 rounding (another batch size)
+    assert r["zero_residual"]["mean_return"] == pytest.approx(q["zero_residual"]["mean_return"], rel=1e-5)
+    assert r["policy"]["mean_return"] == pytest.approx(q["seed4"]["mean_return"], rel=1e-5)
+    assert r["policy"]["survival"] == q["seed4"]["survival"]
+    assert abs(r["policy"]["mean_return"] - r["zero_residual"]["mean_return"]) > 1e-3
+    # the law alone runs beside them: a zero policy on top of it is the law exactly (the same batch)
+    assert r["law_alone"]["mean_return"] == r["policy"]["mean_return"]
+    assert r["policy"]["diff_vs_law"] == dict(mean=0.0, ci=[0.0, 0.0])
+    assert r["law_alone"]["diff_vs_zero"]["mean"] == pytest.approx(r["policy"]["diff_vs_zero"]["mean"], abs=1e-6)
+  assert res_law["residual_law"] == [0.0, 0.05] and "vs law" in (tmp_path / "cl" / "compare.md").read_text()
   with pytest.raises(SystemExit, match="task mismatch"):
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
   with pytest.raises(SystemExit, match="holds no policy"):

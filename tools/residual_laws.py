@@ -83,15 +83,11 @@ def law_text(k: float, b: float, a: float, v: float = -np.inf) -> str:
 
 
 def make_act(env):
-  """act(params, obs) -> action for the laws, params = dict(k=(), b=(), a=(), v=()) of one law."""
-  lay = env.obs_layout
-  i_ly, i_des = lay.index("L_y"), lay.index("Ly_des")
-  mzh, scale = float(env.ap.mzh), float(env.residual_scale[0])
+  """act(params, obs) -> action for the laws, params = dict(k=(), b=(), a=(), v=()) of one law (the env's own
+  `law_action`, the law a policy can be trained on top of with train.ppo --residual-law)."""
 
   def act(params, obs):
-    ff = jnp.where(obs[i_des] / mzh >= params["v"], params["a"] * obs[i_des], 0.0)
-    dx = params["b"] + (ff + params["k"] * (obs[i_ly] - obs[i_des])) / mzh
-    return jnp.stack([jnp.clip(dx / scale, -1.0, 1.0), 0.0, 0.0])
+    return env.law_action(obs, jnp.stack([params["k"], params["b"], params["a"], params["v"]]))
 
   return act
 

@@ -114,6 +114,11 @@ def parse_args(argv=None):
                  help="training reward override, a tasks.RewardConfig field, e.g. --reward s_pi=0.1 (the authors' "
                       "r_pi width; repeatable; recorded in the run). Evaluations score every policy with the "
                       "task's own reward, so returns stay comparable across recipes")
+  p.add_argument("--residual-law", default=None, metavar="K,B[,A[,V]]",
+                 help="a scripted forward-footstep law under the policy, dx = B + A v_cmd + K (v - v_cmd) m, the A "
+                      "term only at v_cmd >= V (tools.residual_laws' law): the env adds it to the action, so the "
+                      "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
+                      "keeps the zero residual the MPC alone). Default: none")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
@@ -121,7 +126,9 @@ def parse_args(argv=None):
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time (compile included), "
                       "checkpointed and exported; --resume continues it. SIGTERM/SIGINT stop the same way")
-  return p.parse_args(argv)
+  from mjx_draco.config import glue_negative_lists  # pylint: disable=import-outside-toplevel
+
+  return p.parse_args(glue_negative_lists(argv, ("--residual-law",)))
 
 
 def resolve(args):
@@ -196,6 +203,16 @@ def resolve(args):
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
   from mjx_draco import config, controller  # pylint: disable=import-outside-toplevel
+  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+
+  law = []
+  if args.residual_law is not None:
+    try:
+      law = [float(x) for x in args.residual_law.split(",")]
+      env_mod.law_params(law)
+    except ValueError as e:
+      _err(f"--residual-law: expected K,B[,A[,V]] (finite gains in s, bias in m, gate in m/s), got "
+           f"'{args.residual_law}'" + (f" ({e})" if "residual_law" in str(e) else ""))
 
   try:  # before the folder is made: a bad value leaves nothing behind
     ctrl = controller.parse_overrides(args.ctrl)
@@ -219,7 +236,7 @@ def resolve(args):
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
-              ctrl=ctrl, reward=reward, solver_iterations=args.mjx_iterations,
+              ctrl=ctrl, reward=reward, residual_law=law, solver_iterations=args.mjx_iterations,
               solver_ls_iterations=args.mjx_ls_iterations)
 
 
@@ -307,6 +324,8 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
   seeds = f"{pop} policies (seeds {', '.join(str(m['seed']) for m in members)}) of " if pop > 1 else ""
   probes = f" + {2 * trainer.n_probe} probe envs" if trainer.n_probe else ""
   prior = " (no MPC prior)" if run["no_mpc"] else ""
+  if run.get("residual_law"):
+    prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
   print(f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs"
         f"{probes}{on_devices}, "
         f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "

@@ -36,6 +36,8 @@ def env_overrides(run: dict) -> dict:
               solver_iterations=run.get("solver_iterations", 0),
               solver_ls_iterations=run.get("solver_ls_iterations", 0))
   over.update(run.get("reward", {}))  # RewardConfig fields (train.ppo --reward)
+  if run.get("residual_law"):
+    over["residual_law"] = tuple(run["residual_law"])
   if run["no_mpc"]:
     over["prior"] = "none"
   return over
