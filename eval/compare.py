@@ -432,7 +432,7 @@ def plot(res, path, label: str = "MPC+RL"):
   fig, ax = plt.subplots(1, 3, figsize=(15, 4))
   styles = [(ZERO, dict(color="k", lw=2, label="zero residual (MPC)"))]
   if LAW in res["overall"]:
-    styles.append((LAW, dict(color="grey", lw=2, ls="--", label="MPC + scripted law (no policy)")))
+    styles.append((LAW, dict(color="grey", lw=2, label="MPC + scripted law (no policy)")))
   styles += [(n, dict(color=f"C{i}", label=f"{label} {n}")) for i, n in enumerate(res["names"])]
   for k, (name, style) in enumerate(styles):
     ret = np.array([r[name]["mean_return"] for r in res["rows"]])
