@@ -153,9 +153,7 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):
     onset = st.info["spec"]["onset"]
     t_on = jax.random.uniform(k_on, (), jnp.float32, onset[0], onset[1])
     st = _hold(env, st, cmd, t_on)
-    # the zero residual is the MPC alone: a policy's scripted law under it (EnvConfig.residual_law) is off too
-    spec = dict(st.info["spec"], law=jnp.where(which == -1, 0.0, st.info["spec"]["law"]))
-    st = st.replace(info=dict(st.info, spec=spec))
+    st = env.with_law(st, which != -1)  # the zero residual is the MPC alone: a policy's scripted law is off too
     mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
 
     def body(carry, _):

@@ -12,13 +12,15 @@ import jax
 import jax.numpy as jnp
 
 
-def masked_episode(env, reset_key, action_fn, step_keys=None, length=None):
+def masked_episode(env, reset_key, action_fn, step_keys=None, length=None, law=None):
   """One episode from env.reset(reset_key): action_fn(obs, k) -> action at each of `length` steps
   (default env.episode_length), k from step_keys (one per step) or the step index. Returns
   (alive at the end (0/1), return, steps counted, {reward/<term>: episode sum}), all summed only up
-  to the first termination."""
+  to the first termination. `law` (a bool, may be traced): keep the env's scripted law (DracoEnv.with_law)."""
   length = env.episode_length if length is None else length
   st = env.reset(reset_key)
+  if law is not None:
+    st = env.with_law(st, law)
   xs = jnp.arange(length) if step_keys is None else step_keys
 
   def body(carry, k):

@@ -404,6 +404,12 @@ class DracoEnv(brax_base.Env):
     return law_action(obs, law, lay.index("L_y"), lay.index("Ly_des"), float(self.ap.mzh),
                       float(self.residual_scale[0]))
 
+  def with_law(self, state: brax_base.State, on) -> brax_base.State:
+    """`state` with its scripted law (EnvConfig.residual_law, carried in info["spec"]) kept where `on`, else the
+    zero law: the zero residual of a policy trained on a law is the MPC alone."""
+    spec = dict(state.info["spec"], law=jnp.where(on, state.info["spec"]["law"], 0.0))
+    return state.replace(info=dict(state.info, spec=spec))
+
   def reset(self, rng: jax.Array) -> brax_base.State:
     rng, k = jax.random.split(rng)
     spec = self.spec()

@@ -51,7 +51,7 @@ def run(args) -> dict:
 
   def one(key, use_policy):
     return masked_episode(env, key, lambda obs, _: jnp.where(use_policy, pol.jax_apply(params, obs), 0.0),
-                          length=length)
+                          length=length, law=use_policy)  # the zero residual: the MPC alone, without a policy's law
 
   keys = jax.random.split(jax.random.PRNGKey(args.seed), n_ep)
   flags = jnp.concatenate([jnp.ones(n_ep, bool), jnp.zeros(n_ep, bool)])
