@@ -41,6 +41,9 @@ def test_help_describes_and_gives_an_example(name, capsys):
 @pytest.mark.parametrize("name, argv, message", [
     ("train_dist_eval", ["no_such_policy.npz"], "no such policy file: no_such_policy.npz"),
     ("train_dist_eval", [__file__, "--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
+    ("train_dist_eval", [], "give a policy file or --law K,B[,A[,V]] (one of them)"),
+    ("train_dist_eval", [__file__, "--law", "0,0"], "give a policy file or --law K,B[,A[,V]] (one of them)"),
+    ("train_dist_eval", ["--law", "0.2"], "--law: expected K,B[,A[,V]]"),
     ("explore_noise", ["--stds", "0,-0.3"], "--stds: expected comma-separated numbers >= 0"),
     ("explore_noise", ["--out", "tests"], "--out: tests is a folder; give a file name"),
     ("seg1_stress", ["--settings", "seg1,seg9"], "--settings: unknown seg9; choose from default, seg1"),

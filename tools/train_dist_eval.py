@@ -21,18 +21,34 @@ over the whole range, command changes, pushes and slopes where the task has them
 full-length episodes counted up to the first termination. Prints and writes the mean return, length and survival,
 the paired return difference and the episode sum of each reward term. eval.compare holds one command per episode
 instead; this is the check that a policy improves on what it was trained on. The env is rebuilt with the dynamics
-the policy was trained under (its exported config)."""
+the policy was trained under (its exported config). With --law K,B[,A[,V]] instead of a policy, the scripted
+forward-footstep law of tools.residual_laws (train.ppo --residual-law) runs alone on the forward task's
+distribution: how much the training reward favours it over the MPC alone, and in how many episodes."""
 
 
 def parse_args(argv=None):
   p = tools.parser("train_dist_eval", DESCRIPTION,
-                   "python -m tools.train_dist_eval policies/forward_hf.npz --episodes 32 --out out/train_dist.json")
-  p.add_argument("policy", help="the exported policy (.npz of train.ppo)")
+                   "python -m tools.train_dist_eval policies/forward_hf.npz --episodes 32 --out out/train_dist.json\n"
+                   "  python -m tools.train_dist_eval --law 0,0,0.05,0.45 --out out/train_dist_law.json")
+  p.add_argument("policy", nargs="?", help="the exported policy (.npz of train.ppo)")
+  p.add_argument("--law", default=None, metavar="K,B[,A[,V]]",
+                 help="instead of a policy: a scripted law dx = B + A v_cmd + K (v - v_cmd) m (the A term at "
+                      "v_cmd >= V), alone on the forward task")
   p.add_argument("--episodes", type=tools.positive_int, default=32, help="episodes for each of the two (default 32)")
   p.add_argument("--seed", type=int, default=20000, help="seed of the episode draws (default 20000)")
   p.add_argument("--out", default="out/train_dist_eval.json", help="JSON result (default out/train_dist_eval.json)")
-  args = p.parse_args(argv)
-  if not pathlib.Path(args.policy).is_file():
+  from mjx_draco.config import glue_negative_lists  # pylint: disable=import-outside-toplevel
+
+  args = p.parse_args(glue_negative_lists(argv, ("--law",)))
+  if (args.policy is None) == (args.law is None):
+    p.error("give a policy file or --law K,B[,A[,V]] (one of them)")
+  if args.law is not None:
+    try:
+      args.law = [float(x) for x in args.law.split(",")]
+      menv.law_params(args.law)
+    except ValueError:
+      p.error(f"--law: expected K,B[,A[,V]] (finite gains in s, bias in m, gate in m/s), got '{args.law}'")
+  elif not pathlib.Path(args.policy).is_file():
     p.error(f"no such policy file: {args.policy}")
   args.out = tools.check_out(p, "--out", args.out)
   args.parser = p
@@ -40,17 +56,22 @@ def parse_args(argv=None):
 
 
 def run(args) -> dict:
-  try:
-    p = pol.load_policy(args.policy)
-    env = menv.make(p.task, p.mode, **menv.dynamics_overrides(p.env_config))  # the controller it trained on
-    p.check_env(env.obs_layout, task=p.task, mode=p.mode)
-  except (ValueError, KeyError, OSError) as e:
-    args.parser.error(f"{args.policy}: {e}")
+  if args.law is not None:  # the law alone: a zero action on the env that adds it
+    env = menv.make("forward", "high", residual_law=tuple(args.law))
+    act = lambda params, obs: jnp.zeros(3)  # noqa: E731
+    params = None
+  else:
+    try:
+      p = pol.load_policy(args.policy)
+      env = menv.make(p.task, p.mode, **menv.dynamics_overrides(p.env_config))  # the controller it trained on
+      p.check_env(env.obs_layout, task=p.task, mode=p.mode)
+    except (ValueError, KeyError, OSError) as e:
+      args.parser.error(f"{args.policy}: {e}")
+    act, params = pol.jax_apply, p.jax_params()
   n_ep, length = args.episodes, env.episode_length
-  params = p.jax_params()
 
   def one(key, use_policy):
-    return masked_episode(env, key, lambda obs, _: jnp.where(use_policy, pol.jax_apply(params, obs), 0.0),
+    return masked_episode(env, key, lambda obs, _: jnp.where(use_policy, act(params, obs), 0.0),
                           length=length, law=use_policy)  # the zero residual: the MPC alone, without a policy's law
 
   keys = jax.random.split(jax.random.PRNGKey(args.seed), n_ep)
@@ -58,16 +79,20 @@ def run(args) -> dict:
   t0 = time.time()
   alive, ret, steps, terms = jax.block_until_ready(jax.jit(jax.vmap(one))(jnp.concatenate([keys, keys]), flags))
   print(f"{2 * n_ep} episodes of up to {length} steps in {time.time() - t0:.0f} s (compile included)")
-  res = dict(file=args.policy, episodes=n_ep, seed=args.seed)
+  res = dict(file=args.policy, law=args.law, episodes=n_ep, seed=args.seed)
   for name, sl in (("policy", slice(0, n_ep)), ("zero_residual", slice(n_ep, 2 * n_ep))):
     res[name] = dict(survival=float(np.mean(alive[sl])), mean_length=float(np.mean(steps[sl])),
                      mean_return=float(np.mean(ret[sl])), terms={k: float(np.mean(v[sl])) for k, v in terms.items()})
-    print(f"{name:14s} survival {res[name]['survival']:.2f}  mean length {res[name]['mean_length']:6.0f}  "
+    label = "law" if args.law is not None and name == "policy" else name
+    print(f"{label:14s} survival {res[name]['survival']:.2f}  mean length {res[name]['mean_length']:6.0f}  "
           f"mean return {res[name]['mean_return']:7.2f}")
   diff = np.asarray(ret[:n_ep] - ret[n_ep:])
-  res["paired_return_difference"] = dict(mean=float(np.mean(diff)), policy_better=int(np.sum(diff > 0)))
+  tie = np.abs(diff) < 0.01  # the same episode to a hundredth of a reward unit (e.g. a gated-off law)
+  res["paired_return_difference"] = dict(mean=float(np.mean(diff)), policy_better=int(np.sum((diff > 0) & ~tie)),
+                                         policy_worse=int(np.sum((diff < 0) & ~tie)), tied=int(np.sum(tie)))
   print(f"paired return difference (policy - zero): mean {np.mean(diff):.2f}, policy better in "
-        f"{int(np.sum(diff > 0))} of {n_ep} episodes")
+        f"{int(np.sum((diff > 0) & ~tie))}, worse in {int(np.sum((diff < 0) & ~tie))}, tied (< 0.01) in "
+        f"{int(np.sum(tie))} of {n_ep} episodes")
   print("per-term episode sums (policy / zero):")
   for k in res["policy"]["terms"]:
     print(f"  {k:22s} {res['policy']['terms'][k]:8.2f} {res['zero_residual']['terms'][k]:8.2f}")

@@ -118,8 +118,8 @@ def parse_args(argv=None):
                  help="a scripted forward-footstep law under the policy, dx = B + A v_cmd + K (v - v_cmd) m, the A "
                       "term only at v_cmd >= V (tools.residual_laws' law): the env adds it to the action, so the "
                       "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
-                      "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so probe/gain_per_step "
-                      "is the gain over the law). Default: none")
+                      "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so "
+                      "probe/gain_per_step is the gain over the law). Default: none")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
