@@ -39,7 +39,7 @@ from eval import rollout
 from mjx_draco import env as env_mod
 from mjx_draco import geometry
 from mjx_draco import policy as pol
-from mjx_draco.config import glue_negative_lists  # noqa: F401  (tools.residual_laws uses it from here)
+from mjx_draco.config import glue_negative_lists
 
 _GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
 DEFAULT_COMMANDS = {
@@ -320,6 +320,7 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
   rng = np.random.default_rng(seed)
   names = {**({-2: LAW} if law_alone else {}), -1: ZERO, **dict(enumerate(names))}
   refs = {"diff_vs_zero": -1, **({"diff_vs_law": -2} if law_alone else {})}  # paired differences: to what
+  paired = lambda j: [(key, ref) for key, ref in refs.items() if j != -1 and ref != j]  # noqa: E731  (of run j)
   rows = []
   for c, v in enumerate(values):
     sl = slice(c * n, (c + 1) * n)
@@ -327,10 +328,9 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
     for j, name in names.items():
       r, surv, err, stance = (x[sl] for x in per[j])
       row[name] = _summary(r, surv, err, stance, n_boot, rng)
-      for key, ref in refs.items():
-        if j >= 0 or (j == -2 and ref == -1):
-          m, lo, hi = bootstrap_ci(r - per[ref][0][sl], n_boot, rng)
-          row[name][key] = dict(mean=m, ci=[lo, hi])
+      for key, ref in paired(j):
+        m, lo, hi = bootstrap_ci(r - per[ref][0][sl], n_boot, rng)
+        row[name][key] = dict(mean=m, ci=[lo, hi])
     row["seeds"] = dict(mean_return=float(np.mean([per[j][0][sl].mean() for j in range(n_pol)])),
                         survival=float(np.mean([per[j][1][sl].mean() for j in range(n_pol)])))
     for key, ref in refs.items():
@@ -341,10 +341,9 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
   for j in [k for k in names if k != -1]:
     overall[names[j]] = dict(mean_return=float(per[j][0].mean()), survival=float(per[j][1].mean()),
                              frontier=frontier(values, [r[names[j]]["survival"] for r in rows]))
-    for key, ref in refs.items():
-      if j >= 0 or (j == -2 and ref == -1):
-        m, lo, hi = bootstrap_ci(per[j][0] - per[ref][0], n_boot, rng)
-        overall[names[j]][key] = dict(mean=m, ci=[lo, hi])
+    for key, ref in paired(j):
+      m, lo, hi = bootstrap_ci(per[j][0] - per[ref][0], n_boot, rng)
+      overall[names[j]][key] = dict(mean=m, ci=[lo, hi])
   overall[ZERO] = dict(mean_return=float(per[-1][0].mean()), survival=float(per[-1][1].mean()),
                        frontier=frontier(values, [r[ZERO]["survival"] for r in rows]))
   overall["seeds"] = dict(n=n_pol)

@@ -118,6 +118,16 @@ def law_params(law) -> np.ndarray:
   return full
 
 
+def parse_law(text: str) -> list[float]:
+  """'K,B[,A[,V]]' (a command-line law) -> [K, B(, A(, V))] as given; ValueError naming the expected form."""
+  try:
+    law = [float(x) for x in text.split(",")]
+    law_params(law)
+  except ValueError:
+    raise ValueError(f"expected K,B[,A[,V]] (finite gains in s, bias in m, gate in m/s), got '{text}'") from None
+  return law
+
+
 def law_action(obs, law, i_ly: int, i_des: int, mzh: float, scale: float):
   """The scripted residual of `law_params` [K, B, A, V] at observation `obs`, in action units (3,) clipped to
   [-1, 1]: dx = B + A v_cmd [v_cmd >= V] + K (v - v_cmd), v = L_y / (m z_H), v_cmd = L_y^des / (m z_H); dy = dyaw

@@ -13,6 +13,7 @@ import tools
 from eval import compare
 from mjx_draco import controller
 from mjx_draco import env as menv
+from mjx_draco.config import glue_negative_lists
 
 DESCRIPTION = """\
 Runs hand-written residual laws in place of a policy through eval.compare's held-out evaluation (the same distinct
@@ -58,7 +59,7 @@ def parse_args(argv=None):
   p.add_argument("--seed", type=int, default=10_000, help="held-out seed (default eval.compare's, 10000)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
   p.add_argument("--out", default="out/residual_laws", help="output folder (default out/residual_laws)")
-  args = p.parse_args(compare.glue_negative_lists(argv, ("--commands", "--law")))
+  args = p.parse_args(glue_negative_lists(argv, ("--commands", "--law")))
   try:
     args.values = compare.parse_commands(args.commands)
     args.ctrl = controller.parse_overrides(args.ctrl)

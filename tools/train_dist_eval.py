@@ -44,10 +44,9 @@ def parse_args(argv=None):
     p.error("give a policy file or --law K,B[,A[,V]] (one of them)")
   if args.law is not None:
     try:
-      args.law = [float(x) for x in args.law.split(",")]
-      menv.law_params(args.law)
-    except ValueError:
-      p.error(f"--law: expected K,B[,A[,V]] (finite gains in s, bias in m, gate in m/s), got '{args.law}'")
+      args.law = menv.parse_law(args.law)
+    except ValueError as e:
+      p.error(f"--law: {e}")
   elif not pathlib.Path(args.policy).is_file():
     p.error(f"no such policy file: {args.policy}")
   args.out = tools.check_out(p, "--out", args.out)
@@ -88,11 +87,10 @@ def run(args) -> dict:
           f"mean return {res[name]['mean_return']:7.2f}")
   diff = np.asarray(ret[:n_ep] - ret[n_ep:])
   tie = np.abs(diff) < 0.01  # the same episode to a hundredth of a reward unit (e.g. a gated-off law)
-  res["paired_return_difference"] = dict(mean=float(np.mean(diff)), policy_better=int(np.sum((diff > 0) & ~tie)),
-                                         policy_worse=int(np.sum((diff < 0) & ~tie)), tied=int(np.sum(tie)))
-  print(f"paired return difference (policy - zero): mean {np.mean(diff):.2f}, policy better in "
-        f"{int(np.sum((diff > 0) & ~tie))}, worse in {int(np.sum((diff < 0) & ~tie))}, tied (< 0.01) in "
-        f"{int(np.sum(tie))} of {n_ep} episodes")
+  pd = res["paired_return_difference"] = dict(mean=float(np.mean(diff)), policy_better=int(np.sum((diff > 0) & ~tie)),
+                                              policy_worse=int(np.sum((diff < 0) & ~tie)), tied=int(np.sum(tie)))
+  print(f"paired return difference (policy - zero): mean {pd['mean']:.2f}, policy better in {pd['policy_better']}, "
+        f"worse in {pd['policy_worse']}, tied (< 0.01) in {pd['tied']} of {n_ep} episodes")
   print("per-term episode sums (policy / zero):")
   for k in res["policy"]["terms"]:
     print(f"  {k:22s} {res['policy']['terms'][k]:8.2f} {res['zero_residual']['terms'][k]:8.2f}")

@@ -209,11 +209,9 @@ def resolve(args):
   law = []
   if args.residual_law is not None:
     try:
-      law = [float(x) for x in args.residual_law.split(",")]
-      env_mod.law_params(law)
+      law = env_mod.parse_law(args.residual_law)
     except ValueError as e:
-      _err(f"--residual-law: expected K,B[,A[,V]] (finite gains in s, bias in m, gate in m/s), got "
-           f"'{args.residual_law}'" + (f" ({e})" if "residual_law" in str(e) else ""))
+      _err(f"--residual-law: {e}")
 
   try:  # before the folder is made: a bad value leaves nothing behind
     ctrl = controller.parse_overrides(args.ctrl)
