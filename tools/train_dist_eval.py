@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import tools
+from eval import compare
 from eval.episodes import masked_episode
 from mjx_draco import env as menv
 from mjx_draco import policy as pol
@@ -87,10 +88,12 @@ def run(args) -> dict:
           f"mean return {res[name]['mean_return']:7.2f}")
   diff = np.asarray(ret[:n_ep] - ret[n_ep:])
   tie = np.abs(diff) < 0.01  # the same episode to a hundredth of a reward unit (e.g. a gated-off law)
-  pd = res["paired_return_difference"] = dict(mean=float(np.mean(diff)), policy_better=int(np.sum((diff > 0) & ~tie)),
+  m, lo, hi = compare.bootstrap_ci(diff, 2000, np.random.default_rng(args.seed))
+  pd = res["paired_return_difference"] = dict(mean=m, ci=[lo, hi], policy_better=int(np.sum((diff > 0) & ~tie)),
                                               policy_worse=int(np.sum((diff < 0) & ~tie)), tied=int(np.sum(tie)))
-  print(f"paired return difference (policy - zero): mean {pd['mean']:.2f}, policy better in {pd['policy_better']}, "
-        f"worse in {pd['policy_worse']}, tied (< 0.01) in {pd['tied']} of {n_ep} episodes")
+  print(f"paired return difference (policy - zero): mean {m:.2f} [bootstrap 95 % CI {lo:.2f}, {hi:.2f}], policy "
+        f"better in {pd['policy_better']}, worse in {pd['policy_worse']}, tied (< 0.01) in {pd['tied']} of {n_ep} "
+        "episodes")
   print("per-term episode sums (policy / zero):")
   for k in res["policy"]["terms"]:
     print(f"  {k:22s} {res['policy']['terms'][k]:8.2f} {res['zero_residual']['terms'][k]:8.2f}")
