@@ -20,7 +20,9 @@ Per command it reports, for each policy and the zero residual:
     the leg switches - command|, over switches from 1 s after the onset until a fall (turning: the
     heading's mean rate);
 and the survival frontier: the largest forward and backward |command| up to which every command of the
-grid (0 included) keeps survival >= 95 %. Writes compare.json, compare.md and compare.png in --out.
+grid (0 included) keeps survival >= 95 %. Writes compare.json, compare.md and compare.png in --out, and
+episodes.npz (every episode's numbers), from which `python -m eval.recipes` pairs two recipes evaluated on the
+same episodes.
 """
 
 import argparse
@@ -55,6 +57,7 @@ COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (de
 SETTLE_S = 1.0  # tracking is measured from this long after the command onset
 SURVIVAL_OK = 0.95
 ZERO = "zero_residual"
+EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance")  # per episode, as episode_metrics + stance
 LAW = "law_alone"  # the scripted law a policy was trained on top of (train.ppo --residual-law), without the policy
 
 
@@ -351,9 +354,22 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
     m, lo, hi = pooled_ci(np.stack([per[j][0] - per[ref][0] for j in range(n_pol)]), n_boot, rng)
     overall["seeds"][key] = dict(mean=m, ci=[lo, hi])
   unit = {0: "m/s", 1: "m/s", 2: "rad/s"}[comp]
+  per_episode = {names[j]: dict(zip(EPISODE_FIELDS, x)) for j, x in per.items()}  # for eval.recipes: episodes.npz
   return dict(names=[names[i] for i in range(n_pol)], task=task, mode=env.cfg.mode, episodes_per_command=n,
               episode_length=steps, seed=seed, pushes=bool(pushes), component=["vx", "vy", "yaw_rate"][comp],
-              unit=unit, rows=rows, overall=overall, wall_s=round(time.time() - t0, 1))
+              unit=unit, rows=rows, overall=overall, wall_s=round(time.time() - t0, 1),
+              per_episode=dict(per_episode, command=cmds[:, comp]))
+
+
+def save(out: pathlib.Path, res: dict, stem: str = "compare") -> None:
+  """Writes <stem>.json (res without its per-episode arrays) and episodes.npz (each run's per-episode return,
+  survival, tracking error and initial stance, command-major as res['rows'], under '<run>/<field>', and the
+  episodes' commands under 'command'), which eval.recipes pairs across evaluations."""
+  per = res.pop("per_episode")
+  flat = {"command": np.asarray(per.pop("command"))}
+  flat.update({f"{name}/{k}": np.asarray(v) for name, d in per.items() for k, v in d.items()})
+  np.savez(out / "episodes.npz", **flat)
+  (out / f"{stem}.json").write_text(json.dumps(res, indent=1) + "\n")
 
 
 def _name(p, path, i: int, n: int) -> str:
@@ -460,7 +476,7 @@ def main(argv=None):
   except OSError as e:
     _err(f"cannot write --out {out}: {e.strerror or e}")
   res = compare(args)
-  (out / "compare.json").write_text(json.dumps(res, indent=1))
+  save(out, res)
   md = markdown(res)
   (out / "compare.md").write_text(md)
   plot(res, out / "compare.png")

@@ -3,6 +3,7 @@ checkpoints, resumes from the full training state, and exports a policy that Num
 
 import contextlib
 import json
+import shutil
 import subprocess
 import sys
 
@@ -452,6 +453,30 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
     assert r["policy"]["diff_vs_law"] == dict(mean=0.0, ci=[0.0, 0.0])
     assert r["law_alone"]["diff_vs_zero"]["mean"] == pytest.approx(r["policy"]["diff_vs_zero"]["mean"], abs=1e-6)
   assert res_law["residual_law"] == [0.0, 0.05] and "vs law" in (tmp_path / "cl" / "compare.md").read_text()
+  # eval.recipes pairs the two evaluations episode by episode: the law recipe's one policy (the +5 cm walk) minus
+  # the mean of the population's two seeds (the MPC and the +5 cm walk) is half the walk's gain over the MPC.
+  from eval import recipes
+  assert recipes.main([str(tmp_path / "cl"), str(tmp_path / "c"), "--out", str(tmp_path / "r"), "--bootstrap",
+                       "200"]) == 0
+  rr = json.loads((tmp_path / "r" / "recipes.json").read_text())
+  assert rr["names"] == ["cl", "c"] and rr["seeds"] == dict(cl=["policy"], c=["seed3", "seed4"])
+  for r, q, ql in zip(rr["rows"], res["rows"], res_law["rows"]):
+    assert r["diff"]["mean"] == pytest.approx(q["seeds"]["diff_vs_zero"]["mean"], rel=1e-4)
+    assert abs(r["diff"]["mean"]) > 1e-3
+    assert r["cl"]["survival"] == ql["policy"]["survival"] and r["mpc_return"] == pytest.approx(
+        q["zero_residual"]["mean_return"], rel=1e-5)
+  assert rr["overall"]["mpc"]["max_return_gap"] < 1e-2 and (tmp_path / "r" / "recipes.png").exists()
+  assert rr["residual_law"] == dict(cl=[0.0, 0.05], c=None) and "on the law 0,0.05" in (
+      tmp_path / "r" / "recipes.md").read_text()
+  other = json.loads((tmp_path / "c" / "compare.json").read_text())
+  (tmp_path / "c9").mkdir()
+  shutil.copy(tmp_path / "c" / "episodes.npz", tmp_path / "c9")
+  (tmp_path / "c9" / "compare.json").write_text(json.dumps(dict(other, seed=other["seed"] + 1)))
+  with pytest.raises(SystemExit, match="differ in seed"):
+    recipes.main([str(tmp_path / "cl"), str(tmp_path / "c9"), "--out", str(tmp_path / "r2")])
+  (tmp_path / "c9" / "episodes.npz").unlink()  # an evaluation written before episodes.npz
+  with pytest.raises(SystemExit, match="has no episodes.npz"):
+    recipes.main([str(tmp_path / "cl"), str(tmp_path / "c9"), "--out", str(tmp_path / "r3")])
   with pytest.raises(SystemExit, match="task mismatch"):
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
   with pytest.raises(SystemExit, match="holds no policy"):
@@ -465,6 +490,26 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
     compare.main(["--policy", str(other), "--out", str(tmp_path / "c4")] + common)
   with pytest.raises(SystemExit, match="compare seeds of one recipe"):
     compare.main(["--policy", f"{zero},{other}", "--out", str(tmp_path / "c5")] + common)
+
+
+def test_recipe_ci_pairs_the_episodes_and_resamples_the_seeds():
+  """eval.recipes' interval: episodes are shared by the two recipes (their common part cancels: the interval is
+  the paired one, 1.96 sd / sqrt(n)), and seeds are resampled within each recipe (a seed spread widens it)."""
+  from eval import recipes
+
+  rng = np.random.default_rng(0)
+  n = 2000
+  e = rng.normal(0, 20.0, n)  # the episode's own difficulty, shared
+  a = (e + 1.0 + rng.normal(0, 1.0, n))[None]
+  b = e[None]
+  m, lo, hi = recipes.recipe_ci(a, b, 2000, np.random.default_rng(1))
+  assert m == pytest.approx(1.0, abs=0.1) and lo < 1.0 < hi
+  assert (hi - lo) / 2 == pytest.approx(1.96 / np.sqrt(n), rel=0.15)  # unpaired it would be ~28x wider
+  spread = np.stack([a[0] - 3.0, a[0] + 3.0])  # two seeds 6 apart: seed resampling gives about +-3 / sqrt(2) * 1.96
+  _, lo2, hi2 = recipes.recipe_ci(spread, b, 2000, np.random.default_rng(1))
+  assert 3.0 < hi2 - lo2 < 9.0
+  with pytest.raises(ValueError, match="ran 2000 and 3 episodes"):
+    recipes.recipe_ci(a, b[:, :3], 10, rng)
 
 
 def test_compare_statistics():

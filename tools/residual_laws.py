@@ -105,7 +105,9 @@ def run(args) -> dict:
   res.update(laws=[dict(name=n, K=k, B=b, A=a, V=v if np.isfinite(v) else None)
                    for n, (k, b, a, v) in zip(names, args.law)], ctrl=args.ctrl,
              residual_scale=env.residual_scale.tolist(), footstep_box=list(env.ctrl.cfg.footstep_box()))
-  tools.write_json(args.out / "laws.json", res)
+  args.out.mkdir(parents=True, exist_ok=True)
+  compare.save(args.out, res, stem="laws")
+  print(f"wrote {args.out}/laws.json")
   md = compare.markdown(res, noun=("law", "laws"))
   md += "\n" + "; ".join(f"{n}: {law_text(*lw)}" for n, lw in zip(names, args.law)) + "\n"
   (pathlib.Path(args.out) / "laws.md").write_text(md)
