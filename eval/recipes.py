@@ -171,12 +171,14 @@ def parse_args(argv=None):
   p.add_argument("a", help="eval.compare --out folder of recipe A")
   p.add_argument("b", help="eval.compare --out folder of recipe B (the same episodes)")
   p.add_argument("--out", required=True, help="output folder")
-  p.add_argument("--names", default=None, help="A,B: the recipes' names (default: the folders' names)")
+  p.add_argument("--names", default=None, help="A,B: the recipes' names (default: the folders' names, or A and B)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
   args = p.parse_args(argv)
   if args.bootstrap < 1:
     p.error(f"--bootstrap must be >= 1, got {args.bootstrap}")
   names = args.names.split(",") if args.names else [pathlib.Path(f).resolve().name for f in (args.a, args.b)]
+  if not args.names and names[0] == names[1]:  # two folders of one name
+    names = ["A", "B"]
   if len(names) != 2 or names[0] == names[1] or not all(names):
     p.error(f"--names expects two distinct names A,B, got {args.names or ','.join(names)}")
   args.names = tuple(names)

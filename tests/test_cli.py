@@ -169,6 +169,7 @@ def test_bench_qp_rejects_bad_arguments(tmp_path):
     ("eval.baseline", ["--out", "{tmp}/file/b"], "cannot write --out"),
     ("eval.bench", ["--out", "{tmp}/file/b.json"], "cannot write --out"),
     ("eval.bench_qp", ["--iters", "0"], "--iters, --repeats and --unroll must be >= 1"),
+    ("eval.recipes", ["{tmp}", "{tmp}/none", "--out", "{tmp}/r"], "has no compare.json"),
 ])
 def test_cli_errors_are_one_line(tmp_path, module, argv, message):
   """The command line itself: exit status 1, the message as the last line of stderr, no traceback."""
