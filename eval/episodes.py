@@ -12,11 +12,13 @@ import jax
 import jax.numpy as jnp
 
 
-def masked_episode(env, reset_key, action_fn, step_keys=None, length=None, law=None):
+def masked_episode(env, reset_key, action_fn, step_keys=None, length=None, law=None, hold: bool = False):
   """One episode from env.reset(reset_key): action_fn(obs, k) -> action at each of `length` steps
   (default env.episode_length), k from step_keys (one per step) or the step index. Returns
   (alive at the end (0/1), return, steps counted, {reward/<term>: episode sum}), all summed only up
-  to the first termination. `law` (a bool, may be traced): keep the env's scripted law (DracoEnv.with_law)."""
+  to the first termination. `law` (a bool, may be traced): keep the env's scripted law (DracoEnv.with_law).
+  `hold`: k stays the first step's until a step ends a footstep (a leg switch), then takes that step's
+  successor's, as train.ppo's footstep-held exploration noise (--noise footstep) redraws."""
   length = env.episode_length if length is None else length
   st = env.reset(reset_key)
   if law is not None:
@@ -24,14 +26,17 @@ def masked_episode(env, reset_key, action_fn, step_keys=None, length=None, law=N
   xs = jnp.arange(length) if step_keys is None else step_keys
 
   def body(carry, k):
-    st, alive, ret, n, terms = carry
+    st, alive, ret, n, terms, held, fresh = carry
+    if hold:
+      k = jax.tree_util.tree_map(lambda a, b: jnp.where(fresh, a, b), k, held)
     nx = env.step(st, action_fn(st.obs, k))
     ret = ret + alive * nx.reward
     terms = {name: terms[name] + alive * nx.metrics[name] for name in terms}
     n = n + alive
     alive = alive * (1.0 - nx.done)
-    return (nx, alive, ret, n, terms), None
+    return (nx, alive, ret, n, terms, k, nx.metrics["switch"] > 0), None
 
   terms0 = {name: jnp.float32(0.0) for name in st.metrics if name.startswith("reward/")}
-  (_, alive, ret, n, terms), _ = jax.lax.scan(body, (st, 1.0, 0.0, 0.0, terms0), xs)
+  k0 = jax.tree_util.tree_map(lambda x: x[0], xs)
+  (_, alive, ret, n, terms, _, _), _ = jax.lax.scan(body, (st, 1.0, 0.0, 0.0, terms0, k0, jnp.array(True)), xs)
   return alive, ret, n, terms

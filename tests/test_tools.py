@@ -196,3 +196,35 @@ def test_negative_lists_reach_their_flags():
   # A lone negative number and other flags' values pass through untouched.
   assert compare.glue_negative_lists(["--commands", "-0.5", "--out", "-0.9,0.9"]) == [
       "--commands", "-0.5", "--out", "-0.9,0.9"]
+
+
+def test_masked_episode_holds_the_key_for_a_footstep():
+  """eval.episodes.masked_episode(hold=True), the footstep-held noise of train.ppo --noise footstep that
+  tools.explore_noise --noise footstep draws: the step key stays until a step ends a footstep, and the step
+  after the switch takes its own. A fake env whose reward is the action and whose steps 2 and 5 switch legs;
+  the keys are the step indices, so the held action sequence is 0 0 0 3 3 3 6 6 (sum 21; 28 unheld)."""
+  from typing import NamedTuple
+
+  import jax.numpy as jnp
+
+  from eval.episodes import masked_episode
+
+  class St(NamedTuple):
+    obs: jnp.ndarray
+    reward: jnp.ndarray
+    done: jnp.ndarray
+    metrics: dict
+
+  class Fake:
+    episode_length = 8
+
+    def reset(self, key):
+      return St(jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0), {"switch": jnp.float32(0.0)})
+
+    def step(self, st, a):
+      t = st.obs
+      return St(t + 1.0, a, jnp.float32(0.0), {"switch": jnp.where((t == 2) | (t == 5), 1.0, 0.0)})
+
+  act = lambda obs, k: k.astype(jnp.float32)  # noqa: E731
+  assert float(masked_episode(Fake(), None, act, hold=True)[1]) == 21.0
+  assert float(masked_episode(Fake(), None, act)[1]) == 28.0
