@@ -481,7 +481,7 @@ def main(argv=None):
   (out / "compare.md").write_text(md)
   plot(res, out / "compare.png")
   print(md)
-  print(f"wrote {out}/compare.json, compare.md and compare.png")
+  print(f"wrote {out}/compare.json, compare.md, compare.png and episodes.npz")
   return 0
 
 
