@@ -46,6 +46,8 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("train_dist_eval", ["--law", "0.2"], "--law: expected K,B[,A[,V]]"),
     ("explore_noise", ["--stds", "0,-0.3"], "--stds: expected comma-separated numbers >= 0"),
     ("explore_noise", ["--out", "tests"], "--out: tests is a folder; give a file name"),
+    ("explore_noise", ["--components", "x,z"], "--components: expected distinct names of x, y, yaw, got 'x,z'"),
+    ("explore_noise", ["--law", "0,nan"], "--law: expected K,B[,A[,V]]"),
     ("seg1_stress", ["--settings", "seg1,seg9"], "--settings: unknown seg9; choose from default, seg1"),
     ("wbc_pert_stats", ["--variants", "default,default+nope"], "variant 'default+nope': unknown token 'nope'"),
     ("wbc_push_stats", ["plan0"], "variant 'plan0' sets plan_midstep, which is not a WbcConfig field"),

@@ -26,6 +26,9 @@ footstep law (train.ppo --residual-law), as a policy that starts at that law exp
 Every std runs the same episodes (the same reset keys), so the rows differ by the noise alone."""
 
 
+COMPONENTS = ("x", "y", "yaw")  # the action's order (footstep dx, dy, heading)
+
+
 def parse_args(argv=None):
   p = tools.parser("explore_noise", DESCRIPTION,
                    "python -m tools.explore_noise --envs-per-std 16 --stds 0,0.3,0.6,1.0 --out out/explore_noise.json")
@@ -39,6 +42,9 @@ def parse_args(argv=None):
   p.add_argument("--seed", type=int, default=3, help="seed of the episode draws and the noise (default 3)")
   p.add_argument("--noise", choices=("step", "footstep"), default="step",
                  help="a fresh draw every RL step (default) or one held for a footstep (train.ppo's default)")
+  p.add_argument("--components", default="x,y,yaw", metavar="C,...",
+                 help="the action components that get noise, of x (forward footstep), y (lateral), yaw (heading); "
+                      "the others stay 0 (default x,y,yaw)")
   p.add_argument("--law", default=None, metavar="K,B[,A[,V]]",
                  help="add the noise to this scripted law (train.ppo --residual-law; default: none, the MPC alone)")
   p.add_argument("--out", default="out/explore_noise.json", help="JSON result (default out/explore_noise.json)")
@@ -48,6 +54,10 @@ def parse_args(argv=None):
       args.law = menv.parse_law(args.law)
     except ValueError as e:
       p.error(f"--law: {e}")
+  comps = [c for c in args.components.split(",") if c]
+  if not comps or any(c not in COMPONENTS for c in comps) or len(set(comps)) != len(comps):
+    p.error(f"--components: expected distinct names of {', '.join(COMPONENTS)}, got '{args.components}'")
+  args.components = comps
   args.out = tools.check_out(p, "--out", args.out)
   return args
 
@@ -56,10 +66,11 @@ def run(args) -> dict:
   env = menv.make(args.task, args.mode, **(dict(residual_law=tuple(args.law)) if args.law else {}))
   length = args.length or env.episode_length
   n_per = args.envs_per_std
+  mask = jnp.asarray([float(c in args.components) for c in COMPONENTS], jnp.float32)
 
   def one(key, std):
     k_reset, k_steps = jax.random.split(key)
-    alive, ret, steps, _ = masked_episode(env, k_reset, lambda obs, k: std * jax.random.normal(k, (env.action_size,)),
+    alive, ret, steps, _ = masked_episode(env, k_reset, lambda obs, k: std * mask * jax.random.normal(k, (env.action_size,)),
                                           step_keys=jax.random.split(k_steps, length), hold=args.noise == "footstep")
     return alive, ret, steps
 
@@ -76,7 +87,7 @@ def run(args) -> dict:
     print(f"std {std:4.2f}: survival {rows[-1]['survival']:.2f}  mean length {rows[-1]['mean_length']:6.0f}  "
           f"mean return {rows[-1]['mean_return']:7.2f}")
   res = dict(task=args.task, mode=args.mode, episodes_per_std=n_per, length=length, seed=args.seed,
-             noise=args.noise, law=args.law, rows=rows)
+             noise=args.noise, components=args.components, law=args.law, rows=rows)
   tools.write_json(args.out, res)
   return res
 
