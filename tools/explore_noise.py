@@ -70,8 +70,9 @@ def run(args) -> dict:
 
   def one(key, std):
     k_reset, k_steps = jax.random.split(key)
-    alive, ret, steps, _ = masked_episode(env, k_reset, lambda obs, k: std * mask * jax.random.normal(k, (env.action_size,)),
-                                          step_keys=jax.random.split(k_steps, length), hold=args.noise == "footstep")
+    noise = lambda obs, k: std * mask * jax.random.normal(k, (env.action_size,))  # noqa: E731
+    alive, ret, steps, _ = masked_episode(env, k_reset, noise, step_keys=jax.random.split(k_steps, length),
+                                          hold=args.noise == "footstep")
     return alive, ret, steps
 
   std_b = jnp.repeat(jnp.asarray(args.stds, jnp.float32), n_per)
