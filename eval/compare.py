@@ -41,7 +41,7 @@ from eval import rollout
 from mjx_draco import env as env_mod
 from mjx_draco import geometry
 from mjx_draco import policy as pol
-from mjx_draco.config import glue_negative_lists
+from mjx_draco.config import glue_negative_lists, make_out
 
 _GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
 DEFAULT_COMMANDS = {
@@ -470,11 +470,7 @@ def plot(res, path, label: str = "MPC+RL"):
 
 def main(argv=None):
   args = parse_args(argv)
-  out = pathlib.Path(args.out)
-  try:  # before the rollouts, so that a bad --out costs nothing
-    out.mkdir(parents=True, exist_ok=True)
-  except OSError as e:
-    _err(f"cannot write --out {out}: {e.strerror or e}")
+  out = make_out(args.out, _err)  # before the rollouts, so that a bad --out costs nothing
   res = compare(args)
   save(out, res)
   md = markdown(res)

@@ -23,6 +23,7 @@ import sys
 import numpy as np
 
 from eval.compare import LAW, SURVIVAL_OK, ZERO, frontier
+from mjx_draco.config import make_out
 
 MATCH = ("task", "mode", "seed", "episodes_per_command", "episode_length", "pushes", "component")
 
@@ -189,11 +190,7 @@ def main(argv=None):
   args = parse_args(argv)
   (res_a, per_a), (res_b, per_b) = load(args.a), load(args.b)
   res = combine(res_a, per_a, res_b, per_b, args.bootstrap, names=args.names)
-  out = pathlib.Path(args.out)
-  try:
-    out.mkdir(parents=True, exist_ok=True)
-  except OSError as e:
-    _err(f"cannot write --out {out}: {e.strerror or e}")
+  out = make_out(args.out, _err)
   (out / "recipes.json").write_text(json.dumps(res, indent=1) + "\n")
   md = markdown(res)
   (out / "recipes.md").write_text(md)

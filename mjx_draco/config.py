@@ -12,6 +12,7 @@ and eval.rollout are these functions on ControllerConfig.
 """
 
 import dataclasses
+import pathlib
 import re
 import sys
 
@@ -130,4 +131,15 @@ def glue_negative_lists(argv, flags=("--commands",)):
     else:
       out.append(argv[i])
       i += 1
+  return out
+
+
+def make_out(path, err) -> pathlib.Path:
+  """Create the --out folder `path` (and its parents); err(message) when it cannot be written (a command's
+  one-line exit)."""
+  out = pathlib.Path(path)
+  try:
+    out.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    err(f"cannot write --out {out}: {e.strerror or e}")
   return out

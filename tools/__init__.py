@@ -70,6 +70,16 @@ def float_list(text: str) -> list[float]:
   return values
 
 
+def law(text: str) -> list[float]:
+  """argparse type: a scripted footstep law 'K,B[,A[,V]]' (mjx_draco.env.parse_law) -> [K, B(, A(, V))]."""
+  from mjx_draco import env  # pylint: disable=import-outside-toplevel
+
+  try:
+    return env.parse_law(text)
+  except ValueError as e:
+    raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def name_list(text: str) -> list[str]:
   """argparse type: 'a,b' -> ['a', 'b'] (order kept, duplicates dropped)."""
   names = list(dict.fromkeys(tok.strip() for tok in text.split(",") if tok.strip()))

@@ -45,15 +45,10 @@ def parse_args(argv=None):
   p.add_argument("--components", default="x,y,yaw", metavar="C,...",
                  help="the action components that get noise, of x (forward footstep), y (lateral), yaw (heading); "
                       "the others stay 0 (default x,y,yaw)")
-  p.add_argument("--law", default=None, metavar="K,B[,A[,V]]",
+  p.add_argument("--law", type=tools.law, default=None, metavar="K,B[,A[,V]]",
                  help="add the noise to this scripted law (train.ppo --residual-law; default: none, the MPC alone)")
   p.add_argument("--out", default="out/explore_noise.json", help="JSON result (default out/explore_noise.json)")
   args = p.parse_args(glue_negative_lists(argv, ("--law",)))
-  if args.law is not None:
-    try:
-      args.law = menv.parse_law(args.law)
-    except ValueError as e:
-      p.error(f"--law: {e}")
   comps = [c for c in args.components.split(",") if c]
   if not comps or any(c not in COMPONENTS for c in comps) or len(set(comps)) != len(comps):
     p.error(f"--components: expected distinct names of {', '.join(COMPONENTS)}, got '{args.components}'")

@@ -32,7 +32,7 @@ def parse_args(argv=None):
                    "python -m tools.train_dist_eval policies/forward_hf.npz --episodes 32 --out out/train_dist.json\n"
                    "  python -m tools.train_dist_eval --law 0,0,0.05,0.45 --out out/train_dist_law.json")
   p.add_argument("policy", nargs="?", help="the exported policy (.npz of train.ppo)")
-  p.add_argument("--law", default=None, metavar="K,B[,A[,V]]",
+  p.add_argument("--law", type=tools.law, default=None, metavar="K,B[,A[,V]]",
                  help="instead of a policy: a scripted law dx = B + A v_cmd + K (v - v_cmd) m (the A term at "
                       "v_cmd >= V), alone on the forward task")
   p.add_argument("--episodes", type=tools.positive_int, default=32, help="episodes for each of the two (default 32)")
@@ -43,12 +43,7 @@ def parse_args(argv=None):
   args = p.parse_args(glue_negative_lists(argv, ("--law",)))
   if (args.policy is None) == (args.law is None):
     p.error("give a policy file or --law K,B[,A[,V]] (one of them)")
-  if args.law is not None:
-    try:
-      args.law = menv.parse_law(args.law)
-    except ValueError as e:
-      p.error(f"--law: {e}")
-  elif not pathlib.Path(args.policy).is_file():
+  if args.law is None and not pathlib.Path(args.policy).is_file():
     p.error(f"no such policy file: {args.policy}")
   args.out = tools.check_out(p, "--out", args.out)
   args.parser = p

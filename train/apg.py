@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_draco.config import make_out
 from train import ppo
 
 CPU_DEMO = dict(envs=4, timesteps=1024, horizon=8)
@@ -174,10 +175,7 @@ def resolve(args):
     out = pathlib.Path("runs") / f"apg-{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   if grad_stats is None and _has_checkpoints(out):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-  try:
-    out.mkdir(parents=True, exist_ok=True)
-  except OSError as e:
-    _err(f"cannot write --out {out}: {e.strerror or e}")
+  make_out(out, _err)
   apg = dict(DEFAULTS, num_envs=envs, horizon=horizon, learning_rate=args.learning_rate,
              critic_learning_rate=args.critic_learning_rate, grad_clip=args.grad_clip, discounting=args.discounting,
              td_lambda=args.td_lambda, critic_iterations=args.critic_iterations,

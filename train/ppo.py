@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_draco.config import make_out
 from train import config as tconfig
 from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and train.apg use them from here)
   CheckpointError,
@@ -222,10 +223,7 @@ def resolve(args):
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   if _has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-  try:
-    out.mkdir(parents=True, exist_ok=True)
-  except OSError as e:
-    _err(f"cannot write --out {out}: {e.strerror or e}")
+  make_out(out, _err)
   ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
