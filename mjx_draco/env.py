@@ -87,6 +87,20 @@ def push_xfrc(xfrc_applied, torso_body: int, t, start, duration, force):
   return jnp.zeros_like(xfrc_applied).at[torso_body, :3].set(jnp.where(on, force, 0.0))
 
 
+COMPONENTS = ("x", "y", "yaw")  # the residual's components: forward and lateral footstep [m], heading [rad]
+
+
+def component_mask(components) -> np.ndarray:
+  """(3,) float32 mask of the residual components named in `components` (a subset of COMPONENTS); ValueError
+  naming the valid ones on an empty, repeated or unknown name."""
+  comps = tuple(components)
+  bad = sorted(set(comps) - set(COMPONENTS))
+  if bad or not comps or len(set(comps)) != len(comps):
+    raise ValueError(f"action components must be distinct names from {','.join(COMPONENTS)}, got "
+                     f"'{','.join(map(str, comps))}'")
+  return np.array([c in comps for c in COMPONENTS], np.float32)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
   """Env settings (task and reward details live in tasks.Task / tasks.RewardConfig)."""
@@ -104,6 +118,9 @@ class EnvConfig:
   # A scripted forward-footstep law under the policy: (K, B[, A[, V]]), dx = B + A v_cmd + K (v - v_cmd) m with the
   # A term only at v_cmd >= V (tools.residual_laws' law), added to the action; () none. The policy learns on top.
   residual_law: tuple = ()
+  # The components of the residual the policy acts on (the others are held at zero, the law's x kept): all three
+  # as in the paper, or e.g. ("x",) for the forward task, where a lateral or heading residual has nothing to do.
+  action_components: tuple = COMPONENTS
 
 
 def law_params(law) -> np.ndarray:
@@ -166,6 +183,7 @@ class DracoEnv(brax_base.Env):
       raise ValueError(f"prior must be 'mpc' or 'none', got '{task.prior}'")
     self.cfg, self.task, self.rew = cfg, task, reward
     self.law = law_params(cfg.residual_law)
+    self.action_mask = component_mask(cfg.action_components)
     if cfg.solver_iterations < 0 or cfg.solver_ls_iterations < 0:
       raise ValueError("solver_iterations and solver_ls_iterations must be >= 0 (0: the model's)")
     m = robot.set_solver(robot.load_model(), *solver_settings(dataclasses.asdict(cfg)))
@@ -236,7 +254,7 @@ class DracoEnv(brax_base.Env):
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
                 slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right),
                 init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32),
-                law=jnp.asarray(self.law))
+                law=jnp.asarray(self.law), mask=jnp.asarray(self.action_mask))
 
   def model(self, pitch, mx=None):
     """The MJX model (this env's, or `mx`) with the floor pitched by `pitch` (rad) about the world y axis
@@ -414,6 +432,15 @@ class DracoEnv(brax_base.Env):
     return law_action(obs, law, lay.index("L_y"), lay.index("Ly_des"), float(self.ap.mzh),
                       float(self.residual_scale[0]))
 
+  def residual(self, action, obs, law=None, mask=None):
+    """The residual the controller gets for a policy's `action` at `obs` (action units, (3,)): the action clipped
+    to [-1, 1] on the components the policy acts on (`mask`, default EnvConfig.action_components': zero on the
+    others), plus the scripted law's (`law` defaults to the env's own), clipped again. env.step passes the law
+    and the mask of the state's `spec`, so that they are data of the compiled step, not constants."""
+    mask = jnp.asarray(self.action_mask) if mask is None else mask
+    a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) * mask
+    return jnp.clip(a + self.law_action(obs, law), -1.0, 1.0)
+
   def with_law(self, state: brax_base.State, on) -> brax_base.State:
     """`state` with its scripted law (EnvConfig.residual_law, carried in info["spec"]) kept where `on`, else the
     zero law: the zero residual of a policy trained on a law is the MPC alone."""
@@ -457,8 +484,7 @@ class DracoEnv(brax_base.Env):
 
     s, cmd = info["ctrl"], info["cmd"]
     mx = self.model(info["pitch"])
-    a = jnp.clip(jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) + self.law_action(state.obs, spec["law"]),
-                 -1.0, 1.0)
+    a = self.residual(action, state.obs, spec["law"], spec.get("mask"))  # (no mask: a state of an older run)
     n_bad0 = s.n_mpc_bad
     if self.high:
       d2, s2, switched, n_fb, go = self._control(mx, d, s, cmd, info, info["push_go"], a, False)
@@ -533,7 +559,7 @@ def dynamics_overrides(env_config: dict) -> dict:
   stay the caller's. A config that lacks an entry gives its default (the footstep box: see `policy_ctrl`)."""
   env = env_config.get("env", {})
   out = dict(ctrl_cfg=controller.config_with(policy_ctrl(env_config)))
-  for k in ("solver_iterations", "solver_ls_iterations", "differentiable", "residual_law"):
+  for k in ("solver_iterations", "solver_ls_iterations", "differentiable", "residual_law", "action_components"):
     if env.get(k):
       out[k] = env[k]
   return out

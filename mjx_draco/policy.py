@@ -191,11 +191,10 @@ def rollout_residual(path, once_per_step: bool):
   fn = p.as_jax()
   prior = tasks.get_task(p.task).prior
   kw = {} if prior == "mpc" else {"prior": prior}
-  import jax.numpy as jnp
 
-  def residual(mx, d, s, cmd):  # the policy on top of its scripted law, if it was trained on one (as env.step)
+  def residual(mx, d, s, cmd):  # as env.step: its components, on top of its law if any
     obs = env.observation(env.measure(mx, d, s, cmd))
-    return jnp.clip(fn(obs) + env.law_action(obs), -1.0, 1.0)
+    return env.residual(fn(obs), obs)
 
   return residual, kw
 

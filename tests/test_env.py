@@ -220,6 +220,33 @@ def test_turning_previous_action_yaw_is_relative_to_the_step_start():
     np.testing.assert_allclose(float(np.asarray(s.obs)[0, i_yaw]), gamma, atol=0.02)
 
 
+def test_action_components_errors():
+  for bad in ((), ("x", "x"), ("x", "z")):
+    with pytest.raises(ValueError, match="action components must be distinct names from x,y,yaw"):
+      env_mod.make("forward", action_components=bad)
+
+
+@pytest.mark.slow
+def test_action_components_keep_only_the_named_residual():
+  """With action_components ("x",) (train.ppo --components x) the lateral and heading outputs of a policy change
+  nothing: 40 HF steps at +0.6 m/s on the gated law with random y / yaw actions walk bit for bit as with those
+  set to zero, while the env acting on all three (the default) walks elsewhere under the same actions. The
+  exported config rebuilds the mask. The mask travels in the state's spec: the HF tests' compiled program."""
+  kw = dict(vx=(0.6, 0.6), cmd_change=None, stance="right", residual_law=(0.0, 0.0, 0.05, 0.45), **tasks.NO_PERTURB)
+  env_x = env_mod.make("forward", action_components=("x",), **kw)
+  env_all = env_mod.make("forward", **kw)
+  yaw = jax.random.uniform(jax.random.PRNGKey(2), (40, 2, 2), minval=-1.0, maxval=1.0)
+  noisy = lambda i: jnp.concatenate([jnp.full((2, 1), 0.4), yaw[i]], axis=1)  # noqa: E731
+  clean = lambda i: jnp.concatenate([jnp.full((2, 1), 0.4), jnp.zeros((2, 2))], axis=1)  # noqa: E731
+  q = {name: np.stack([np.asarray(s.pipeline_state.qpos) for s in _rollout(e, 2, 40, HF_EPISODE, action_fn=fn)])
+       for name, e, fn in (("x noisy", env_x, noisy), ("x clean", env_x, clean), ("all noisy", env_all, noisy))}
+  np.testing.assert_array_equal(q["x noisy"], q["x clean"])
+  assert np.abs(q["all noisy"] - q["x clean"]).max() > 1e-3  # the y / yaw actions do move the default env
+  again = env_mod.make("forward", **env_mod.dynamics_overrides(env_x.config_dict()))
+  assert again.cfg.action_components == ("x",)
+  np.testing.assert_array_equal(again.action_mask, [1.0, 0.0, 0.0])
+
+
 @pytest.mark.slow
 def test_hf_rewards_vs_numpy(hf_walk):
   env, states, _, _ = hf_walk

@@ -121,6 +121,10 @@ def parse_args(argv=None):
                       "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
                       "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so "
                       "probe/gain_per_step is the gain over the law). Default: none")
+  p.add_argument("--components", default=None, metavar="x,y,yaw",
+                 help="the residual components the policy acts on, the others held at zero (recorded in the run and "
+                      "the exported policy); default all three, as in the paper. The forward task commands no "
+                      "lateral speed or turn: --components x leaves the policy only the forward footstep")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
@@ -214,6 +218,14 @@ def resolve(args):
     except ValueError as e:
       _err(f"--residual-law: {e}")
 
+  comps = list(env_mod.COMPONENTS)
+  if args.components is not None:
+    comps = [c.strip() for c in args.components.split(",")]
+    try:
+      env_mod.component_mask(comps)
+    except ValueError as e:
+      _err(f"--components: {e}")
+
   try:  # before the folder is made: a bad value leaves nothing behind
     ctrl = controller.parse_overrides(args.ctrl)
     reward = config.parse(args.reward, tasks.RewardConfig(), "--reward")
@@ -233,7 +245,7 @@ def resolve(args):
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
-              ctrl=ctrl, reward=reward, residual_law=law, solver_iterations=args.mjx_iterations,
+              ctrl=ctrl, reward=reward, residual_law=law, components=comps, solver_iterations=args.mjx_iterations,
               solver_ls_iterations=args.mjx_ls_iterations)
 
 
@@ -323,6 +335,8 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
   prior = " (no MPC prior)" if run["no_mpc"] else ""
   if run.get("residual_law"):
     prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
+  if len(run.get("components") or "xyz") < 3:  # runs before --components act on all three
+    prior += f" (acting on {','.join(run['components'])} only)"
   print(f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs"
         f"{probes}{on_devices}, "
         f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "

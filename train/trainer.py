@@ -38,6 +38,8 @@ def env_overrides(run: dict) -> dict:
   over.update(run.get("reward", {}))  # RewardConfig fields (train.ppo --reward)
   if run.get("residual_law"):
     over["residual_law"] = tuple(run["residual_law"])
+  if run.get("components"):
+    over["action_components"] = tuple(run["components"])
   if run["no_mpc"]:
     over["prior"] = "none"
   return over
