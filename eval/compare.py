@@ -116,8 +116,9 @@ def _load(paths):
     if (p.task, p.mode, p.obs_layout) != (first.task, first.mode, first.obs_layout):
       _err(f"{path} is a policy of task {p.task} / mode {p.mode}, {paths[0]} of {first.task} / {first.mode} "
            "(or their observation layouts differ): compare seeds of one recipe")
-    if p.env_config.get("ctrl", {}) != first.env_config.get("ctrl", {}):
-      _err(f"{path} was trained with another controller than {paths[0]}: compare seeds of one recipe")
+    if env_mod.dynamics_overrides(p.env_config) != env_mod.dynamics_overrides(first.env_config):
+      _err(f"{path} was trained with other dynamics than {paths[0]} (controller, MJX solver, scripted law or action "
+           "components): compare seeds of one recipe, and recipe against recipe with eval.recipes")
   return pols
 
 

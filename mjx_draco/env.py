@@ -556,12 +556,15 @@ def dynamics_overrides(env_config: dict) -> dict:
   """`make` overrides that rebuild the dynamics a policy was trained with, from its exported env config
   (`DracoEnv.config_dict`): the controller (`ctrl`: the fields that differed from ControllerConfig()'s, applied by
   `controller.config_with`, the one path for controller overrides) and the MJX solver settings. Task and reward
-  stay the caller's. A config that lacks an entry gives its default (the footstep box: see `policy_ctrl`)."""
+  stay the caller's. A config that lacks an entry gives its default (the footstep box: see `policy_ctrl`); the
+  scripted law and the action components come only where they differ from the default."""
   env = env_config.get("env", {})
   out = dict(ctrl_cfg=controller.config_with(policy_ctrl(env_config)))
-  for k in ("solver_iterations", "solver_ls_iterations", "differentiable", "residual_law", "action_components"):
+  for k in ("solver_iterations", "solver_ls_iterations", "differentiable", "residual_law"):
     if env.get(k):
       out[k] = env[k]
+  if tuple(env.get("action_components", COMPONENTS)) != COMPONENTS:
+    out["action_components"] = tuple(env["action_components"])
   return out
 
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from eval import rollout
+from eval import compare, rollout
 from mjx_draco import controller, robot
 
 
@@ -272,8 +272,9 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   from train import ppo
 
   argv = ["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "r"), "--ctrl", "wbc_cfg.rho_segments=1",
-          "--mjx-iterations", "1", "--mjx-ls-iterations", "3"]
+          "--mjx-iterations", "1", "--mjx-ls-iterations", "3", "--components", "x,yaw"]
   run = ppo.resolve(ppo.parse_args(argv))
+  assert run["components"] == ["x", "yaw"]
   assert run["ctrl"] == {"wbc_cfg": {"rho_segments": 1}}
   assert (run["solver_iterations"], run["solver_ls_iterations"]) == (1, 3)
   env = env_mod.make("forward", **ppo.env_overrides(json.loads(json.dumps(run))))
@@ -288,6 +289,11 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   p = pol.load_policy(path)
   again = env_mod.make("forward", **env_mod.dynamics_overrides(p.env_config))  # eval.compare's env
   assert again.ctrl.cfg == env.ctrl.cfg and (again.m.opt.iterations, again.m.opt.ls_iterations) == (1, 3)
+  assert again.cfg.action_components == ("x", "yaw") and list(again.action_mask) == [1.0, 0.0, 1.0]
+  other = pol.export_npz(tmp_path / "q.npz", (norm, actor, None),
+                         dict(info, env=dict(info["env"], action_components=["x", "y", "yaw"])))
+  with pytest.raises(SystemExit, match="other dynamics than"):  # not two seeds of one recipe: refused
+    compare.main(["--policy", f"{path},{other}", "--out", str(tmp_path / "c")])
   over, it, ls = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path)]))
   assert (over, it, ls) == ({"wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}, 1, 3)
   old = dict(info, ctrl={"wbc_cfg": {"rho_segments": 1}})  # exported before residual_box was recorded
