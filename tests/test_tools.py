@@ -10,6 +10,7 @@ import tomllib
 import zipfile
 
 import mujoco
+import numpy as np
 import pytest
 
 from tools import (
@@ -225,8 +226,13 @@ def test_masked_episode_holds_the_key_for_a_footstep():
 
     def step(self, st, a):
       t = st.obs
-      return St(t + 1.0, a, jnp.float32(0.0), {"switch": jnp.where((t == 2) | (t == 5), 1.0, 0.0)})
+      return St(t + 1.0, jnp.sum(a), jnp.float32(0.0), {"switch": jnp.where((t == 2) | (t == 5), 1.0, 0.0)})
 
   act = lambda obs, k: k.astype(jnp.float32)  # noqa: E731
   assert float(masked_episode(Fake(), None, act, hold=True)[1]) == 21.0
   assert float(masked_episode(Fake(), None, act)[1]) == 28.0
+  terms = masked_episode(Fake(), None, act, hold=True, action_stats=True)[3]  # actions 0 0 0 3 3 3 6 6
+  assert (float(terms["action/abs"]), float(terms["action/change"])) == (21.0, 6.0)
+  terms = masked_episode(Fake(), None, lambda obs, k: jnp.stack([k, -2 * k]).astype(jnp.float32), action_stats=True)[3]
+  np.testing.assert_array_equal(terms["action/abs"], [28.0, 56.0])  # 0 ... 7 per component, one change of 1 a step
+  np.testing.assert_array_equal(terms["action/change"], [7.0, 14.0])

@@ -22,7 +22,9 @@ over the whole range, command changes, pushes and slopes where the task has them
 full-length episodes counted up to the first termination. Prints and writes the mean return, length and survival,
 the paired return difference and the episode sum of each reward term. eval.compare holds one command per episode
 instead; this is the check that a policy improves on what it was trained on. The env is rebuilt with the dynamics
-the policy was trained under (its exported config). With --law K,B[,A[,V]] instead of a policy, the scripted
+the policy was trained under (its exported config). For a policy it also reports its own actions per RL step, the
+mean |a| and the mean step-to-step change |a - previous a| of each component it acts on (action units, the law
+left out): a policy that jitters pays the smoothness term r_pi. With --law K,B[,A[,V]] instead of a policy, the scripted
 forward-footstep law of tools.residual_laws (train.ppo --residual-law) runs alone on the forward task's
 distribution: how much the training reward favours it over the MPC alone, and in how many episodes."""
 
@@ -67,7 +69,7 @@ def run(args) -> dict:
 
   def one(key, use_policy):
     return masked_episode(env, key, lambda obs, _: jnp.where(use_policy, act(params, obs), 0.0),
-                          length=length, law=use_policy)  # the zero residual: the MPC alone, without a policy's law
+                          length=length, law=use_policy, action_stats=True)  # the zero residual: the MPC alone
 
   keys = jax.random.split(jax.random.PRNGKey(args.seed), n_ep)
   flags = jnp.concatenate([jnp.ones(n_ep, bool), jnp.zeros(n_ep, bool)])
@@ -77,7 +79,13 @@ def run(args) -> dict:
   res = dict(file=args.policy, law=args.law, episodes=n_ep, seed=args.seed)
   for name, sl in (("policy", slice(0, n_ep)), ("zero_residual", slice(n_ep, 2 * n_ep))):
     res[name] = dict(survival=float(np.mean(alive[sl])), mean_length=float(np.mean(steps[sl])),
-                     mean_return=float(np.mean(ret[sl])), terms={k: float(np.mean(v[sl])) for k, v in terms.items()})
+                     mean_return=float(np.mean(ret[sl])),
+                     terms={k: float(np.mean(v[sl])) for k, v in terms.items() if k.startswith("reward/")})
+    if name == "policy" and args.law is None:  # its own actions (without the law), on the components it acts on
+      n_steps = float(np.sum(steps[sl]))
+      res[name]["actions"] = {
+          f"mean_{what}": dict(zip(menv.COMPONENTS, (np.sum(terms[f"action/{what}"][sl], 0) / n_steps
+                                                    * env.action_mask).tolist())) for what in ("abs", "change")}
     label = "law" if args.law is not None and name == "policy" else name
     print(f"{label:14s} survival {res[name]['survival']:.2f}  mean length {res[name]['mean_length']:6.0f}  "
           f"mean return {res[name]['mean_return']:7.2f}")
@@ -92,6 +100,10 @@ def run(args) -> dict:
   print("per-term episode sums (policy / zero):")
   for k in res["policy"]["terms"]:
     print(f"  {k:22s} {res['policy']['terms'][k]:8.2f} {res['zero_residual']['terms'][k]:8.2f}")
+  if "actions" in res["policy"]:
+    acts = res["policy"]["actions"]
+    print("the policy's own action per RL step (action units; mean |a|, mean |a - previous a|): " + ", ".join(
+        f"{c} {acts['mean_abs'][c]:.4f} / {acts['mean_change'][c]:.4f}" for c in menv.COMPONENTS))
   tools.write_json(args.out, res)
   return res
 
