@@ -484,7 +484,7 @@ class DracoEnv(brax_base.Env):
 
     s, cmd = info["ctrl"], info["cmd"]
     mx = self.model(info["pitch"])
-    a = self.residual(action, state.obs, spec["law"], spec.get("mask"))  # (no mask: a state of an older run)
+    a = self.residual(action, state.obs, spec["law"], spec["mask"])
     n_bad0 = s.n_mpc_bad
     if self.high:
       d2, s2, switched, n_fb, go = self._control(mx, d, s, cmd, info, info["push_go"], a, False)

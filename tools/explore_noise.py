@@ -26,9 +26,6 @@ footstep law (train.ppo --residual-law), as a policy that starts at that law exp
 Every std runs the same episodes (the same reset keys), so the rows differ by the noise alone."""
 
 
-COMPONENTS = ("x", "y", "yaw")  # the action's order (footstep dx, dy, heading)
-
-
 def parse_args(argv=None):
   p = tools.parser("explore_noise", DESCRIPTION,
                    "python -m tools.explore_noise --envs-per-std 16 --stds 0,0.3,0.6,1.0 --out out/explore_noise.json")
@@ -50,8 +47,10 @@ def parse_args(argv=None):
   p.add_argument("--out", default="out/explore_noise.json", help="JSON result (default out/explore_noise.json)")
   args = p.parse_args(glue_negative_lists(argv, ("--law",)))
   comps = [c for c in args.components.split(",") if c]
-  if not comps or any(c not in COMPONENTS for c in comps) or len(set(comps)) != len(comps):
-    p.error(f"--components: expected distinct names of {', '.join(COMPONENTS)}, got '{args.components}'")
+  try:
+    menv.component_mask(comps)
+  except ValueError:
+    p.error(f"--components: expected distinct names of {', '.join(menv.COMPONENTS)}, got '{args.components}'")
   args.components = comps
   args.out = tools.check_out(p, "--out", args.out)
   return args
@@ -61,7 +60,7 @@ def run(args) -> dict:
   env = menv.make(args.task, args.mode, **(dict(residual_law=tuple(args.law)) if args.law else {}))
   length = args.length or env.episode_length
   n_per = args.envs_per_std
-  mask = jnp.asarray([float(c in args.components) for c in COMPONENTS], jnp.float32)
+  mask = jnp.asarray(menv.component_mask(args.components))
 
   def one(key, std):
     k_reset, k_steps = jax.random.split(key)

@@ -335,7 +335,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
   prior = " (no MPC prior)" if run["no_mpc"] else ""
   if run.get("residual_law"):
     prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
-  if len(run.get("components") or "xyz") < 3:  # runs before --components act on all three
+  if run.get("components") and len(run["components"]) < 3:  # (runs before --components act on all three)
     prior += f" (acting on {','.join(run['components'])} only)"
   print(f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs"
         f"{probes}{on_devices}, "
