@@ -253,6 +253,28 @@ def test_nonfinite_steps_are_reset_and_counted(tmp_path):
   assert ppo.epoch_metrics(stats)["train/nonfinite"] == 24.0
 
 
+def test_checkpoint_of_an_older_env_layout_restores_the_training_state(tmp_path):
+  """A checkpoint whose env states have another layout than this code's (older code, one leaf fewer) still
+  resumes: the training state, key and epoch come back exactly, the env states are dropped (None: new
+  episodes); the same layout gives the env states back; a damaged one still falls back to the one before."""
+  rng = np.random.default_rng(0)
+  ts = dict(w=rng.normal(size=(3, 4)).astype(np.float32), n=np.int32(7))
+  key = jax.random.PRNGKey(3)
+  old_env = dict(q=rng.normal(size=(5, 2)).astype(np.float32), t=np.arange(5, dtype=np.float32))
+  new_env = dict(old_env, mask=np.ones((5, 3), np.float32))  # the leaf added since
+  ppo.save_checkpoint(ppo._manager(tmp_path / "old"), 4, ts, key, old_env)
+  ppo.save_checkpoint(ppo._manager(tmp_path / "same"), 4, ts, key, new_env)
+  tmpl = jax.tree_util.tree_map(np.zeros_like, ts)
+  shape = jax.eval_shape(lambda: jax.tree_util.tree_map(jnp.asarray, new_env))
+  ts2, key2, epoch, env = ppo.restore_checkpoint(ppo._manager(tmp_path / "old"), tmpl, key, shape)
+  assert epoch == 4 and env is None and int(ts2["n"]) == 7
+  np.testing.assert_array_equal(np.asarray(ts2["w"]), ts["w"])
+  np.testing.assert_array_equal(np.asarray(key2), np.asarray(key))
+  _, _, _, env = ppo.restore_checkpoint(ppo._manager(tmp_path / "same"), tmpl, key, shape)
+  np.testing.assert_array_equal(np.asarray(env["mask"]), 1.0)
+  np.testing.assert_array_equal(np.asarray(env["q"]), old_env["q"])
+
+
 _RUNS = {}  # the single-seed run of test_train_resume_export, for the population test
 
 

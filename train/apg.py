@@ -349,7 +349,9 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     env_shape = jax.eval_shape(trainer.reset_envs, key)
     ts, key, epoch0, env_state = ppo.restore_checkpoint(mgr, ts, key, env_shape)
     ts, key, env_state = _from_host((ts, key, env_state))
-    print(f"resumed {out} at {ppo.env_steps(ts)} env steps (epoch {epoch0})", flush=True)
+    print(f"resumed {out} at {ppo.env_steps(ts)} env steps (epoch {epoch0})"
+          f"{'; the checkpoint holds no env states of this layout: new episodes' if env_state is None else ''}",
+          flush=True)
   if env_state is None:
     key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
     env_state = trainer.reset_envs(k_env)

@@ -25,7 +25,8 @@ def _manager(out: pathlib.Path):
   import orbax.checkpoint as ocp
 
   return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
-                               options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
+                               options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True),
+                               item_handlers=ocp.StandardCheckpointHandler())  # item_metadata reads the layout
 
 
 def save_checkpoint(mgr, epoch: int, ts, key, env=None):
@@ -59,11 +60,23 @@ def _abstract(tree):
       tree)
 
 
+def _stored_env(mgr, step):
+  """The abstract env states a checkpoint holds, read from its metadata (None: none, or unreadable). Lets a
+  checkpoint whose env states have another layout than this code's (written before a leaf was added to the
+  state) restore its training state: orbax restores only a tree of exactly the stored structure."""
+  try:
+    env = mgr.item_metadata(step)["env"]
+    return {k: jax.ShapeDtypeStruct(tuple(v.shape), v.dtype) for k, v in env.items()}
+  except Exception:  # noqa: BLE001  (no metadata, no env states, an older orbax layout)
+    return None
+
+
 def restore_checkpoint(mgr, ts_template, key_template, env_template):
   """(training state, key, epoch, env states or None) of the newest checkpoint that restores completely; the
   templates give the layout (env_template: `jax.eval_shape(trainer.reset_envs, key)`; checkpoints of older runs
-  hold no env states: None). A damaged newer checkpoint is reported in one line and deleted (the run
-  continues from the older one and writes its epochs again)."""
+  hold no env states: None; env states of another layout, from older code, are read and dropped: None, and
+  the run continues from the training state with new episodes). A damaged newer checkpoint is reported in
+  one line and deleted (the run continues from the older one and writes its epochs again)."""
   import orbax.checkpoint as ocp
 
   steps = sorted(mgr.all_steps(), reverse=True)
@@ -73,7 +86,8 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
   layouts = [dict(base, env=_flat_env(env_template)), base]
   for i, step in enumerate(steps):
     why = None
-    for layout in layouts:  # with env states first; checkpoints written before they were saved hold none
+    stored = _stored_env(mgr, step)
+    for layout in layouts + ([dict(base, env=stored)] if stored is not None else []):  # with env states first; checkpoints written before they were saved hold none
       try:
         tree = mgr.restore(step, args=ocp.args.StandardRestore(_abstract(layout)))
       except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this layout")
@@ -83,7 +97,7 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
         continue
       for bad in steps[:i]:
         mgr.delete(bad)
-      env = _unflat_env(tree["env"], env_template) if "env" in tree else None
+      env = _unflat_env(tree["env"], env_template) if layout is layouts[0] else None
       return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), env
     print(f"train: checkpoint {step} in {mgr.directory} does not restore ({why[:200]}); "
           f"{'trying the one before' if i + 1 < len(steps) else 'no older one'}", file=sys.stderr, flush=True)
