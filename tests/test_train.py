@@ -82,7 +82,20 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   env = env_mod.make(run["task"], mode=run["mode"], **ppo.env_overrides(run))
   np.testing.assert_array_equal(env.law, np.float32([-0.02, 0.0, 0.05, 0.45]))
   assert env_mod.dynamics_overrides(env.config_dict())["residual_law"] == (-0.02, 0.0, 0.05, 0.45)
-  assert not ppo.resolve(ppo.parse_args(["--out", str(tmp_path / "n")]))["residual_law"]
+  # The task's recipe when neither is given: the gated law and x alone on the forward tasks, the paper's action
+  # space elsewhere; 'none' and x,y,yaw turn the forward recipe back into it.
+  fwd = ppo.resolve(ppo.parse_args(["--out", str(tmp_path / "n")]))
+  assert fwd["residual_law"] == [0.0, 0.0, 0.05, 0.45] and fwd["components"] == ["x"]
+  assert fwd["ppo"]["init_noise_std"] == 0.1
+  env = env_mod.make(fwd["task"], mode=fwd["mode"], **ppo.env_overrides(fwd))
+  assert env.cfg.action_components == ("x",) and list(env.action_mask) == [1.0, 0.0, 0.0]
+  lat = ppo.resolve(ppo.parse_args(["--task", "lateral", "--out", str(tmp_path / "lat")]))
+  assert lat["residual_law"] == [] and lat["components"] == ["x", "y", "yaw"]
+  plain = ppo.resolve(ppo.parse_args(["--residual-law", "none", "--components", "x,y,yaw", "--out",
+                                      str(tmp_path / "p")]))
+  assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
+  over = env_mod.dynamics_overrides(env_mod.make("forward", **ppo.env_overrides(plain)).config_dict())
+  assert "residual_law" not in over and "action_components" not in over
 
 
 def test_batch_adaptation():
@@ -177,7 +190,7 @@ def test_exploration_noise_and_probes(noise, tmp_path):
   --noise step draws anew every step; the probe envs take exactly the zero residual and the mean action."""
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--noise", noise,
-                         "--out", str(tmp_path / "run")])
+                         "--init-noise-std", "0.5", "--out", str(tmp_path / "run")])
   trainer = ppo.Trainer(ppo.resolve(args), env=_Tick())
   ts = trainer.init_state(jax.random.PRNGKey(0))
   bias = jnp.array([0.3, -0.2, 0.1])  # a non-zero mean action
@@ -195,7 +208,7 @@ def test_exploration_noise_and_probes(noise, tmp_path):
   np.testing.assert_array_equal(acts[:, 4:6], 0.0)  # zero-residual probes
   np.testing.assert_allclose(acts[:, 6:], np.broadcast_to(np.asarray(bias), (9, 2, 3)), atol=1e-6)  # deterministic
   train = raws[:, :4]
-  assert np.abs(train - np.asarray(bias)).std() > 0.2  # exploring, about init_noise_std
+  assert np.abs(train - np.asarray(bias)).std() > 0.2  # exploring, about --init-noise-std
   same = np.abs(np.diff(train, axis=0)).max(axis=(1, 2)) < 1e-7  # step i -> i + 1 kept the draw
   if noise == "footstep":  # switches after steps 3, 6 (the metric of the state the action is taken in)
     np.testing.assert_array_equal(same, [True, True, False, True, True, False, True, True])

@@ -2,12 +2,18 @@
 
 The defaults are the authors' SB3 settings (algorithms.md §7 #26-29): lr 3e-4, gamma 0.99, lambda 0.95,
 clip 0.2, 10 passes per batch, entropy 0, value coefficient 0.5, gradient norm 0.5, running observation
-normalisation (clip 60). Two departures, both for the high-frequency env (one RL step per 8.75 ms tick):
+normalisation (clip 60). Departures, for the high-frequency env (one RL step per 8.75 ms tick):
 
-* exploration std 0.5 (x the residual scale), not 1, and held for a footstep (`noise="footstep"`): a draw
+* exploration std 0.1 (x the residual scale), not 1, and held for a footstep (`noise="footstep"`): a draw
   made every tick is zero-mean jitter that the swing replans towards, costing reward without moving the
-  foot (`tools.explore_noise` measures it);
-* 32-step unrolls: an 8-step unroll (70 ms) ends before the footstep an action moves has landed.
+  foot, and at std 0.5 the noise alone halves the MPC's survival on the training distribution where 0.1
+  costs 2-3 % of the return (`tools.explore_noise`; docs/PERF.md);
+* 32-step unrolls: an 8-step unroll (70 ms) ends before the footstep an action moves has landed;
+* per task, a recipe (`TASK_RECIPES`): on the forward tasks the policy learns a correction on top of the
+  command-gated scripted law dx = 0.05 v_cmd m (v_cmd >= 0.45 m/s) and acts on the forward footstep only.
+  Measured (CPU, docs/PERF.md "PPO on top of the law"): the law alone is +28.2 [+22.5, +34.3] over the MPC
+  on the held-out grid; PPO on it acting on x beats it, acting on all three drifts away from it (heading
+  jitter); the earlier recipe (no law, std 0.5, all three) trained on a GPU reached +6.0 over the MPC.
 
 At 4096 envs: unroll 32, 64 trajectories x 64 minibatches (2048 samples per minibatch, 131072 per update:
 one unroll of every env); `adapt_batch` picks the same and adapts other env counts.
@@ -38,7 +44,7 @@ class PPOConfig:
   normalize_advantage: bool = True
   normalize_observations: bool = True
   reward_scaling: float = 1.0
-  init_noise_std: float = 0.5
+  init_noise_std: float = 0.1
   noise: str = "footstep"
   noise_schedule: str = ""  # "START:END": exploration std annealed over the run and not learned; "": learned
   clip_obs: float = 60.0
@@ -49,6 +55,18 @@ class PPOConfig:
 
 def ppo_config() -> PPOConfig:
   return PPOConfig()
+
+
+# The task-dependent part of the default recipe: train.ppo's --residual-law and --components when not given
+# (a task not listed: no law, all three components, the paper's action space).
+FORWARD_RECIPE = dict(residual_law="0,0,0.05,0.45", components="x")
+TASK_RECIPES = {"forward": FORWARD_RECIPE, "forward-changing": FORWARD_RECIPE}
+
+
+def task_recipe(task: str) -> dict:
+  """{'residual_law': 'K,B,A,V' or None, 'components': 'x,...' or None} for a task (None: no law / all three)."""
+  r = TASK_RECIPES.get(task, {})
+  return dict(residual_law=r.get("residual_law"), components=r.get("components"))
 
 
 def noise_schedule(text: str) -> tuple[float, float] | None:

@@ -115,16 +115,18 @@ def parse_args(argv=None):
                  help="training reward override, a tasks.RewardConfig field, e.g. --reward s_pi=0.1 (the authors' "
                       "r_pi width; repeatable; recorded in the run). Evaluations score every policy with the "
                       "task's own reward, so returns stay comparable across recipes")
-  p.add_argument("--residual-law", default=None, metavar="K,B[,A[,V]]",
+  p.add_argument("--residual-law", default=None, metavar="K,B[,A[,V]]|none",
                  help="a scripted forward-footstep law under the policy, dx = B + A v_cmd + K (v - v_cmd) m, the A "
                       "term only at v_cmd >= V (tools.residual_laws' law): the env adds it to the action, so the "
                       "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
                       "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so "
-                      "probe/gain_per_step is the gain over the law). Default: none")
+                      "probe/gain_per_step is the gain over the law). Default: the task's recipe "
+                      f"({tconfig.FORWARD_RECIPE['residual_law']} on the forward tasks, none on the others); "
+                      "'none': no law (the MPC alone under the policy)")
   p.add_argument("--components", default=None, metavar="x,y,yaw",
                  help="the residual components the policy acts on, the others held at zero (recorded in the run and "
-                      "the exported policy); default all three, as in the paper. The forward task commands no "
-                      "lateral speed or turn: --components x leaves the policy only the forward footstep")
+                      "the exported policy). Default: the task's recipe (x on the forward tasks, which command no "
+                      "lateral speed or turn; all three, the paper's, on the others); x,y,yaw: all three")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
@@ -211,16 +213,19 @@ def resolve(args):
   from mjx_draco import config, controller  # pylint: disable=import-outside-toplevel
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
+  recipe = tconfig.task_recipe(args.task)
+  law_text = args.residual_law if args.residual_law is not None else recipe["residual_law"]
   law = []
-  if args.residual_law is not None:
+  if law_text is not None and law_text.strip().lower() != "none":
     try:
-      law = env_mod.parse_law(args.residual_law)
+      law = env_mod.parse_law(law_text)
     except ValueError as e:
       _err(f"--residual-law: {e}")
 
   comps = list(env_mod.COMPONENTS)
-  if args.components is not None:
-    comps = [c.strip() for c in args.components.split(",")]
+  comp_text = args.components if args.components is not None else recipe["components"]
+  if comp_text is not None:
+    comps = [c.strip() for c in comp_text.split(",")]
     try:
       env_mod.component_mask(comps)
     except ValueError as e:
