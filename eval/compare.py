@@ -306,6 +306,7 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
   B = len(cmds)
   runs = {}
   js = ([-2] if law_alone else []) + list(range(-1, n_pol))
+  mjx_draco.compat.warn_cpu_stall(B * (len(js) if base_env is env else 1), "eval.compare")
   if base_env is env:  # one batch: (the law alone,) the zero residual, then each policy, on the same keys
     which = np.repeat(np.asarray(js), B).astype(np.int32)
     rec, draws = make_runner(env, steps, pushes, act)(params, jnp.tile(keys, (len(js), 1)),

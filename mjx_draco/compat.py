@@ -181,6 +181,30 @@ def import_mjx_quietly() -> None:
     sys.stdout.write(without_warp_missing(buf.getvalue()))
 
 
+CPU_STALL_BATCH = 64  # docs/PERF.md, "A known CPU problem"
+
+
+def cpu_stall_warning(batch: int, what: str) -> str | None:
+  """The one-line warning for a batched CPU program that may stall (None when it should not): on a CPU with
+  more than one core in the process's affinity mask, jax 0.10.2 programs of about 64 envs or more have been
+  seen to stop after compiling, every XLA worker waiting and no CPU time used; pinned to one core they run.
+  The cause is not found, so the entry points warn instead of pinning behind the user's back."""
+  if jax.default_backend() != "cpu" or batch < CPU_STALL_BATCH:
+    return None
+  cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+  if cores < 2:
+    return None
+  return (f"note: {what} runs {batch} envs in one CPU program on {cores} cores; such programs have stalled after "
+          f"compiling on multi-core CPUs (no CPU time used; docs/PERF.md). If it stops progressing, run it "
+          f"under `taskset -c 0`.")
+
+
+def warn_cpu_stall(batch: int, what: str) -> None:
+  msg = cpu_stall_warning(batch, what)
+  if msg:
+    print(msg, file=sys.stderr, flush=True)
+
+
 install_shims()
 if not globals().get("_CONFIGURED"):
   CACHE_DIR = configure()

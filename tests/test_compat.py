@@ -167,3 +167,20 @@ def test_brax_ppo_runs_with_shim():
   assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
   assert "eval/episode_reward" in metrics and np.isfinite(metrics["eval/episode_reward"])
   assert len(calls) >= 2 and calls[-1][0] >= 2**12
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs a multi-core affinity mask to change")
+def test_cpu_stall_warning_follows_the_affinity_mask():
+  """Warned only for a batch of 64 envs or more on a CPU whose affinity mask holds several cores; pinned to one
+  core (what `taskset -c 0` does, the known cure) it is silent."""
+  cores = os.sched_getaffinity(0)
+  assert compat.cpu_stall_warning(63, "x") is None
+  msg = compat.cpu_stall_warning(760, "eval.compare")
+  assert msg.startswith(f"note: eval.compare runs 760 envs in one CPU program on {len(cores)} cores")
+  assert "taskset -c 0" in msg
+  try:
+    os.sched_setaffinity(0, {min(cores)})
+    assert compat.cpu_stall_warning(760, "eval.compare") is None
+  finally:
+    os.sched_setaffinity(0, cores)

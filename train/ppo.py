@@ -300,6 +300,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
   t_start = time.time()
   trainer = Trainer(run, env=env)
+  mjx_draco.compat.warn_cpu_stall(trainer.pop * (trainer.n_envs + 2 * trainer.n_probe), "train.ppo")
   stack = (lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)) if pop > 1 else (lambda xs: xs[0])
   keys = [jax.random.split(jax.random.PRNGKey(m["seed"])) for m in members]  # (init, loop) per policy
   ts = trainer.init_state(stack([k[0] for k in keys]))

@@ -87,7 +87,8 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
   for i, step in enumerate(steps):
     why = None
     stored = _stored_env(mgr, step)
-    for layout in layouts + ([dict(base, env=stored)] if stored is not None else []):  # with env states first; checkpoints written before they were saved hold none
+    # with env states first; checkpoints written before they were saved hold none; last, the stored layout
+    for layout in layouts + ([dict(base, env=stored)] if stored is not None else []):
       try:
         tree = mgr.restore(step, args=ocp.args.StandardRestore(_abstract(layout)))
       except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this layout")
