@@ -269,7 +269,7 @@ def test_nonfinite_steps_are_reset_and_counted(tmp_path):
 def test_checkpoint_of_an_older_env_layout_restores_the_training_state(tmp_path):
   """A checkpoint whose env states have another layout than this code's (older code, one leaf fewer) still
   resumes: the training state, key and epoch come back exactly, the env states are dropped (None: new
-  episodes); the same layout gives the env states back; a damaged one still falls back to the one before."""
+  episodes); the same layout gives the env states back."""
   rng = np.random.default_rng(0)
   ts = dict(w=rng.normal(size=(3, 4)).astype(np.float32), n=np.int32(7))
   key = jax.random.PRNGKey(3)

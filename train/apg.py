@@ -350,7 +350,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     ts, key, epoch0, env_state = ppo.restore_checkpoint(mgr, ts, key, env_shape)
     ts, key, env_state = _from_host((ts, key, env_state))
     print(f"resumed {out} at {ppo.env_steps(ts)} env steps (epoch {epoch0})"
-          f"{'; the checkpoint holds no env states of this layout: new episodes' if env_state is None else ''}",
+          f"{ppo.NEW_EPISODES if env_state is None else ''}",
           flush=True)
   if env_state is None:
     key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))

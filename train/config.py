@@ -12,8 +12,9 @@ normalisation (clip 60). Departures, for the high-frequency env (one RL step per
 * per task, a recipe (`TASK_RECIPES`): on the forward tasks the policy learns a correction on top of the
   command-gated scripted law dx = 0.05 v_cmd m (v_cmd >= 0.45 m/s) and acts on the forward footstep only.
   Measured (CPU, docs/PERF.md "PPO on top of the law"): the law alone is +28.2 [+22.5, +34.3] over the MPC
-  on the held-out grid; PPO on it acting on x beats it, acting on all three drifts away from it (heading
-  jitter); the earlier recipe (no law, std 0.5, all three) trained on a GPU reached +6.0 over the MPC.
+  on the held-out grid; PPO on it acting on x (3 seeds, 32 envs) beats the MPC by +55.8 [+47.2, +64.3] and
+  the law by +2.2 [-0.6, +4.8], acting on all three it drifts away from the law (heading jitter); the
+  earlier recipe (no law, std 0.5, all three) trained on a GPU reached +6.0 over the MPC.
 
 At 4096 envs: unroll 32, 64 trajectories x 64 minibatches (2048 samples per minibatch, 131072 per update:
 one unroll of every env); `adapt_batch` picks the same and adapts other env counts.

@@ -43,6 +43,7 @@ import numpy as np
 from mjx_draco.config import make_out
 from train import config as tconfig
 from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and train.apg use them from here)
+  NEW_EPISODES,
   CheckpointError,
   _abstract,
   _flat_env,
@@ -321,7 +322,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     if exact:  # the env states and the key as the uninterrupted run had them: the same continuation
       env_state = trainer.place_envs(stack([r[3] for r in restored]))
     print(f"resumed {out} at {env_steps(trainer.member(ts, 0))} env steps (epoch {epoch0})"
-          f"{'' if exact else '; the checkpoint holds no env states of this layout: new episodes'}", flush=True)
+          f"{'' if exact else NEW_EPISODES}", flush=True)
   host_ts = ts  # un-replicated (device 0's copy): step count, checkpoints, outputs
   histories = [load_history(pathlib.Path(m["out"]), env_steps(trainer.member(ts, 0))) for m in members]
   if env_state is None:

@@ -71,6 +71,19 @@ def _stored_env(mgr, step):
     return None
 
 
+def _layouts(mgr, step, layouts):
+  """The layouts to try restoring `step` with: with this code's env states first; without any (checkpoints
+  written before they were saved hold none); last, and only read from the checkpoint's metadata when the
+  others failed, the env states it stores (another layout, from older code)."""
+  yield from layouts
+  stored = _stored_env(mgr, step)
+  if stored is not None:
+    yield dict(layouts[-1], env=stored)
+
+
+NEW_EPISODES = "; the checkpoint holds no env states of this layout: new episodes"  # the resume line's tail
+
+
 def restore_checkpoint(mgr, ts_template, key_template, env_template):
   """(training state, key, epoch, env states or None) of the newest checkpoint that restores completely; the
   templates give the layout (env_template: `jax.eval_shape(trainer.reset_envs, key)`; checkpoints of older runs
@@ -86,9 +99,7 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
   layouts = [dict(base, env=_flat_env(env_template)), base]
   for i, step in enumerate(steps):
     why = None
-    stored = _stored_env(mgr, step)
-    # with env states first; checkpoints written before they were saved hold none; last, the stored layout
-    for layout in layouts + ([dict(base, env=stored)] if stored is not None else []):
+    for layout in _layouts(mgr, step, layouts):
       try:
         tree = mgr.restore(step, args=ocp.args.StandardRestore(_abstract(layout)))
       except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this layout")
