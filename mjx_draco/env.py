@@ -250,7 +250,7 @@ class DracoEnv(brax_base.Env):
     p_right = {"random": 0.5, "right": 1.0, "left": 0.0}[self.cfg.stance]
     return dict(lo=jnp.array([t.vx[0], t.vy[0], t.yaw_rate[0]], f32),
                 hi=jnp.array([t.vx[1], t.vy[1], t.yaw_rate[1]], f32),
-                levels=jnp.int32(t.cmd_levels), onset=jnp.array(t.cmd_onset, f32),
+                levels=jnp.int32(t.cmd_levels), tilt=f32(t.cmd_tilt), onset=jnp.array(t.cmd_onset, f32),
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
                 slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right),
                 init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32),
@@ -282,11 +282,26 @@ class DracoEnv(brax_base.Env):
     return jnp.asarray(pitch), fwd(jnp.asarray(pitch), jnp.asarray(qs))
 
   def _draw_cmd(self, rng, spec):
-    """A command: each component uniform in [lo, hi], or one of `levels` evenly spaced values (levels >= 2)."""
+    """A command: each component uniform in [lo, hi], or one of `levels` evenly spaced values (levels >= 2);
+    with spec["tilt"] = k > 0, the density (or a level's probability) is proportional to exp(k |x|), x in
+    [-1, 1] the place in the range. k = 0 draws exactly what it drew before the tilt existed."""
     k_u, k_l = jax.random.split(rng)
     u = jax.random.uniform(k_u, (3,), jnp.float32)
     n = jnp.maximum(spec["levels"], 2)
     level = jax.random.randint(k_l, (3,), 0, n).astype(jnp.float32) / (n - 1).astype(jnp.float32)
+    k = spec["tilt"]
+    tilted = k > 0.0
+    ks = jnp.where(tilted, k, 1.0)
+    # uniform: |x| by the inverse CDF of exp(k r) on [0, 1], the sign even
+    r = jnp.log1p(u * jnp.expm1(ks)) / ks
+    sign = jnp.where(jax.random.bernoulli(jax.random.fold_in(k_u, 1), 0.5, (3,)), 1.0, -1.0)
+    u = jnp.where(tilted, 0.5 * (1.0 + sign * r), u)
+    # levels: a categorical draw over the first n of MAX_LEVELS slots
+    i = jnp.arange(tasks.MAX_LEVELS, dtype=jnp.float32)
+    x = 2.0 * i / (n - 1).astype(jnp.float32) - 1.0
+    logits = jnp.where(i < n, k * jnp.abs(x), -jnp.inf)
+    lev_t = jax.random.categorical(jax.random.fold_in(k_l, 1), logits, shape=(3,)).astype(jnp.float32)
+    level = jnp.where(tilted, lev_t / (n - 1).astype(jnp.float32), level)
     frac = jnp.where(spec["levels"] >= 2, level, u)
     return spec["lo"] + frac * (spec["hi"] - spec["lo"])
 
@@ -588,6 +603,6 @@ def make(task: str = "forward", mode: str = "high", **overrides) -> DracoEnv:
   over = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
   pick = lambda names: {k: v for k, v in over.items() if k in names}  # noqa: E731
   cfg = config.apply(EnvConfig(task=task, mode=mode), pick(env_f))
-  t = config.apply(t, pick(task_f))
+  t = tasks.check_task(config.apply(t, pick(task_f)))
   rew = config.apply(tasks.reward_config(t, mode), pick(rew_f))
   return DracoEnv(cfg, t, rew, ctrl_cfg)

@@ -78,6 +78,10 @@ class Task:
   # 0: each component uniform in (lo, hi); n >= 2: one of n evenly spaced values lo ... hi (the authors'
   # forward task: L_y^des in {-25, -20, ..., 25} kg m^2/s, 11 levels of 0.185 m/s).
   cmd_levels: int = 0
+  # Weight of the fast commands: a draw's density (uniform) or a level's probability (levels) grows as
+  # exp(cmd_tilt |x|), x in [-1, 1] the command's place in its range (0: even; 2: the end levels of the
+  # forward task twice as often as even, the standing level a quarter as often). Training only.
+  cmd_tilt: float = 0.0
   cmd_onset: tuple = (0.0, 0.0)  # s: the command is zero until a time drawn in this range
   # Initial-state perturbation, drawn per episode (uniform in +-value): base xy velocity (m/s), base yaw
   # rate (rad/s), upper-body joint angles (rad). Every episode starts from a different state.
@@ -106,6 +110,16 @@ TASKS = {
     "no-mpc": Task("no-mpc", vx=(-0.925, 0.925), cmd_levels=11, prior="none", **PERTURB),
 }
 MODES = ("high", "low")
+MAX_LEVELS = 32  # the most command levels a task may have (a tilted draw picks among this many slots)
+
+
+def check_task(task: Task) -> Task:
+  """The task, or a ValueError naming what is out of range."""
+  if task.cmd_levels == 1 or not 0 <= task.cmd_levels <= MAX_LEVELS:
+    raise ValueError(f"cmd_levels must be 0 (uniform) or 2..{MAX_LEVELS}, got {task.cmd_levels}")
+  if not (task.cmd_tilt >= 0.0 and math.isfinite(task.cmd_tilt)):
+    raise ValueError(f"cmd_tilt must be a finite number >= 0, got {task.cmd_tilt}")
+  return task
 
 
 def get_task(name: str) -> Task:

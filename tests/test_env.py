@@ -132,6 +132,50 @@ def test_command_levels_onset_and_initial_perturbation():
   np.testing.assert_array_equal(np.asarray(st0.pipeline_state.qvel), np.zeros((64, env.m.nv)))
 
 
+def test_tilted_command_draws_follow_their_density():
+  """--cmd-tilt k: a level's probability (the forward task's 11) and a uniform draw's density grow as exp(k |x|),
+  checked against scipy (a chi-square test of the level counts, a KS test of |x| against the density integrated by
+  quad) and symmetric in sign; k = 0 draws what the untilted draw drew, key for key."""
+  from scipy import integrate, stats
+
+  draw = jax.jit(jax.vmap(lambda key, spec: env_mod.DracoEnv._draw_cmd(None, key, spec), in_axes=(0, None)))
+  keys = jax.random.split(jax.random.PRNGKey(11), 20000)
+  f32 = jnp.float32
+
+  def spec(levels, tilt):
+    return dict(lo=jnp.array([-0.925, -0.5, -1.0], f32), hi=jnp.array([0.925, 0.5, 1.0], f32),
+                levels=jnp.int32(levels), tilt=f32(tilt))
+
+  k = 2.0
+  x = np.asarray(draw(keys, spec(11, k)))[:, 0] / 0.925
+  idx = np.round((x + 1.0) * 5.0).astype(int)
+  np.testing.assert_allclose(x, idx / 5.0 - 1.0, atol=1e-5)  # on the levels
+  counts = np.bincount(idx, minlength=11)
+  p = np.exp(k * np.abs(np.linspace(-1.0, 1.0, 11)))
+  p /= p.sum()
+  assert counts[10] / len(x) == pytest.approx(0.186, abs=0.01)  # +0.925 m/s: about twice the even 1/11
+  assert stats.chisquare(counts, p * len(x)).pvalue > 1e-3
+  assert stats.chisquare(counts, np.full(11, len(x) / 11)).pvalue < 1e-20  # and not the even draw
+
+  u = np.asarray(draw(keys, spec(0, k)))
+  r = np.abs(u[:, 1]) / 0.5
+  z = integrate.quad(lambda t: math.exp(k * t), 0.0, 1.0)[0]
+  cdf = np.vectorize(lambda v: integrate.quad(lambda t: math.exp(k * t), 0.0, min(max(v, 0.0), 1.0))[0] / z)
+  assert stats.kstest(r, cdf).pvalue > 1e-3
+  assert stats.kstest(r, "uniform").pvalue < 1e-20
+  assert abs((u[:, 2] > 0).mean() - 0.5) < 0.02 and (abs(u).max(axis=0) <= np.array([0.925, 0.5, 1.0]) + 1e-6).all()
+
+  for levels in (0, 11):  # k = 0 is the untilted draw: uniform, or a level picked evenly
+    even = np.asarray(draw(keys[:2000], spec(levels, 0.0)))
+    ref = []
+    for key in keys[:2000]:
+      k_u, k_l = jax.random.split(key)
+      frac = (np.asarray(jax.random.randint(k_l, (3,), 0, 11)) / 10.0 if levels else
+              np.asarray(jax.random.uniform(k_u, (3,), jnp.float32)))
+      ref.append(np.array([-0.925, -0.5, -1.0]) + frac * np.array([1.85, 1.0, 2.0]))
+    np.testing.assert_allclose(even, np.array(ref), atol=1e-6)
+
+
 def test_push_draws():
   """The push task's schedule [A 6.5]: the next push 1-3 s after the last, short (350 N, 17.5 ms) or long (35 N,
   1 s), along +-x or +-y, at a swing phase uniform in [0, 0.9) T_s; none without pushes."""

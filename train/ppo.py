@@ -28,6 +28,7 @@ one un-replicated copy (device 0), whatever N; one device takes the plain `jax.j
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
@@ -128,6 +129,10 @@ def parse_args(argv=None):
                  help="the residual components the policy acts on, the others held at zero (recorded in the run and "
                       "the exported policy). Default: the task's recipe (x on the forward tasks, which command no "
                       "lateral speed or turn; all three, the paper's, on the others); x,y,yaw: all three")
+  p.add_argument("--cmd-tilt", type=float, default=0.0, metavar="K",
+                 help="training commands drawn with density (or level probability) proportional to exp(K |x|), x "
+                      "in [-1, 1] the command's place in the task's range: K 2 draws the forward task's +-0.925 m/s "
+                      "twice as often as evenly (0: evenly, the task's own draw). The evaluation keeps its commands")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
@@ -234,6 +239,7 @@ def resolve(args):
 
   try:  # before the folder is made: a bad value leaves nothing behind
     ctrl = controller.parse_overrides(args.ctrl)
+    tasks.check_task(dataclasses.replace(tasks.get_task(args.task), cmd_tilt=args.cmd_tilt))
     reward = config.parse(args.reward, tasks.RewardConfig(), "--reward")
   except ValueError as e:
     _err(str(e))
@@ -251,7 +257,7 @@ def resolve(args):
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
-              ctrl=ctrl, reward=reward, residual_law=law, components=comps, solver_iterations=args.mjx_iterations,
+              ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt), solver_iterations=args.mjx_iterations,
               solver_ls_iterations=args.mjx_ls_iterations)
 
 
@@ -344,6 +350,8 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
   if run.get("components") and len(run["components"]) < 3:  # (runs before --components act on all three)
     prior += f" (acting on {','.join(run['components'])} only)"
+  if run.get("cmd_tilt"):
+    prior += f", commands tilted to the fast end (exp({run['cmd_tilt']:g} |x|))"
   print(f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs"
         f"{probes}{on_devices}, "
         f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "

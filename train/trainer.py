@@ -40,6 +40,8 @@ def env_overrides(run: dict) -> dict:
     over["residual_law"] = tuple(run["residual_law"])
   if run.get("components"):
     over["action_components"] = tuple(run["components"])
+  if run.get("cmd_tilt"):
+    over["cmd_tilt"] = float(run["cmd_tilt"])
   if run["no_mpc"]:
     over["prior"] = "none"
   return over
