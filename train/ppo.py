@@ -257,8 +257,8 @@ def resolve(args):
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
-              ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt), solver_iterations=args.mjx_iterations,
-              solver_ls_iterations=args.mjx_ls_iterations)
+              ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt),
+              solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
 
 
 def parse_seeds(text: str) -> list:
