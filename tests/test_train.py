@@ -96,6 +96,14 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
   over = env_mod.dynamics_overrides(env_mod.make("forward", **ppo.env_overrides(plain)).config_dict())
   assert "residual_law" not in over and "action_components" not in over
+  # --cmd-tilt reaches the training env's draw (its spec), not the evaluation's dynamics; a negative one is refused
+  tilt = ppo.resolve(ppo.parse_args(["--cmd-tilt", "2", "--out", str(tmp_path / "t")]))
+  env = env_mod.make(tilt["task"], mode=tilt["mode"], **ppo.env_overrides(tilt))
+  assert float(env.spec()["tilt"]) == 2.0 and float(env_mod.make("forward").spec()["tilt"]) == 0.0
+  assert "cmd_tilt" not in env_mod.dynamics_overrides(env.config_dict())
+  with pytest.raises(SystemExit):
+    ppo.resolve(ppo.parse_args(["--cmd-tilt", "-1", "--out", str(tmp_path / "bad")]))
+  assert not (tmp_path / "bad").exists()
 
 
 def test_batch_adaptation():
