@@ -167,13 +167,13 @@ def test_tilted_command_draws_follow_their_density():
 
   for levels in (0, 11):  # k = 0 is the untilted draw: uniform, or a level picked evenly
     even = np.asarray(draw(keys[:2000], spec(levels, 0.0)))
-    ref = []
-    for key in keys[:2000]:
+
+    def untilted(key, levels=levels):
       k_u, k_l = jax.random.split(key)
-      frac = (np.asarray(jax.random.randint(k_l, (3,), 0, 11)) / 10.0 if levels else
-              np.asarray(jax.random.uniform(k_u, (3,), jnp.float32)))
-      ref.append(np.array([-0.925, -0.5, -1.0]) + frac * np.array([1.85, 1.0, 2.0]))
-    np.testing.assert_allclose(even, np.array(ref), atol=1e-6)
+      return jax.random.randint(k_l, (3,), 0, 11) / 10.0 if levels else jax.random.uniform(k_u, (3,), jnp.float32)
+
+    frac = np.asarray(jax.vmap(untilted)(keys[:2000]))
+    np.testing.assert_allclose(even, np.array([-0.925, -0.5, -1.0]) + frac * np.array([1.85, 1.0, 2.0]), atol=1e-6)
 
 
 def test_push_draws():
