@@ -3,8 +3,11 @@
   python -m eval.compare --policy runs/onlaw3 --out out/onlaw3
   python -m eval.compare --policy runs/plain3 --out out/plain3          # the same --seed, --commands, --episodes
   python -m eval.recipes out/onlaw3 out/plain3 --out out/onlaw3_vs_plain3
+  python -m eval.recipes out/levers:policy1 out/onlaw3:policy0 --out out/lever1_vs_seed0   # chosen policies
 
-Each argument is an eval.compare output folder (compare.json and episodes.npz). Both evaluations must have run the
+Each argument is an eval.compare output folder (compare.json and episodes.npz), optionally followed by
+`:NAME[,NAME...]` to take only those of its policies (compare.json's "names", e.g. policy0) as the recipe's seeds,
+so one evaluation of several one-seed recipes can be paired policy against policy. Both evaluations must have run the
 same episodes: the same task, held-out seed, commands, episodes per command, episode length and pushes; the MPC
 alone (the zero residual) ran in both, and how far its returns differ between the two folders is reported (another
 batch size can move an episode that sits on the edge of a fall by float rounding; it is a diagnostic, not a gate).
@@ -32,9 +35,13 @@ def _err(msg):
   raise SystemExit(f"eval.recipes: {msg}")
 
 
-def load(folder) -> tuple[dict, dict]:
-  """An eval.compare output folder -> (compare.json, {run: {field: array}} with 'command' at the top)."""
-  folder = pathlib.Path(folder)
+def load(arg) -> tuple[dict, dict]:
+  """An eval.compare output folder, optionally FOLDER:NAME[,NAME...] to keep only those policies ->
+  (compare.json with "names" the kept policies, {run: {field: array}} with 'command' at the top)."""
+  folder, keep = pathlib.Path(arg), None
+  if not folder.exists() and ":" in str(arg):
+    head, sel = str(arg).rsplit(":", 1)
+    folder, keep = pathlib.Path(head), [n for n in sel.split(",") if n]
   js, npz = folder / "compare.json", folder / "episodes.npz"
   for f in (js, npz):
     if not f.exists():
@@ -48,6 +55,12 @@ def load(folder) -> tuple[dict, dict]:
         run, field = k.split("/", 1)
         per.setdefault(run, {})[field] = z[k]
     per["command"] = z["command"]
+  if keep is not None:
+    bad = [n for n in keep if n not in res["names"]]
+    if bad or not keep:
+      _err(f"{arg}: {folder} has no policy {', '.join(bad) or '(none named)'}; its policies are "
+           f"{', '.join(res['names'])}")
+    res = dict(res, names=keep)
   return res, per
 
 
@@ -169,8 +182,8 @@ def plot(res, path):
 def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("a", help="eval.compare --out folder of recipe A")
-  p.add_argument("b", help="eval.compare --out folder of recipe B (the same episodes)")
+  p.add_argument("a", help="eval.compare --out folder of recipe A [:NAME,... its policies to take]")
+  p.add_argument("b", help="eval.compare --out folder of recipe B (the same episodes) [:NAME,...]")
   p.add_argument("--out", required=True, help="output folder")
   p.add_argument("--names", default=None, help="A,B: the recipes' names (default: the folders' names, or A and B)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")

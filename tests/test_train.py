@@ -511,6 +511,16 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
   assert rr["overall"]["mpc"]["max_return_gap"] < 1e-2 and (tmp_path / "r" / "recipes.png").exists()
   assert rr["residual_law"] == dict(cl=[0.0, 0.05], c=None) and "on the law 0,0.05" in (
       tmp_path / "r" / "recipes.md").read_text()
+  # one policy of an evaluation taken alone (FOLDER:NAME): seed3 (the MPC) minus the law's walk is minus twice the
+  # above, the walk's whole gain
+  assert recipes.main([f"{tmp_path / 'c'}:seed3", str(tmp_path / "cl"), "--out", str(tmp_path / "rs"),
+                       "--bootstrap", "200"]) == 0
+  rs = json.loads((tmp_path / "rs" / "recipes.json").read_text())
+  assert rs["seeds"] == {"c:seed3": ["seed3"], "cl": ["policy"]}
+  for r, q in zip(rs["rows"], rr["rows"]):
+    assert r["diff"]["mean"] == pytest.approx(-2 * q["diff"]["mean"], abs=2e-2)
+  with pytest.raises(SystemExit, match="has no policy seed9"):
+    recipes.main([f"{tmp_path / 'c'}:seed9", str(tmp_path / "cl"), "--out", str(tmp_path / "r4")])
   other = json.loads((tmp_path / "c" / "compare.json").read_text())
   (tmp_path / "c9").mkdir()
   shutil.copy(tmp_path / "c" / "episodes.npz", tmp_path / "c9")
