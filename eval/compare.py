@@ -39,7 +39,7 @@ import numpy as np
 
 from eval import rollout
 from mjx_draco import env as env_mod
-from mjx_draco import geometry
+from mjx_draco import geometry, tasks
 from mjx_draco import policy as pol
 from mjx_draco.config import glue_negative_lists, make_out
 
@@ -75,7 +75,9 @@ def parse_args(argv=None):
   p.add_argument("--commands", default=None, help="comma-separated commanded values of the task's component")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's, 1120 high / 35 low)")
   p.add_argument("--seed", type=int, default=10_000, help="held-out seed (training draws from keys of its --seed)")
-  p.add_argument("--task", default=None, help="must match the policies' task if given")
+  p.add_argument("--task", default=None,
+                 help="evaluate on this task (default: the policies'); it must command the same component with the "
+                      "same prior, e.g. forward for a forward-changing policy")
   p.add_argument("--pushes", action="store_true", help="also push the torso (the push task's schedule)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs (default 2000)")
   args = p.parse_args(glue_negative_lists(argv))
@@ -120,6 +122,21 @@ def _load(paths):
       _err(f"{path} was trained with other dynamics than {paths[0]} (controller, MJX solver, scripted law or action "
            "components): compare seeds of one recipe, and recipe against recipe with eval.recipes")
   return pols
+
+
+def cross_task_error(trained: str, task: str) -> str | None:
+  """Why a policy of task `trained` cannot be evaluated on `task` (None when it can): only tasks that command the
+  same component with the same prior, e.g. a forward-changing policy on forward (eval.compare holds one command
+  per episode, so the two differ only in what training drew)."""
+  try:
+    a, b = tasks.get_task(trained), tasks.get_task(task)
+  except ValueError as e:
+    return str(e)
+  if a.prior != b.prior or COMPONENT.get(trained, 0) != COMPONENT.get(task, 0):
+    return (f"task mismatch: the policy was trained on '{trained}', --task is '{task}' (another commanded "
+            "component or prior; --task may only name a task of the same command, e.g. forward for a "
+            "forward-changing policy)")
+  return None
 
 
 def _hold(env, state, cmd, t_on):
@@ -260,14 +277,16 @@ def compare(args):
   paths = policy_paths(args.policy)
   pols = _load(paths)
   p0 = pols[0]
-  task = p0.task
-  if args.task is not None and args.task != task:
-    _err(f"task mismatch: the policy was trained on '{task}', --task is '{args.task}'")
+  task = args.task or p0.task
+  if task != p0.task:
+    why = cross_task_error(p0.task, task)
+    if why:
+      _err(why)
   over = dict(episode_length=args.episode_length) if args.episode_length else {}
   over.update(env_mod.dynamics_overrides(p0.env_config))  # the controller and solver it was trained with
   try:
     env = env_mod.make(task, mode=p0.mode, **over)
-    p0.check_env(env.obs_layout, task=env.task.name, mode=env.cfg.mode)
+    p0.check_env(env.obs_layout, mode=env.cfg.mode)
   except (ValueError, NotImplementedError) as e:
     _err(str(e))
   base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p0.mode,
@@ -284,7 +303,7 @@ def compare(args):
                  law_alone=law)
   if law:
     res["residual_law"] = list(env.cfg.residual_law)
-  return dict(policies=[str(p) for p in paths], **res,
+  return dict(policies=[str(p) for p in paths], **res, trained_task=p0.task,
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
 
 
@@ -390,7 +409,9 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
   cols = ([LAW] if law else []) + names
   f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
   ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
-  lines = [f"{len(names)} {noun[len(names) > 1]} ({', '.join(names)}; task {res['task']}, mode "
+  trained = res.get("trained_task", res["task"])
+  on = res["task"] if trained == res["task"] else f"{res['task']} (trained on {trained})"
+  lines = [f"{len(names)} {noun[len(names) > 1]} ({', '.join(names)}; task {on}, mode "
            f"{res['mode']}) vs the zero residual, {res['episodes_per_command']} distinct held-out episodes of "
            f"{res['episode_length']} steps per command (seed {res['seed']}{', with pushes' if res['pushes'] else ''}). "
            f"Return difference: policy - zero residual, mean [bootstrap 95 % CI]"

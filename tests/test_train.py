@@ -532,6 +532,20 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
     recipes.main([str(tmp_path / "cl"), str(tmp_path / "c9"), "--out", str(tmp_path / "r3")])
   with pytest.raises(SystemExit, match="task mismatch"):
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
+  # the same two seeds exported as forward-changing policies and evaluated with --task forward walk exactly as the
+  # forward ones (the evaluation holds one command per episode), and say where they were trained
+  fc = env_mod.make("forward-changing", episode_length=24).config_dict()
+  for k, pk in (("seed3", params), ("seed4", (params[0], pushed, params[2]))):
+    (tmp_path / "popfc" / k).mkdir(parents=True)
+    pol.export_npz(tmp_path / "popfc" / k / "policy.npz", pk, fc)
+  assert compare.main(["--policy", str(tmp_path / "popfc"), "--out", str(tmp_path / "cfc"), "--task", "forward"]
+                      + common) == 0
+  res_fc = json.loads((tmp_path / "cfc" / "compare.json").read_text())
+  assert (res_fc["task"], res_fc["trained_task"], res["trained_task"]) == ("forward", "forward-changing", "forward")
+  assert res_fc["rows"] == res["rows"] and "forward (trained on forward-changing)" in (
+      tmp_path / "cfc" / "compare.md").read_text()
+  with pytest.raises(SystemExit, match="task mismatch"):  # another prior: the policy is the footstep itself
+    compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "no-mpc"] + common)
   with pytest.raises(SystemExit, match="holds no policy"):
     compare.main(["--policy", str(tmp_path / "c"), "--out", str(tmp_path / "c3")] + common)
   low = dict(env.config_dict(), obs_layout=list(env_mod.LOW_OBS))  # a policy of another observation layout
