@@ -106,7 +106,8 @@ def policy_paths(specs) -> list:
   return paths
 
 
-def _load(paths):
+def _load(paths, task=None):
+  """The policies; with `task` (eval.compare --task) they may come from several tasks that `task` can stand for."""
   pols = []
   for p in paths:
     try:
@@ -115,9 +116,11 @@ def _load(paths):
       _err(str(e))
   first = pols[0]
   for p, path in zip(pols[1:], paths[1:]):
-    if (p.task, p.mode, p.obs_layout) != (first.task, first.mode, first.obs_layout):
+    same_task = p.task == first.task or (task is not None and cross_task_error(p.task, task) is None)
+    if not same_task or (p.mode, p.obs_layout) != (first.mode, first.obs_layout):
       _err(f"{path} is a policy of task {p.task} / mode {p.mode}, {paths[0]} of {first.task} / {first.mode} "
-           "(or their observation layouts differ): compare seeds of one recipe")
+           "(or their observation layouts differ): compare seeds of one recipe (policies of tasks of one command, "
+           "e.g. forward and forward-changing, together with --task)")
     if env_mod.dynamics_overrides(p.env_config) != env_mod.dynamics_overrides(first.env_config):
       _err(f"{path} was trained with other dynamics than {paths[0]} (controller, MJX solver, scripted law or action "
            "components): compare seeds of one recipe, and recipe against recipe with eval.recipes")
@@ -275,7 +278,7 @@ def _summary(r, surv, err, stance, n_boot, rng) -> dict:
 
 def compare(args):
   paths = policy_paths(args.policy)
-  pols = _load(paths)
+  pols = _load(paths, args.task)
   p0 = pols[0]
   task = args.task or p0.task
   if task != p0.task:
@@ -303,7 +306,7 @@ def compare(args):
                  law_alone=law)
   if law:
     res["residual_law"] = list(env.cfg.residual_law)
-  return dict(policies=[str(p) for p in paths], **res, trained_task=p0.task,
+  return dict(policies=[str(p) for p in paths], **res, trained_tasks=[p.task for p in pols],
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
 
 
@@ -409,7 +412,7 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
   cols = ([LAW] if law else []) + names
   f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
   ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
-  trained = res.get("trained_task", res["task"])
+  trained = ", ".join(dict.fromkeys(res.get("trained_tasks", [res["task"]])))
   on = res["task"] if trained == res["task"] else f"{res['task']} (trained on {trained})"
   lines = [f"{len(names)} {noun[len(names) > 1]} ({', '.join(names)}; task {on}, mode "
            f"{res['mode']}) vs the zero residual, {res['episodes_per_command']} distinct held-out episodes of "

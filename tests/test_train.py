@@ -532,17 +532,19 @@ def test_compare_zero_policy_equals_baseline(tmp_path):
     recipes.main([str(tmp_path / "cl"), str(tmp_path / "c9"), "--out", str(tmp_path / "r3")])
   with pytest.raises(SystemExit, match="task mismatch"):
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "turning"] + common)
-  # the same two seeds exported as forward-changing policies and evaluated with --task forward walk exactly as the
-  # forward ones (the evaluation holds one command per episode), and say where they were trained
+  # seed3 exported as a forward-changing policy and evaluated with --task forward beside the forward seed4 walks
+  # exactly as the forward seed3 (the evaluation holds one command per episode), and the files say where each trained
   fc = env_mod.make("forward-changing", episode_length=24).config_dict()
-  for k, pk in (("seed3", params), ("seed4", (params[0], pushed, params[2]))):
-    (tmp_path / "popfc" / k).mkdir(parents=True)
-    pol.export_npz(tmp_path / "popfc" / k / "policy.npz", pk, fc)
-  assert compare.main(["--policy", str(tmp_path / "popfc"), "--out", str(tmp_path / "cfc"), "--task", "forward"]
-                      + common) == 0
+  (tmp_path / "popfc" / "seed3").mkdir(parents=True)
+  pol.export_npz(tmp_path / "popfc" / "seed3" / "policy.npz", params, fc)
+  mixed = f"{tmp_path / 'popfc' / 'seed3' / 'policy.npz'},{tmp_path / 'pop' / 'seed4' / 'policy.npz'}"
+  with pytest.raises(SystemExit, match="together with --task"):
+    compare.main(["--policy", mixed, "--out", str(tmp_path / "cfc")] + common)
+  assert compare.main(["--policy", mixed, "--out", str(tmp_path / "cfc"), "--task", "forward"] + common) == 0
   res_fc = json.loads((tmp_path / "cfc" / "compare.json").read_text())
-  assert (res_fc["task"], res_fc["trained_task"], res["trained_task"]) == ("forward", "forward-changing", "forward")
-  assert res_fc["rows"] == res["rows"] and "forward (trained on forward-changing)" in (
+  assert (res_fc["task"], res_fc["trained_tasks"], res["trained_tasks"]) == (
+      "forward", ["forward-changing", "forward"], ["forward", "forward"])
+  assert res_fc["rows"] == res["rows"] and "forward (trained on forward-changing, forward)" in (
       tmp_path / "cfc" / "compare.md").read_text()
   with pytest.raises(SystemExit, match="task mismatch"):  # another prior: the policy is the footstep itself
     compare.main(["--policy", str(zero), "--out", str(tmp_path / "c2"), "--task", "no-mpc"] + common)
