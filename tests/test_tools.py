@@ -45,6 +45,8 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("train_dist_eval", [], "give a policy file or --law K,B[,A[,V]] (one of them)"),
     ("train_dist_eval", [__file__, "--law", "0,0"], "give a policy file or --law K,B[,A[,V]] (one of them)"),
     ("train_dist_eval", ["--law", "0.2"], "--law: expected K,B[,A[,V]]"),
+    ("train_dist_eval", ["--law", "0,0", "--task", "flying"], "--task: unknown task 'flying'; choose from forward"),
+    ("train_dist_eval", ["policies/forward_hf.npz", "--task", "turning"], "task mismatch: the policy was trained on"),
     ("explore_noise", ["--stds", "0,-0.3"], "--stds: expected comma-separated numbers >= 0"),
     ("explore_noise", ["--out", "tests"], "--out: tests is a folder; give a file name"),
     ("explore_noise", ["--components", "x,z"], "--components: expected distinct names of x, y, yaw, got 'x,z'"),

@@ -15,6 +15,7 @@ from eval import compare
 from eval.episodes import masked_episode
 from mjx_draco import env as menv
 from mjx_draco import policy as pol
+from mjx_draco import tasks
 
 DESCRIPTION = """\
 Runs a policy and the zero residual on the training distribution itself: the task's own episode draws (commands
@@ -38,6 +39,9 @@ def parse_args(argv=None):
                  help="instead of a policy: a scripted law dx = B + A v_cmd + K (v - v_cmd) m (the A term at "
                       "v_cmd >= V), alone on the forward task")
   p.add_argument("--episodes", type=tools.positive_int, default=32, help="episodes for each of the two (default 32)")
+  p.add_argument("--task", default=None,
+                 help="draw this task's episodes (default: the policy's own, forward for --law); a policy runs only "
+                      "on a task of its own command and prior, e.g. forward for a forward-changing policy")
   p.add_argument("--seed", type=int, default=20000, help="seed of the episode draws (default 20000)")
   p.add_argument("--out", default="out/train_dist_eval.json", help="JSON result (default out/train_dist_eval.json)")
   from mjx_draco.config import glue_negative_lists  # pylint: disable=import-outside-toplevel
@@ -47,6 +51,8 @@ def parse_args(argv=None):
     p.error("give a policy file or --law K,B[,A[,V]] (one of them)")
   if args.law is None and not pathlib.Path(args.policy).is_file():
     p.error(f"no such policy file: {args.policy}")
+  if args.task is not None and args.task not in tasks.TASKS:
+    p.error(f"--task: unknown task '{args.task}'; choose from {', '.join(tasks.TASKS)}")
   args.out = tools.check_out(p, "--out", args.out)
   args.parser = p
   return args
@@ -54,14 +60,18 @@ def parse_args(argv=None):
 
 def run(args) -> dict:
   if args.law is not None:  # the law alone: a zero action on the env that adds it
-    env = menv.make("forward", "high", residual_law=tuple(args.law))
+    env = menv.make(args.task or "forward", "high", residual_law=tuple(args.law))
     act = lambda params, obs: jnp.zeros(3)  # noqa: E731
     params = None
   else:
     try:
       p = pol.load_policy(args.policy)
-      env = menv.make(p.task, p.mode, **menv.dynamics_overrides(p.env_config))  # the controller it trained on
-      p.check_env(env.obs_layout, task=p.task, mode=p.mode)
+      task = args.task or p.task
+      why = compare.cross_task_error(p.task, task) if task != p.task else None
+      if why:
+        raise ValueError(why)
+      env = menv.make(task, p.mode, **menv.dynamics_overrides(p.env_config))  # the controller it trained on
+      p.check_env(env.obs_layout, mode=p.mode)
     except (ValueError, KeyError, OSError) as e:
       args.parser.error(f"{args.policy}: {e}")
     act, params = pol.jax_apply, p.jax_params()
@@ -76,7 +86,7 @@ def run(args) -> dict:
   t0 = time.time()
   alive, ret, steps, terms = jax.block_until_ready(jax.jit(jax.vmap(one))(jnp.concatenate([keys, keys]), flags))
   print(f"{2 * n_ep} episodes of up to {length} steps in {time.time() - t0:.0f} s (compile included)")
-  res = dict(file=args.policy, law=args.law, episodes=n_ep, seed=args.seed)
+  res = dict(file=args.policy, law=args.law, task=env.task.name, episodes=n_ep, seed=args.seed)
   for name, sl in (("policy", slice(0, n_ep)), ("zero_residual", slice(n_ep, 2 * n_ep))):
     res[name] = dict(survival=float(np.mean(alive[sl])), mean_length=float(np.mean(steps[sl])),
                      mean_return=float(np.mean(ret[sl])),
