@@ -281,10 +281,9 @@ def compare(args):
   pols = _load(paths, args.task)
   p0 = pols[0]
   task = args.task or p0.task
-  if task != p0.task:
-    why = cross_task_error(p0.task, task)
-    if why:
-      _err(why)
+  why = cross_task_error(p0.task, task)
+  if why:
+    _err(why)
   over = dict(episode_length=args.episode_length) if args.episode_length else {}
   over.update(env_mod.dynamics_overrides(p0.env_config))  # the controller and solver it was trained with
   try:

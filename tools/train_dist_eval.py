@@ -51,8 +51,11 @@ def parse_args(argv=None):
     p.error("give a policy file or --law K,B[,A[,V]] (one of them)")
   if args.law is None and not pathlib.Path(args.policy).is_file():
     p.error(f"no such policy file: {args.policy}")
-  if args.task is not None and args.task not in tasks.TASKS:
-    p.error(f"--task: unknown task '{args.task}'; choose from {', '.join(tasks.TASKS)}")
+  if args.task is not None:
+    try:
+      tasks.get_task(args.task)
+    except ValueError as e:
+      p.error(f"--task: {e}")
   args.out = tools.check_out(p, "--out", args.out)
   args.parser = p
   return args
@@ -67,7 +70,7 @@ def run(args) -> dict:
     try:
       p = pol.load_policy(args.policy)
       task = args.task or p.task
-      why = compare.cross_task_error(p.task, task) if task != p.task else None
+      why = compare.cross_task_error(p.task, task)
       if why:
         raise ValueError(why)
       env = menv.make(task, p.mode, **menv.dynamics_overrides(p.env_config))  # the controller it trained on
