@@ -158,7 +158,7 @@ def _save_fig(fig, plt, path: pathlib.Path):
 
 CURVES = (("train/reward_per_step", "training (with exploration noise)", "C0"),
           ("probe/policy_reward_per_step", "deterministic policy (probe)", "C2"),
-          ("probe/zero_reward_per_step", "zero residual = MPC (probe)", "C3"))
+          ("probe/zero_reward_per_step", "zero residual (probe: the MPC, with the run's scripted law if any)", "C3"))
 
 
 def plot_curve(history: list, path: pathlib.Path):
