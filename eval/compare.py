@@ -299,7 +299,7 @@ def compare(args):
     _err(str(e))
   n_pol = len(pols)
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
-  names = [_name(pols[i], paths[i], i, n_pol) for i in range(n_pol)]
+  names = policy_names(pols, paths)
   law = bool(env.cfg.residual_law)  # trained on a scripted law: the law alone runs too
   res = evaluate(env, base_env, params, names, values, args.episodes, args.seed, args.pushes, args.bootstrap,
                  law_alone=law)
@@ -402,6 +402,16 @@ def _name(p, path, i: int, n: int) -> str:
     if part.startswith("seed") and part[4:].isdigit():
       return part
   return "policy" if n == 1 else f"policy{i}"
+
+
+def policy_names(pols, paths) -> list[str]:
+  """One distinct name per policy: seed<S> when every policy has its own seed folder, else policy<i> for all
+  (two run folders' seed0 would otherwise share a name, and the results keyed by it would overwrite each other)."""
+  n = len(pols)
+  names = [_name(pols[i], paths[i], i, n) for i in range(n)]
+  if len(set(names)) < n:
+    names = [f"policy{i}" for i in range(n)]
+  return names
 
 
 def markdown(res, noun: tuple = ("policy", "policies")) -> str:

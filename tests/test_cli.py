@@ -308,3 +308,17 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
                    (["--mjx-iterations", "-1"], "must be >= 0")):
     with pytest.raises(SystemExit, match=msg):
       ppo.resolve(ppo.parse_args(["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "b")] + bad))
+
+
+def test_policy_names_stay_distinct_across_run_folders():
+  # two --seeds run folders each hold seed0..seed2: evaluated together, the seed folder names collide, and results
+  # keyed by name would overwrite each other (it happened: 6 policies reported as 3), so every policy gets policy<i>
+  class P:
+    meta = {}
+  pols = [P()] * 4
+  one_run = ["r/a/seed0/policy.npz", "r/a/seed1/policy.npz"]
+  assert compare.policy_names(pols[:2], one_run) == ["seed0", "seed1"]
+  two_runs = one_run + ["r/b/seed0/policy.npz", "r/b/seed1/policy.npz"]
+  names = compare.policy_names(pols, two_runs)
+  assert names == ["policy0", "policy1", "policy2", "policy3"]
+  assert compare.policy_names(pols[:1], ["x/policy.npz"]) == ["policy"]
