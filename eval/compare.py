@@ -297,7 +297,6 @@ def compare(args):
     values = parse_commands(args.commands) if args.commands else DEFAULT_COMMANDS.get(task, [0.0])
   except ValueError as e:
     _err(str(e))
-  n_pol = len(pols)
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = policy_names(pols, paths)
   law = bool(env.cfg.residual_law)  # trained on a scripted law: the law alone runs too
