@@ -43,6 +43,8 @@ def test_arguments_are_validated(tmp_path):
   assert "--seeds needs distinct integers" in _cli_error("--seeds", "1,1", tmp_path=tmp_path)
   assert "--probe-envs must be >= 0" in _cli_error("--probe-envs", "-1", tmp_path=tmp_path)
   assert "--time-limit must be > 0" in _cli_error("--time-limit", "0", tmp_path=tmp_path)
+  assert "--ckpt-seconds must be > 0" in _cli_error("--ckpt-seconds", "0", tmp_path=tmp_path)
+  assert "--ckpt-every and --epoch-updates >= 0" in _cli_error("--ckpt-every", "-1", tmp_path=tmp_path)
   assert "--reward" in _cli_error("--reward", "no_such_term=1", tmp_path=tmp_path)
   assert "--reward" in _cli_error("--reward", "s_pi=wide", tmp_path=tmp_path)
   assert "residual_box must be one of" in _cli_error("--ctrl", "residual_box=wide", tmp_path=tmp_path)
@@ -51,6 +53,18 @@ def test_arguments_are_validated(tmp_path):
   assert "--residual-law: expected K,B[,A[,V]]" in _cli_error("--residual-law", "0,0,a", tmp_path=tmp_path)
   (tmp_path / "file").write_text("")
   assert "cannot write --out" in _cli_error("--out", str(tmp_path / "file" / "run"), tmp_path=tmp_path)
+
+
+def test_checkpoint_cadence():
+  """--ckpt-every N counts epochs; the default (0) checkpoints by the clock, --ckpt-seconds after the last one.
+  A run dict from before --ckpt-seconds (ckpt_every 1) keeps checkpointing every epoch."""
+  due = ppo.checkpoint_due
+  assert [due(dict(ckpt_every=3), e, 0.0) for e in range(1, 7)] == [False, False, True, False, False, True]
+  by_clock = dict(ckpt_every=0, ckpt_seconds=60.0)
+  assert not due(by_clock, 5, 59.9) and due(by_clock, 1, 60.0)
+  assert due(dict(ckpt_every=0), 1, ppo.CKPT_SECONDS) and not due(dict(ckpt_every=0), 1, ppo.CKPT_SECONDS - 1)
+  assert all(due(dict(ckpt_every=1), e, 0.0) for e in range(1, 4)) and due({}, 7, 0.0)
+  assert ppo.parse_args([]).ckpt_every == 0 and ppo.parse_args([]).ckpt_seconds == ppo.CKPT_SECONDS
 
 
 def test_compare_arguments_are_validated(tmp_path):

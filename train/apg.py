@@ -84,7 +84,12 @@ def parse_args(argv=None):
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="ControllerConfig override (train.ppo's --ctrl; with --init ppo: the policy's by default)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's)")
-  p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
+  p.add_argument("--ckpt-every", type=int, default=0,
+                 help="checkpoint every N epochs (default 0: by wall time, --ckpt-seconds)")
+  p.add_argument("--ckpt-seconds", type=float, default=ppo.CKPT_SECONDS,
+                 help=f"with --ckpt-every 0: checkpoint after the first epoch that ends this many seconds after "
+                      f"the last checkpoint (default {ppo.CKPT_SECONDS:g}); the end of a run and a stop by signal or "
+                      f"--time-limit are always checkpointed")
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time, checkpointed")
@@ -139,8 +144,10 @@ def resolve(args):
     _err(f"unknown mode '{args.mode}'; choose from {', '.join(tasks.MODES)}")
   if probe < 0 or args.episode_length < 0 or args.epoch_updates < 0 or args.mjx_ls_iterations < 0:
     _err("--probe-envs, --episode-length, --epoch-updates and --mjx-ls-iterations must be >= 0")
-  if args.ckpt_every < 1 or args.critic_iterations < 1 or args.critic_minibatches < 1:
-    _err("--ckpt-every, --critic-iterations and --critic-minibatches must be >= 1")
+  if args.ckpt_every < 0 or args.critic_iterations < 1 or args.critic_minibatches < 1:
+    _err("--critic-iterations and --critic-minibatches must be >= 1, --ckpt-every >= 0")
+  if not args.ckpt_seconds > 0:
+    _err(f"--ckpt-seconds must be > 0, got {args.ckpt_seconds:g}")
   if not (args.learning_rate > 0 and args.critic_learning_rate > 0 and args.grad_clip > 0):
     _err("--learning-rate, --critic-learning-rate and --grad-clip must be > 0")
   if not (0 < args.discounting <= 1 and 0 <= args.td_lambda < 1 and 0 <= args.target_alpha < 1):
@@ -183,7 +190,8 @@ def resolve(args):
              value_hidden=value_hidden)
   return dict(algo="apg", task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps),
               seed=args.seed, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,
-              epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, apg=apg, init=args.init, demo=demo,
+              epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
+              apg=apg, init=args.init, demo=demo,
               resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
               solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches)
 
@@ -379,7 +387,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
            if "per_env_mib" in info else "")
     print(f"window (forward + reverse through {c['horizon']} steps) traced in {info['trace_s']:.0f} s, compiled in "
           f"{info['compile_s']:.0f} s{mem}", flush=True)
-  epoch, stop = epoch0, ""
+  epoch, stop, t_saved = epoch0, "", time.time()
   while ppo.env_steps(ts) < run["timesteps"] and not stop:
     t0 = time.time()
     stats = []
@@ -414,9 +422,10 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
       print(f"epoch {epoch}: {n} steps, {msg}", flush=True)
     if time_limit is not None and time.time() - t_start + dt > time_limit:
       stop = f"--time-limit {time_limit:g} s"
-    if epoch % run["ckpt_every"] == 0 or n >= run["timesteps"] or stop:
+    if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
       ppo.save_checkpoint(mgr, epoch, ts, key, env=jax.device_get(env_state))
       write_outputs(out, run, trainer, ts, history)
+      t_saved = time.time()
   if bar is not None:
     bar.close()
   if epoch == epoch0:  # nothing left to do (resumed a finished run)

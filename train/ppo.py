@@ -44,6 +44,7 @@ import numpy as np
 from mjx_draco.config import make_out
 from train import config as tconfig
 from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and train.apg use them from here)
+  CKPT_SECONDS,
   NEW_EPISODES,
   CheckpointError,
   _abstract,
@@ -51,6 +52,7 @@ from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and t
   _has_checkpoints,
   _manager,
   _unflat_env,
+  checkpoint_due,
   env_steps,
   load_history,
   plot_curve,
@@ -135,7 +137,12 @@ def parse_args(argv=None):
                       "twice as often as evenly (0: evenly, the task's own draw). The evaluation keeps its commands")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
-  p.add_argument("--ckpt-every", type=int, default=1, help="checkpoint every N epochs")
+  p.add_argument("--ckpt-every", type=int, default=0,
+                 help="checkpoint every N epochs (default 0: by wall time, --ckpt-seconds)")
+  p.add_argument("--ckpt-seconds", type=float, default=CKPT_SECONDS,
+                 help=f"with --ckpt-every 0: checkpoint after the first epoch that ends this many seconds after "
+                      f"the last checkpoint (default {CKPT_SECONDS:g}); the end of a run and a stop by signal or "
+                      f"--time-limit are always checkpointed")
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time (compile included), "
@@ -186,8 +193,10 @@ def resolve(args):
     _err(f"unknown task '{args.task}'; choose from {', '.join(tasks.TASKS)}")
   if args.mode not in tasks.MODES:
     _err(f"unknown mode '{args.mode}'; choose from {', '.join(tasks.MODES)}")
-  if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 1 or args.epoch_updates < 0:
-    _err("--unroll-length, --updates-per-batch and --ckpt-every must be >= 1, --epoch-updates >= 0")
+  if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 0 or args.epoch_updates < 0:
+    _err("--unroll-length and --updates-per-batch must be >= 1, --ckpt-every and --epoch-updates >= 0")
+  if not args.ckpt_seconds > 0:
+    _err(f"--ckpt-seconds must be > 0, got {args.ckpt_seconds:g}")
   if args.episode_length < 0:
     _err(f"--episode-length must be >= 0, got {args.episode_length}")
   if not args.init_noise_std > 0:
@@ -256,7 +265,8 @@ def resolve(args):
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ppo=ppo, demo=demo, resume=False, devices=n_dev, stagger=bool(args.stagger),
+              ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ppo=ppo, demo=demo, resume=False,
+              devices=n_dev, stagger=bool(args.stagger),
               ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt),
               solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
 
@@ -366,6 +376,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
                unit="step", unit_scale=True, dynamic_ncols=True)
   epoch = epoch0
   last = None
+  t_saved = time.time()
   stop = _StopRequest()
   while env_steps(trainer.member(host_ts, 0)) < run["timesteps"] and not stop.reason:
     ks = split(key)
@@ -402,8 +413,9 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     if time_limit is not None and time.time() - t_start + dt > time_limit:
       stop.reason = f"--time-limit {time_limit:g} s"
     final = n >= run["timesteps"] or bool(stop.reason)
-    if epoch % run["ckpt_every"] == 0 or final:
+    if checkpoint_due(run, epoch, time.time() - t_saved) or final:
       _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, env=jax.device_get(env_state))
+      t_saved = time.time()
   if bar is not None:
     bar.close()
   stop.restore()

@@ -117,6 +117,20 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
                         "(see the lines above)")
 
 
+CKPT_SECONDS = 60.0  # default checkpoint cadence in wall time (--ckpt-seconds)
+
+
+def checkpoint_due(run: dict, epoch: int, since_last: float) -> bool:
+  """Whether the epoch just ended is checkpointed: every run["ckpt_every"] epochs when that is > 0, else
+  once run["ckpt_seconds"] of wall time have passed since the last checkpoint (or the start). On a GPU an
+  epoch takes seconds and a checkpoint (env states included) about as long, so checkpointing by the clock
+  keeps what an interruption can lose to a minute without doubling the wall time."""
+  every = int(run.get("ckpt_every", 1))
+  if every > 0:
+    return epoch % every == 0
+  return since_last >= float(run.get("ckpt_seconds", CKPT_SECONDS))
+
+
 def env_steps(ts) -> int:
   return int(np.asarray(ts.env_steps.hi, np.uint64) << np.uint64(32) | np.asarray(ts.env_steps.lo, np.uint64))
 
