@@ -167,6 +167,38 @@ def test_init_from_a_ppo_policy_takes_its_architecture_and_controller(tmp_path):
     assert run["apg"]["hidden"] == [int(f[f"policy/params/MLP_0/hidden_{i}/kernel"].shape[1]) for i in range(2)]
   assert run["ctrl"] == dict(meta["env_config"].get("ctrl", {}), residual_box="mpc")  # eval.compare's rule
   assert run["init"] == f"ppo:{PPO_POLICY}"
+  assert run["residual_law"] == [] and run["components"] == ["x", "y", "yaw"]  # exported before the law: none, all
+
+
+SHIPPED = __import__("pathlib").Path(__file__).parents[1] / "policies" / "forward_hf.npz"
+
+
+def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
+  """A policy of the current recipe (on the scripted law, acting on x only) fine-tunes in its own action space:
+  the APG actor starts as that policy, action for action (the npz run by NumPy), and the zero-init default is
+  train.ppo's recipe for the task."""
+  from mjx_draco import policy as pol
+
+  p = pol.load_policy(SHIPPED)
+  law, comps = p.env_config["env"]["residual_law"], p.env_config["env"]["action_components"]
+  assert law and comps == ["x"]  # what the test is about: not the paper's plain action space
+  run = apg.resolve(apg.parse_args(["--envs", "2", "--horizon", "4", "--probe-envs", "0", "--init", f"ppo:{SHIPPED}",
+                                    "--out", str(tmp_path / "ft")]))
+  assert run["residual_law"] == law and run["components"] == comps
+  trainer = shac.Trainer(run, apg.make_env(run))
+  # the env it fine-tunes in applies the policy's law and masks the components it does not act on
+  assert tuple(trainer.env.cfg.residual_law) == tuple(law)
+  np.testing.assert_array_equal(trainer.env.action_mask, [1.0, 0.0, 0.0])
+  norm, policy, _ = apg.init_params(trainer, str(SHIPPED), jax.random.PRNGKey(0))
+  obs = np.random.default_rng(0).normal(size=(5, trainer.env.observation_size)).astype(np.float32)
+  np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), p(obs), atol=1e-5)
+  zero = apg.resolve(apg.parse_args(["--out", str(tmp_path / "z")]))
+  assert zero["residual_law"] == law and zero["components"] == comps  # the forward task's recipe, as train.ppo
+  plain = apg.resolve(apg.parse_args(["--residual-law", "none", "--components", "x,y,yaw",
+                                      "--out", str(tmp_path / "p")]))
+  assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
+  with pytest.raises(SystemExit, match="--components"):
+    apg.resolve(apg.parse_args(["--components", "x,z", "--out", str(tmp_path / "bad")]))
 
 
 # A 0.05 s initial balance (default 0.1 s): the residual acts from the 6th step on, 12 steps make two windows of it.

@@ -83,6 +83,13 @@ def parse_args(argv=None):
                  help="spread the envs' episode phases (train.ppo's --stagger)")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="ControllerConfig override (train.ppo's --ctrl; with --init ppo: the policy's by default)")
+  p.add_argument("--residual-law", default=None, metavar="K,B[,A[,V]]|none",
+                 help="the scripted forward-footstep law under the policy (train.ppo's --residual-law). Default: "
+                      "with --init ppo: the policy's, else the task's recipe (train.ppo's default), so APG and PPO "
+                      "train the same action space")
+  p.add_argument("--components", default=None, metavar="x,y,yaw",
+                 help="the residual components the policy acts on (train.ppo's --components; default as "
+                      "--residual-law's)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's)")
   p.add_argument("--ckpt-every", type=int, default=0,
                  help="checkpoint every N epochs (default 0: by wall time, --ckpt-seconds)")
@@ -98,7 +105,9 @@ def parse_args(argv=None):
   p.add_argument("--grad-batches", type=int, default=None,
                  help="--grad-stats: disjoint batches the envs are split into, one window run each (default 8, at "
                       "most --envs)")
-  return p.parse_args(argv)
+  from mjx_draco.config import glue_negative_lists  # pylint: disable=import-outside-toplevel
+
+  return p.parse_args(glue_negative_lists(argv, ("--residual-law",)))
 
 
 def _ints(text: str, what: str) -> list:
@@ -161,7 +170,7 @@ def resolve(args):
     _err(f"--grad-batches must be in [1, --envs {envs}], got {grad_batches}")
   from mjx_draco import policy as pol
 
-  hidden, value_hidden, ctrl = list(pol.POLICY_HIDDEN), list(pol.VALUE_HIDDEN), None
+  hidden, value_hidden, ctrl, action = list(pol.POLICY_HIDDEN), list(pol.VALUE_HIDDEN), None, None
   if args.init != "zero":
     if not args.init.startswith("ppo:"):
       _err(f"--init must be 'zero' or 'ppo:PATH', got '{args.init}'")
@@ -171,6 +180,8 @@ def resolve(args):
       _err(f"--init {args.init}: a policy of task {p['task']} / mode {p['mode']}, not {args.task} / {args.mode}")
     if not args.ctrl:
       ctrl = p["ctrl"]
+    action = p["action"]
+  law, comps = ppo.action_space(args.task, args.residual_law, args.components, _err, default=action)
   if ctrl is None:  # before the folder is made: a bad value leaves nothing behind
     from mjx_draco import controller  # pylint: disable=import-outside-toplevel  (MJX: not for --help)
 
@@ -193,7 +204,8 @@ def resolve(args):
               epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
               apg=apg, init=args.init, demo=demo,
               resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
-              solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches)
+              solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches,
+              residual_law=law, components=comps)
 
 
 def _load_init(path: str) -> dict:
@@ -209,8 +221,12 @@ def _load_init(path: str) -> dict:
     _err(f"--init ppo:{path}: {e}")
   n_value = len([k for k in arrays if k.startswith("value/params/hidden_") and k.endswith("/kernel")])
   value_hidden = [int(arrays[f"value/params/hidden_{i}/kernel"].shape[1]) for i in range(n_value - 1)]
+  env = p.env_config.get("env", {})  # the action space it acts in (exports before the law: none, all three)
+  law = env.get("residual_law") or []
+  action = dict(residual_law=",".join(f"{x:g}" for x in law) if law else "none",
+                components=",".join(env.get("action_components", env_mod.COMPONENTS)))
   return dict(hidden=[int(w.shape[1]) for w, _ in p.layers], value_hidden=value_hidden, task=p.task, mode=p.mode,
-              ctrl=env_mod.policy_ctrl(p.env_config), policy=p, arrays=arrays)
+              ctrl=env_mod.policy_ctrl(p.env_config), action=action, policy=p, arrays=arrays)
 
 
 def init_params(trainer, path: str, key):
@@ -371,7 +387,10 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
 
   tb = SummaryWriter(str(out / "tb"))
   c = run["apg"]
-  print(f"task {run['task']} mode {run['mode']}: APG (SHAC) with {c['num_envs']} envs"
+  prior = f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})" if run.get("residual_law") else ""
+  if run.get("components") and len(run["components"]) < 3:
+    prior += f" (acting on {','.join(run['components'])} only)"
+  print(f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) with {c['num_envs']} envs"
         f"{f' + {2 * trainer.n_probe} probe envs' if trainer.n_probe else ''}, horizon {c['horizon']} "
         f"({trainer.steps_per_update} env steps/update), {epoch_updates} updates/epoch, init {run['init']}; "
         f"target {run['timesteps']} env steps -> {out}", flush=True)

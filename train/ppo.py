@@ -70,6 +70,31 @@ def _err(msg):
   raise SystemExit(f"train.ppo: error: {msg}")
 
 
+def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None):
+  """(residual law as a list (empty: none), action components) from --residual-law / --components, each
+  falling back to `default` (a {'residual_law', 'components'} of texts, e.g. an --init policy's) or else the
+  task's recipe (train.config.task_recipe). `err(msg)` reports a bad value (train.ppo's and train.apg's _err)."""
+  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+
+  fallback = default if default is not None else tconfig.task_recipe(task)
+  law_text = law_arg if law_arg is not None else fallback["residual_law"]
+  law = []
+  if law_text is not None and law_text.strip().lower() != "none":
+    try:
+      law = env_mod.parse_law(law_text)
+    except ValueError as e:
+      err(f"--residual-law: {e}")
+  comps = list(env_mod.COMPONENTS)
+  comp_text = comp_arg if comp_arg is not None else fallback["components"]
+  if comp_text is not None:
+    comps = [c.strip() for c in comp_text.split(",")]
+    try:
+      env_mod.component_mask(comps)
+    except ValueError as e:
+      err(f"--components: {e}")
+  return law, comps
+
+
 def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   d = tconfig.ppo_config()
@@ -226,25 +251,8 @@ def resolve(args):
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
   from mjx_draco import config, controller  # pylint: disable=import-outside-toplevel
-  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
-  recipe = tconfig.task_recipe(args.task)
-  law_text = args.residual_law if args.residual_law is not None else recipe["residual_law"]
-  law = []
-  if law_text is not None and law_text.strip().lower() != "none":
-    try:
-      law = env_mod.parse_law(law_text)
-    except ValueError as e:
-      _err(f"--residual-law: {e}")
-
-  comps = list(env_mod.COMPONENTS)
-  comp_text = args.components if args.components is not None else recipe["components"]
-  if comp_text is not None:
-    comps = [c.strip() for c in comp_text.split(",")]
-    try:
-      env_mod.component_mask(comps)
-    except ValueError as e:
-      _err(f"--components: {e}")
+  law, comps = action_space(args.task, args.residual_law, args.components, _err)
 
   try:  # before the folder is made: a bad value leaves nothing behind
     ctrl = controller.parse_overrides(args.ctrl)
