@@ -202,8 +202,10 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
 
 
 # A 0.05 s initial balance (default 0.1 s): the residual acts from the 6th step on, 12 steps make two windows of it.
+# The paper's plain action space (all three components, no law): the finite-difference check below was measured in it.
 DRACO_ARGV = ["--envs", "2", "--horizon", "3", "--timesteps", "24", "--epoch-updates", "2", "--critic-iterations", "2",
-              "--critic-minibatches", "2", "--probe-envs", "0", "--ctrl", "balance_time=0.05"]
+              "--critic-minibatches", "2", "--probe-envs", "0", "--ctrl", "balance_time=0.05",
+              "--residual-law", "none", "--components", "x,y,yaw"]
 _CACHE = {}  # the DRACO run every slow test here reads: one Trainer, one compile of the window
 
 
