@@ -18,6 +18,12 @@ normalisation (clip 60). Departures, for the high-frequency env (one RL step per
 
 At 4096 envs: unroll 32, 64 trajectories x 64 minibatches (2048 samples per minibatch, 131072 per update:
 one unroll of every env); `adapt_batch` picks the same and adapts other env counts.
+
+Budget (`TIMESTEPS`): 18 updates at 4096 envs (2 359 296 env steps), not the 16 M of earlier recipes. Measured on
+the GPU (docs/PERF.md, "The main command on the GPU"): four policies trained to 16 M steps gain no more return on
+the held-out grid than three stopped at 2.36 M (paired on the CPU's 80 episodes, 16 M - 2.36 M -1.4 [-5.5, +2.3])
+and fall more at the ends (-0.9 m/s: 90 of 128 episodes up against 96 of 96); the gain over the law, probed in
+training, is learned by about 5 M steps and flat after.
 """
 
 import dataclasses
@@ -25,6 +31,7 @@ import dataclasses
 SAMPLES_PER_UPDATE = 32768
 MINIBATCH_SAMPLES = 2048
 MIN_UPDATES = 8  # a short run gets smaller updates rather than one big one
+TIMESTEPS = 18 * 131072  # train.ppo's default budget on a GPU: 18 updates of 4096 envs x 32 steps (docstring)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -102,7 +102,9 @@ def parse_args(argv=None):
   p.add_argument("--task", default="forward")
   p.add_argument("--mode", default="high", help="high (114 Hz, one MPC call) or low (one footstep)")
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
-  p.add_argument("--timesteps", type=int, default=None, help="env steps in all (default 16M; 16384 on CPU)")
+  p.add_argument("--timesteps", type=int, default=None,
+                 help=f"env steps in all (default {tconfig.TIMESTEPS} = 18 updates at 4096 envs, "
+                      f"train.config's budget; 16384 on CPU)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--seeds", default=None, metavar="S0,S1,...",
                  help="train one independent policy per seed in ONE compiled program (vmapped training states, "
@@ -209,7 +211,7 @@ def resolve(args):
   cpu = jax.default_backend() == "cpu"
   demo = cpu and args.envs is None and args.timesteps is None
   envs = args.envs if args.envs is not None else (CPU_DEMO["envs"] if cpu else 4096)
-  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else 16_000_000)
+  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else tconfig.TIMESTEPS)
   if steps <= 0:
     _err(f"--timesteps must be > 0, got {steps}")
   if envs < 1:
