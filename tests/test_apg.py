@@ -199,6 +199,15 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
   with pytest.raises(SystemExit, match="--components"):
     apg.resolve(apg.parse_args(["--components", "x,z", "--out", str(tmp_path / "bad")]))
+  # a law of more digits than a short print keeps comes over exactly
+  with np.load(SHIPPED) as f:
+    arrays = {k: f[k] for k in f.files}
+  meta = json.loads(str(arrays["meta_json"]))
+  meta["env_config"]["env"]["residual_law"] = long_law = [0.0, 0.0, 0.0512345678901, 0.45]
+  arrays["meta_json"] = np.asarray(json.dumps(meta))
+  np.savez(tmp_path / "long.npz", **arrays)
+  run = apg.resolve(apg.parse_args(["--init", f"ppo:{tmp_path / 'long.npz'}", "--out", str(tmp_path / "l")]))
+  assert run["residual_law"] == long_law
 
 
 # A 0.05 s initial balance (default 0.1 s): the residual acts from the 6th step on, 12 steps make two windows of it.

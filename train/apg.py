@@ -91,12 +91,7 @@ def parse_args(argv=None):
                  help="the residual components the policy acts on (train.ppo's --components; default as "
                       "--residual-law's)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's)")
-  p.add_argument("--ckpt-every", type=int, default=0,
-                 help="checkpoint every N epochs (default 0: by wall time, --ckpt-seconds)")
-  p.add_argument("--ckpt-seconds", type=float, default=ppo.CKPT_SECONDS,
-                 help=f"with --ckpt-every 0: checkpoint after the first epoch that ends this many seconds after "
-                      f"the last checkpoint (default {ppo.CKPT_SECONDS:g}); the end of a run and a stop by signal or "
-                      f"--time-limit are always checkpointed")
+  ppo.add_checkpoint_args(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time, checkpointed")
@@ -223,7 +218,7 @@ def _load_init(path: str) -> dict:
   value_hidden = [int(arrays[f"value/params/hidden_{i}/kernel"].shape[1]) for i in range(n_value - 1)]
   env = p.env_config.get("env", {})  # the action space it acts in (exports before the law: none, all three)
   law = env.get("residual_law") or []
-  action = dict(residual_law=",".join(f"{x:g}" for x in law) if law else "none",
+  action = dict(residual_law=",".join(repr(float(x)) for x in law) if law else "none",  # exact: parsed again
                 components=",".join(env.get("action_components", env_mod.COMPONENTS)))
   return dict(hidden=[int(w.shape[1]) for w, _ in p.layers], value_hidden=value_hidden, task=p.task, mode=p.mode,
               ctrl=env_mod.policy_ctrl(p.env_config), action=action, policy=p, arrays=arrays)

@@ -52,6 +52,7 @@ from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and t
   _has_checkpoints,
   _manager,
   _unflat_env,
+  add_checkpoint_args,
   checkpoint_due,
   env_steps,
   load_history,
@@ -164,12 +165,7 @@ def parse_args(argv=None):
                       "twice as often as evenly (0: evenly, the task's own draw). The evaluation keeps its commands")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
-  p.add_argument("--ckpt-every", type=int, default=0,
-                 help="checkpoint every N epochs (default 0: by wall time, --ckpt-seconds)")
-  p.add_argument("--ckpt-seconds", type=float, default=CKPT_SECONDS,
-                 help=f"with --ckpt-every 0: checkpoint after the first epoch that ends this many seconds after "
-                      f"the last checkpoint (default {CKPT_SECONDS:g}); the end of a run and a stop by signal or "
-                      f"--time-limit are always checkpointed")
+  add_checkpoint_args(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time (compile included), "

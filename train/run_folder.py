@@ -120,6 +120,16 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
 CKPT_SECONDS = 60.0  # default checkpoint cadence in wall time (--ckpt-seconds)
 
 
+def add_checkpoint_args(p):
+  """--ckpt-every and --ckpt-seconds (train.ppo's and train.apg's): read by `checkpoint_due` from the run."""
+  p.add_argument("--ckpt-every", type=int, default=0,
+                 help="checkpoint every N epochs (default 0: by wall time, --ckpt-seconds)")
+  p.add_argument("--ckpt-seconds", type=float, default=CKPT_SECONDS,
+                 help=f"with --ckpt-every 0: checkpoint after the first epoch that ends this many seconds after "
+                      f"the last checkpoint (default {CKPT_SECONDS:g}); the end of a run and a stop by signal or "
+                      f"--time-limit are always checkpointed")
+
+
 def checkpoint_due(run: dict, epoch: int, since_last: float) -> bool:
   """Whether the epoch just ended is checkpointed: every run["ckpt_every"] epochs when that is > 0, else
   once run["ckpt_seconds"] of wall time have passed since the last checkpoint (or the start). On a GPU an
