@@ -80,6 +80,11 @@ def parse_args(argv=None):
                       "same prior, e.g. forward for a forward-changing policy")
   p.add_argument("--pushes", action="store_true", help="also push the torso (the push task's schedule)")
   p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs (default 2000)")
+  p.add_argument("--physics", choices=PHYSICS, default="trained",
+                 help="MJX solver settings: 'trained', those each policy was trained with (train.apg's one Newton "
+                      "iteration; the zero residual runs in the same); 'model', the model's own (what train.ppo "
+                      "trains in), so policies trained in other solver settings run the same physics and their "
+                      "evaluations pair with eval.recipes (default trained)")
   args = p.parse_args(glue_negative_lists(argv))
   if args.episodes < 1:
     _err("--episodes must be >= 1")
@@ -106,7 +111,20 @@ def policy_paths(specs) -> list:
   return paths
 
 
-def _load(paths, task=None):
+PHYSICS = ("trained", "model")
+SOLVER_KEYS = ("solver_iterations", "solver_ls_iterations", "differentiable")
+
+
+def dynamics(env_config: dict, physics: str = "trained") -> dict:
+  """env.make overrides for a policy's exported env config: env.dynamics_overrides, without its MJX solver settings
+  for physics 'model' (the model's own solver)."""
+  over = env_mod.dynamics_overrides(env_config)
+  if physics == "model":
+    over = {k: v for k, v in over.items() if k not in SOLVER_KEYS}
+  return over
+
+
+def _load(paths, task=None, physics="trained"):
   """The policies; with `task` (eval.compare --task) they may come from several tasks that `task` can stand for."""
   pols = []
   for p in paths:
@@ -121,7 +139,7 @@ def _load(paths, task=None):
       _err(f"{path} is a policy of task {p.task} / mode {p.mode}, {paths[0]} of {first.task} / {first.mode} "
            "(or their observation layouts differ): compare seeds of one recipe (policies of tasks of one command, "
            "e.g. forward and forward-changing, together with --task)")
-    if env_mod.dynamics_overrides(p.env_config) != env_mod.dynamics_overrides(first.env_config):
+    if dynamics(p.env_config, physics) != dynamics(first.env_config, physics):
       _err(f"{path} was trained with other dynamics than {paths[0]} (controller, MJX solver, scripted law or action "
            "components): compare seeds of one recipe, and recipe against recipe with eval.recipes")
   return pols
@@ -278,14 +296,14 @@ def _summary(r, surv, err, stance, n_boot, rng) -> dict:
 
 def compare(args):
   paths = policy_paths(args.policy)
-  pols = _load(paths, args.task)
+  pols = _load(paths, args.task, args.physics)
   p0 = pols[0]
   task = args.task or p0.task
   why = cross_task_error(p0.task, task)
   if why:
     _err(why)
   over = dict(episode_length=args.episode_length) if args.episode_length else {}
-  over.update(env_mod.dynamics_overrides(p0.env_config))  # the controller and solver it was trained with
+  over.update(dynamics(p0.env_config, args.physics))  # the controller (and solver) it was trained with
   try:
     env = env_mod.make(task, mode=p0.mode, **over)
     p0.check_env(env.obs_layout, mode=env.cfg.mode)
@@ -304,7 +322,7 @@ def compare(args):
                  law_alone=law)
   if law:
     res["residual_law"] = list(env.cfg.residual_law)
-  return dict(policies=[str(p) for p in paths], **res, trained_tasks=[p.task for p in pols],
+  return dict(policies=[str(p) for p in paths], **res, physics=args.physics, trained_tasks=[p.task for p in pols],
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
 
 

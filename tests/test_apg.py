@@ -104,6 +104,37 @@ def test_training_loop_on_a_toy_env(tmp_path):
   assert [r["epoch"] for r in rows] == [1, 2, 3, 4, 5]
 
 
+def test_seeds_share_one_compiled_window_and_resume(tmp_path):
+  """--seeds: each seed trains as its own run would (the same policy as a --seed run of that seed), through one
+  compiled window; the folder resumes every seed."""
+  from mjx_draco import policy as pol
+
+  env = _toy_env()
+  run = _toy_run(tmp_path, "--seeds", "3,1", "--timesteps", "320")
+  trainer, states, hists = apg.train_seeds(run, progress=False, env=env)
+  assert trainer.grad_traces == 1 and [len(h) for h in hists] == [2, 2]
+  out = tmp_path / "run"
+  assert (out / "learning_curves.png").exists() and (out / "config.json").exists()
+  a, b = (pol.load_policy(out / f"seed{k}" / "policy.npz") for k in (3, 1))
+  solo = apg.resolve(apg.parse_args(["--envs", "8", "--horizon", "4", "--timesteps", "320", "--epoch-updates", "5",
+                                     "--critic-iterations", "4", "--learning-rate", "3e-3", "--probe-envs", "2",
+                                     "--no-stagger", "--seed", "1", "--out", str(tmp_path / "solo")]))
+  apg.train(solo, progress=False, env=env)
+  c = pol.load_policy(tmp_path / "solo" / "policy.npz")
+  obs = np.random.default_rng(2).normal(size=(6, 23)).astype(np.float32)
+  np.testing.assert_allclose(b(obs), c(obs), atol=1e-6)  # seed 1 of the pair is the seed-1 run
+  assert np.abs(a(obs) - b(obs)).max() > 1e-3  # and the seeds differ
+  again = apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--timesteps", "480"]))
+  _, states2, hists2 = apg.train_seeds(again, progress=False, env=env)
+  assert [ppo.env_steps(t) for t in states2] == [480, 480] and [len(h) for h in hists2] == [3, 3]
+  with pytest.raises(SystemExit, match="drop --seeds"):
+    apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--seeds", "1,2"]))
+  with pytest.raises(SystemExit, match="already holds a run"):
+    _toy_run(tmp_path, "--seeds", "1,4")
+  with pytest.raises(SystemExit, match="distinct integers"):
+    _toy_run(tmp_path / "x", "--seeds", "1,1")
+
+
 def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
   env = _toy_env(nan_after=-2.0)  # x0 > -2 always: every window's gradient is NaN, its rewards are finite
   run = _toy_run(tmp_path, "--timesteps", "320")

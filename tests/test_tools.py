@@ -203,6 +203,22 @@ def test_negative_lists_reach_their_flags():
       "--commands", "-0.5", "--out", "-0.9,0.9"]
 
 
+def test_compare_model_physics_drops_only_the_solver():
+  """eval.compare --physics model: a policy trained in train.apg's solver settings (one Newton iteration) runs in
+  the physics of a train.ppo policy with the same controller, law and action components; 'trained' keeps them."""
+  from eval import compare
+  ppo_like = dict(env=dict(residual_law=[0.0, 0.0, 0.05, 0.45], action_components=["x"]),
+                  ctrl=dict(residual_box="none"))
+  apg_like = dict(ppo_like, env=dict(ppo_like["env"], differentiable=True, solver_iterations=1, solver_ls_iterations=4))
+  trained, model = compare.dynamics(apg_like, "trained"), compare.dynamics(apg_like, "model")
+  assert trained["differentiable"] and trained["solver_iterations"] == 1 and trained["solver_ls_iterations"] == 4
+  assert model == compare.dynamics(ppo_like, "model") == compare.dynamics(ppo_like, "trained") != trained
+  assert model["action_components"] == ("x",) and model["residual_law"] == [0.0, 0.0, 0.05, 0.45]
+  assert compare.parse_args(["--policy", "p.npz", "--out", "x", "--physics", "model"]).physics == "model"
+  with pytest.raises(SystemExit):
+    compare.parse_args(["--policy", "p.npz", "--out", "x", "--physics", "newton1"])
+
+
 def test_masked_episode_holds_the_key_for_a_footstep():
   """eval.episodes.masked_episode(hold=True), the footstep-held noise of train.ppo --noise footstep that
   tools.explore_noise --noise footstep draws: the step key stays until a step ends a footstep, and the step

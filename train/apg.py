@@ -2,6 +2,7 @@
 
   python -m train.apg --envs 1024 --task forward --horizon 32 --timesteps 16000000 --seed 0 --out runs/apg
   python -m train.apg --resume --out runs/apg [--timesteps 32000000]
+  python -m train.apg --seeds 0,1,2 --time-limit 300 --out runs/apg3   # 3 policies, one compile, 300 s each
   python -m train.apg --init ppo:runs/fwd/policy.npz --out runs/apg-ft ...   # fine-tune a PPO policy
   python -m train.apg --grad-stats 5,10,20,40 --envs 256 --out runs/apg-grads  # gradient health, no training
   python -m train.apg                        # CPU only: a small complete demo run (says so)
@@ -62,6 +63,11 @@ def parse_args(argv=None):
                  f"{CPU_DEMO['horizon']} on CPU); a footstep is about 31 high-frequency steps")
   p.add_argument("--timesteps", type=int, default=None, help="env steps in all (default 16M; 1024 on CPU)")
   p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--seeds", default=None, metavar="S0,S1,...",
+                 help="train one policy per seed, one after another in ONE process that traces and compiles the "
+                      "window once; --out DIR gets DIR/seed<S>/ per seed (each a run folder of its own, resumable "
+                      "alone) and DIR/learning_curves.png with their spread; --resume --out DIR continues every "
+                      "seed; --time-limit then holds for each seed, counted from the end of the shared compilation")
   p.add_argument("--probe-envs", type=int, default=None,
                  help="extra envs stepped with the zero residual and with the policy outside the loss (probe/*, "
                       "the gain over the MPC; default 64; 0 on a CPU-only machine)")
@@ -121,11 +127,14 @@ def resolve(args):
 
   out = pathlib.Path(args.out) if args.out else None
   if args.resume:
-    if out is None or not (out / "config.json").exists() or not _has_checkpoints(out):
-      _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {out}/config.json)")
+    if out is None or not (out / "config.json").exists() or not (_has_checkpoints(out) or _members(out)):
+      _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {out}/config.json, or seed*/ "
+           "folders of --seeds)")
     run = json.loads((out / "config.json").read_text())["run"]
     if run.get("algo") != "apg":
       _err(f"--resume: {out} is not a train.apg run")
+    if args.seeds is not None:
+      _err("--resume continues the run's own seeds; drop --seeds")
     run.update(out=str(out), resume=True)
     if args.timesteps is not None:
       if args.timesteps <= 0:
@@ -186,7 +195,10 @@ def resolve(args):
       _err(str(e))
   if out is None:
     out = pathlib.Path("runs") / f"apg-{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-  if grad_stats is None and _has_checkpoints(out):
+  seeds = _seeds(args.seeds) if args.seeds is not None else [args.seed]
+  if len(seeds) > 1 and grad_stats is not None:
+    _err("--seeds trains policies; --grad-stats measures one initial policy (give --seed)")
+  if grad_stats is None and (_has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds)):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
   make_out(out, _err)
   apg = dict(DEFAULTS, num_envs=envs, horizon=horizon, learning_rate=args.learning_rate,
@@ -195,12 +207,31 @@ def resolve(args):
              critic_minibatches=args.critic_minibatches, target_alpha=args.target_alpha, hidden=hidden,
              value_hidden=value_hidden)
   return dict(algo="apg", task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps),
-              seed=args.seed, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,
+              seed=seeds[0], seeds=seeds, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,
               epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
               apg=apg, init=args.init, demo=demo,
               resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
               solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches,
               residual_law=law, components=comps)
+
+
+def _seeds(text: str) -> list:
+  try:
+    seeds = [int(v) for v in text.split(",") if v.strip()]
+  except ValueError:
+    _err(f"--seeds expects comma-separated integers, got '{text}'")
+  if not seeds or len(set(seeds)) != len(seeds):
+    _err(f"--seeds needs distinct integers, got '{text}'")
+  return seeds
+
+
+def _members(out: pathlib.Path) -> list:
+  """The seed folders of a --seeds run in `out` (its config.json's members), [] for a run of one policy."""
+  try:
+    members = json.loads((out / "config.json").read_text()).get("members") or []
+  except (OSError, json.JSONDecodeError):
+    return []
+  return [out / pathlib.Path(m).name for m in members]
 
 
 def _load_init(path: str) -> dict:
@@ -351,9 +382,11 @@ def plot_gradients(history: list, path: pathlib.Path):
   os.replace(tmp, path)
 
 
-def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None):
+def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
+          clock_after_compile: bool = False):
   """Run (or resume) an APG training; returns (trainer, training state, history). A trainer built for the
-  same settings may be passed in (its compiled window is reused)."""
+  same settings may be passed in (its compiled window is reused). time_limit counts from the call, or with
+  clock_after_compile from the end of the window's compilation (--seeds: the same limit for every seed)."""
   from train import shac
 
   t_start = time.time()
@@ -401,6 +434,8 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
            if "per_env_mib" in info else "")
     print(f"window (forward + reverse through {c['horizon']} steps) traced in {info['trace_s']:.0f} s, compiled in "
           f"{info['compile_s']:.0f} s{mem}", flush=True)
+  if clock_after_compile:
+    t_start = time.time()
   epoch, stop, t_saved = epoch0, "", time.time()
   while ppo.env_steps(ts) < run["timesteps"] and not stop:
     t0 = time.time()
@@ -454,6 +489,44 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
   return trainer, ts, history
 
 
+def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
+  """--seeds: every seed's run (train.trainer.member_runs: <out>/seed<S>), one after another through one Trainer,
+  so the window is traced and compiled once; <out>/config.json names the seeds' folders (for --resume) and
+  <out>/learning_curves.png shows their spread. A resumed seed continues from its checkpoint, a finished one is
+  left as it is, one not begun starts. Returns (trainer, [training state per seed], [history per seed])."""
+  from train import shac
+  from train.trainer import member_runs
+
+  out = pathlib.Path(run["out"])
+  members = member_runs(dict(run, resume=False))
+  trainer = shac.Trainer(members[0], env or make_env(run))
+
+  def write(histories):
+    cfg = dict(run=run, members=[m["out"] for m in members], written=time.strftime("%Y-%m-%d %H:%M:%S"))
+    tmp = out / "config.json.tmp"
+    tmp.write_text(json.dumps(cfg, indent=1, default=str))
+    os.replace(tmp, out / "config.json")
+    if histories and all(histories):
+      ppo.plot_population(histories, [m["seed"] for m in members[:len(histories)]], out / "learning_curves.png")
+
+  write([])
+  states, histories = [], []
+  for i, m in enumerate(members):
+    m_out = pathlib.Path(m["out"])
+    m_out.mkdir(parents=True, exist_ok=True)
+    m = dict(m, resume=bool(run.get("resume")) and _has_checkpoints(m_out))
+    print(f"seed {m['seed']} ({i + 1} of {len(members)}) -> {m_out}", flush=True)
+    _, ts, hist = train(m, progress, trainer.env, time_limit, trainer=trainer, clock_after_compile=True)
+    states.append(ts)
+    histories.append(hist)
+    write(histories)
+  left = [m["seed"] for m, ts in zip(members, states) if ppo.env_steps(ts) < run["timesteps"]]
+  more = f"; seeds {', '.join(map(str, left))} stopped early, continue with: python -m train.apg --resume --out {out}"
+  print(f"done: {len(members)} seeds; wrote {out}/seed<S>/ and {out}/learning_curves.png{more if left else ''}",
+        flush=True)
+  return trainer, states, histories
+
+
 def main(argv=None):
   args = parse_args(argv)
   if args.time_limit is not None and not args.time_limit > 0:
@@ -472,7 +545,10 @@ def main(argv=None):
     print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
           f"({run['apg']['num_envs']} envs, horizon {run['apg']['horizon']}, {run['timesteps']} env steps); "
           f"pass --envs/--timesteps for a real run", flush=True)
-  train(run, progress=not args.no_progress, env=make_env(run), time_limit=args.time_limit)
+  if len(run.get("seeds") or [run["seed"]]) > 1:
+    train_seeds(run, progress=not args.no_progress, env=make_env(run), time_limit=args.time_limit)
+  else:
+    train(run, progress=not args.no_progress, env=make_env(run), time_limit=args.time_limit)
   return 0
 
 
