@@ -429,11 +429,12 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     bar = tqdm(total=run["timesteps"], initial=min(ppo.env_steps(ts), run["timesteps"]), unit="step",
                unit_scale=True, dynamic_ncols=True)
   if ppo.env_steps(ts) < run["timesteps"]:
+    reused = bool(trainer.compile_info)
     info = trainer.compile(_strong(ts), env_state)
     mem = (f"; memory {info['temp_mib']:.0f} MiB temporaries, {info['per_env_mib']:.2f} MiB per env"
            if "per_env_mib" in info else "")
-    print(f"window (forward + reverse through {c['horizon']} steps) traced in {info['trace_s']:.0f} s, compiled in "
-          f"{info['compile_s']:.0f} s{mem}", flush=True)
+    print(f"window (forward + reverse through {c['horizon']} steps) {'reused: ' if reused else ''}traced in "
+          f"{info['trace_s']:.0f} s, compiled in {info['compile_s']:.0f} s{mem}", flush=True)
   if clock_after_compile:
     t_start = time.time()
   epoch, stop, t_saved = epoch0, "", time.time()
