@@ -456,6 +456,15 @@ class DracoEnv(brax_base.Env):
     a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) * mask
     return jnp.clip(a + self.law_action(obs, law), -1.0, 1.0)
 
+  def penalized_residual(self, action, residual, mask=None):
+    """What the residual penalties see (action units): the policy's clipped, masked action plus the share
+    RewardConfig.res_on_law of the rest of `residual` (env.residual's: the law's part, after the clip)."""
+    if self.rew.res_on_law == 1.0:  # the residual itself, bit for bit (the recipes trained so far)
+      return residual
+    mask = jnp.asarray(self.action_mask) if mask is None else mask
+    own = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) * mask
+    return own + self.rew.res_on_law * (residual - own)
+
   def with_law(self, state: brax_base.State, on) -> brax_base.State:
     """`state` with its scripted law (EnvConfig.residual_law, carried in info["spec"]) kept where `on`, else the
     zero law: the zero residual of a policy trained on a law is the MPC alone."""
@@ -524,7 +533,8 @@ class DracoEnv(brax_base.Env):
       switched = jnp.array(True)
 
     meas = self.measure(mx, d2, s2, cmd)
-    terms = self.reward_terms(meas, cmd, s.stance, s.yaw_mpc, switched, info["a_prev"], info["lx_end"], a, used)
+    terms = self.reward_terms(meas, cmd, s.stance, s.yaw_mpc, switched, info["a_prev"], info["lx_end"],
+                              self.penalized_residual(action, a, spec["mask"]), used)
     obs_ok = jnp.isfinite(self.observation(meas)).all()
     finite = finite & obs_ok & jnp.all(jnp.stack([jnp.isfinite(v) for v in terms.values()]))
     done = self.terminated(meas["alpha"][2], finite)

@@ -36,6 +36,10 @@ class RewardConfig:
   p_res_xy: float = 2.0
   w_res_yaw: float = 3.0
   p_res_yaw: float = 2.0
+  # With a scripted law under the policy (train.ppo --residual-law): the share of the law's part of the residual the
+  # two penalties see. 1: all of it, the residual as the controller gets it (law + correction); 0: the policy's
+  # correction only, so the penalties pull the policy towards the law and not the law towards zero.
+  res_on_law: float = 1.0
   # Intra-step (HF only).
   w_lx_sw: float = 0.01  # w exp(-e / s), e = max(0, |L_x - off| - main) / mzh (not squared)
   s_lx_sw: float = 0.01

@@ -72,6 +72,23 @@ def test_scripted_law_against_numpy():
   assert (zero == 0.0).all()
 
 
+def test_residual_penalties_see_the_law_as_configured():
+  """--reward res_on_law: with 1 (the default) the residual penalties see the residual the controller gets, the law's
+  part included; with 0 only the policy's correction, so a zero action on top of the law costs nothing."""
+  law, comps = (0.0, 0.0, 0.05, 0.45), ("x",)
+  full, own = (env_mod.make("forward", residual_law=law, action_components=comps, res_on_law=r) for r in (1.0, 0.0))
+  lay = full.obs_layout
+  obs = np.zeros(len(lay), np.float32)
+  obs[lay.index("Ly_des")] = obs[lay.index("L_y")] = 0.9 * full.ap.mzh  # +0.9 m/s: the law gives 0.045 m = 0.9
+  for action, law_part in (([0.0, 0.7, -0.4], 0.9), ([0.3, 0.0, 0.0], 0.7)):  # the second clipped at 1.0
+    res = full.residual(jnp.asarray(action), jnp.asarray(obs))
+    np.testing.assert_allclose(np.asarray(res), [min(action[0] + 0.9, 1.0), 0.0, 0.0], atol=1e-6)
+    assert np.array_equal(np.asarray(full.penalized_residual(jnp.asarray(action), res)), np.asarray(res))
+    got = np.asarray(own.penalized_residual(jnp.asarray(action), res))
+    np.testing.assert_allclose(got, [action[0], 0.0, 0.0], atol=1e-6)  # y and yaw are masked off, the law is not seen
+    assert abs(float(res[0]) - got[0] - law_part) < 1e-6
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", tasks.MODES)
 def test_reset_every_task(mode):
