@@ -28,7 +28,6 @@ after compiling (no CPU used; docs/PERF.md, "A known CPU problem"): run it under
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import time
@@ -41,6 +40,7 @@ import numpy as np
 
 from mjx_draco.config import make_out
 from train import ppo
+from train.run_folder import _save_fig
 
 CPU_DEMO = dict(envs=4, timesteps=1024, horizon=8)
 DEFAULTS = dict(horizon=32, learning_rate=1e-3, critic_learning_rate=5e-4, grad_clip=1.0, discounting=0.99,
@@ -195,7 +195,7 @@ def resolve(args):
       _err(str(e))
   if out is None:
     out = pathlib.Path("runs") / f"apg-{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-  seeds = _seeds(args.seeds) if args.seeds is not None else [args.seed]
+  seeds = ppo.parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]
   if len(seeds) > 1 and grad_stats is not None:
     _err("--seeds trains policies; --grad-stats measures one initial policy (give --seed)")
   if grad_stats is None and (_has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds)):
@@ -213,16 +213,6 @@ def resolve(args):
               resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
               solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches,
               residual_law=law, components=comps)
-
-
-def _seeds(text: str) -> list:
-  try:
-    seeds = [int(v) for v in text.split(",") if v.strip()]
-  except ValueError:
-    _err(f"--seeds expects comma-separated integers, got '{text}'")
-  if not seeds or len(set(seeds)) != len(seeds):
-    _err(f"--seeds needs distinct integers, got '{text}'")
-  return seeds
 
 
 def _members(out: pathlib.Path) -> list:
@@ -343,11 +333,8 @@ def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
   steps = ppo.env_steps(ts)
   pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["apg"]["clip_obs"],
                  extra=dict(env_steps=steps, run=run["out"], algo="apg"))
-  cfg = dict(run=run, env=info, env_steps=steps, skipped_updates=int(ts.skipped), updates=int(ts.updates),
-             compile=trainer.compile_info, written=time.strftime("%Y-%m-%d %H:%M:%S"))
-  tmp = out / "config.json.tmp"
-  tmp.write_text(json.dumps(cfg, indent=1, default=str))
-  os.replace(tmp, out / "config.json")
+  ppo.write_config(out, run=run, env=info, env_steps=steps, skipped_updates=int(ts.skipped), updates=int(ts.updates),
+                   compile=trainer.compile_info)
   ppo.plot_curve(history, out / "learning_curve.png")
   plot_gradients(history, out / "gradients.png")
 
@@ -375,11 +362,7 @@ def plot_gradients(history: list, path: pathlib.Path):
     a.grid(alpha=0.3)
     if k != "grad/nonfinite_share" and any(r.get(k, 0) > 0 for r in history):
       a.set_yscale("log")
-  fig.tight_layout()
-  tmp = pathlib.Path(str(path) + ".tmp.png")
-  fig.savefig(tmp, dpi=100)
-  plt.close(fig)
-  os.replace(tmp, path)
+  _save_fig(fig, plt, path)
 
 
 def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
@@ -502,15 +485,7 @@ def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | 
   members = member_runs(dict(run, resume=False))
   trainer = shac.Trainer(members[0], env or make_env(run))
 
-  def write(histories):
-    cfg = dict(run=run, members=[m["out"] for m in members], written=time.strftime("%Y-%m-%d %H:%M:%S"))
-    tmp = out / "config.json.tmp"
-    tmp.write_text(json.dumps(cfg, indent=1, default=str))
-    os.replace(tmp, out / "config.json")
-    if histories and all(histories):
-      ppo.plot_population(histories, [m["seed"] for m in members[:len(histories)]], out / "learning_curves.png")
-
-  write([])
+  ppo.write_population(out, run, members, [])
   states, histories = [], []
   for i, m in enumerate(members):
     m_out = pathlib.Path(m["out"])
@@ -520,7 +495,7 @@ def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | 
     _, ts, hist = train(m, progress, trainer.env, time_limit, trainer=trainer, clock_after_compile=True)
     states.append(ts)
     histories.append(hist)
-    write(histories)
+    ppo.write_population(out, run, members, histories)
   left = [m["seed"] for m, ts in zip(members, states) if ppo.env_steps(ts) < run["timesteps"]]
   more = f"; seeds {', '.join(map(str, left))} stopped early, continue with: python -m train.apg --resume --out {out}"
   print(f"done: {len(members)} seeds; wrote {out}/seed<S>/ and {out}/learning_curves.png{more if left else ''}",

@@ -30,7 +30,6 @@ one un-replicated copy (device 0), whatever N; one device takes the plain `jax.j
 import argparse
 import dataclasses
 import json
-import os
 import pathlib
 import sys
 import time
@@ -60,7 +59,9 @@ from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and t
   plot_population,
   restore_checkpoint,
   save_checkpoint,
+  write_config,
   write_outputs,
+  write_population,
 )
 from train.trainer import AXIS, Trainer, env_overrides, epoch_metrics, member_runs, stagger_reset  # noqa: F401
 
@@ -277,13 +278,14 @@ def resolve(args):
               solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
 
 
-def parse_seeds(text: str) -> list:
+def parse_seeds(text: str, err=_err) -> list:
+  """--seeds' integers; `err(msg)` reports a bad value (train.ppo's and train.apg's _err)."""
   try:
     seeds = [int(v) for v in text.split(",") if v.strip()]
   except ValueError:
-    _err(f"--seeds expects comma-separated integers, got '{text}'")
+    err(f"--seeds expects comma-separated integers, got '{text}'")
   if not seeds or len(set(seeds)) != len(seeds):
-    _err(f"--seeds needs distinct integers, got '{text}'")
+    err(f"--seeds needs distinct integers, got '{text}'")
   return seeds
 
 
@@ -481,13 +483,8 @@ def _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, check
       save_checkpoint(mgr, epoch, ts_i, trainer.member(key, i), None if env is None else trainer.member(env, i))
     write_outputs(pathlib.Path(m["out"]), m, trainer, ts_i, histories[i])
   if len(members) > 1:
-    out = pathlib.Path(run["out"])
-    cfg = dict(run=run, members=[m["out"] for m in members], env_steps=env_steps(trainer.member(host_ts, 0)),
-               written=time.strftime("%Y-%m-%d %H:%M:%S"))
-    tmp = out / "config.json.tmp"
-    tmp.write_text(json.dumps(cfg, indent=1, default=str))
-    os.replace(tmp, out / "config.json")
-    plot_population(histories, [m["seed"] for m in members], out / "learning_curves.png")
+    write_population(pathlib.Path(run["out"]), run, members, histories,
+                     env_steps=env_steps(trainer.member(host_ts, 0)))
 
 
 def main(argv=None):

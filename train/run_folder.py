@@ -145,6 +145,21 @@ def env_steps(ts) -> int:
   return int(np.asarray(ts.env_steps.hi, np.uint64) << np.uint64(32) | np.asarray(ts.env_steps.lo, np.uint64))
 
 
+def write_config(out: pathlib.Path, **fields):
+  """out/config.json (atomic): the fields, then the time written."""
+  tmp = out / "config.json.tmp"
+  tmp.write_text(json.dumps(dict(fields, written=time.strftime("%Y-%m-%d %H:%M:%S")), indent=1, default=str))
+  os.replace(tmp, out / "config.json")
+
+
+def write_population(out: pathlib.Path, run: dict, members: list, histories: list, **extra):
+  """A --seeds run's own folder: config.json naming the seeds' folders (for --resume) and, once every seed so far
+  has a history, learning_curves.png with their spread (histories: one per seed trained so far, in order)."""
+  write_config(out, run=run, members=[m["out"] for m in members], **extra)
+  if histories and all(histories):
+    plot_population(histories, [m["seed"] for m in members[:len(histories)]], out / "learning_curves.png")
+
+
 def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
   """policy.npz, config.json and learning_curve.png (atomic writes)."""
   from mjx_draco import policy as pol
@@ -153,10 +168,7 @@ def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
   steps = env_steps(ts)
   pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["ppo"]["clip_obs"],
                  extra=dict(env_steps=steps, run=run["out"]))
-  cfg = dict(run=run, env=info, env_steps=steps, written=time.strftime("%Y-%m-%d %H:%M:%S"))
-  tmp = out / "config.json.tmp"
-  tmp.write_text(json.dumps(cfg, indent=1, default=str))
-  os.replace(tmp, out / "config.json")
+  write_config(out, run=run, env=info, env_steps=steps)
   plot_curve(history, out / "learning_curve.png")
 
 
