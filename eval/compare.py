@@ -57,7 +57,7 @@ COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (de
 SETTLE_S = 1.0  # tracking is measured from this long after the command onset
 SURVIVAL_OK = 0.95
 ZERO = "zero_residual"
-EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance")  # per episode, as episode_metrics + stance
+EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance", "tracking_bias")  # per episode (episodes.npz)
 LAW = "law_alone"  # the scripted law a policy was trained on top of (train.ppo --residual-law), without the policy
 
 
@@ -215,8 +215,9 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):
   return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
 
 
-def episode_metrics(rec, draws, cmds, comp: int, mzh: float):
-  """Per episode: return, survived, tracking error (as the command defines it; NaN without enough switches)."""
+def episode_metrics(rec, draws, cmds, comp: int, mzh: float, signed: bool = False):
+  """Per episode: return, survived, tracking error (as the command defines it; NaN without enough switches):
+  |measured - command|, or with `signed` measured - command (negative: slower than commanded)."""
   r = np.asarray(rec["r"]).sum(1)
   alive = np.asarray(rec["alive"])
   survived = alive[:, -1]
@@ -242,8 +243,8 @@ def episode_metrics(rec, draws, cmds, comp: int, mzh: float):
         if len(ly) < 2:
           continue
         meas = ly.mean() / mzh
-    err[e] = abs(meas - float(cmds[e, comp]))
-  return r, survived.astype(bool), err
+    err[e] = meas - float(cmds[e, comp])
+  return r, survived.astype(bool), (err if signed else np.abs(err))
 
 
 def bootstrap_ci(x, n_boot: int, rng) -> tuple:
@@ -282,11 +283,15 @@ def frontier(values, survival) -> dict:
   return out
 
 
-def _summary(r, surv, err, stance, n_boot, rng) -> dict:
+def _summary(r, surv, err, stance, n_boot, rng, bias=None) -> dict:
+  """One run at one command; `bias`: the signed tracking errors (measured - command), whose mean tells a slow
+  policy from a fast one (the error alone does not)."""
   m, lo, hi = bootstrap_ci(r, n_boot, rng)
   fin = np.isfinite(err)
   out = dict(mean_return=m, return_ci=[lo, hi], survival=float(surv.mean()),
              tracking_error=float(err[fin].mean()) if fin.any() else None, episodes=int(len(r)))
+  if bias is not None:
+    out["tracking_bias"] = float(bias[fin].mean()) if fin.any() else None
   for name, sign in (("right", 1.0), ("left", -1.0)):
     sel = stance == sign
     if sel.any():
@@ -358,8 +363,10 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
       rec, draws = make_runner(e, steps, pushes, act)(params, keys, jnp.asarray(cmds), jnp.full(B, j, jnp.int32))
       runs[j] = jax.device_get((rec, draws))
   mzh = env.ap.mzh
-  per = {j: episode_metrics(rec, draws, cmds, comp, mzh) + (np.asarray(draws["stance"]),)
-         for j, (rec, draws) in runs.items()}
+  per = {}
+  for j, (rec, draws) in runs.items():
+    r, surv, bias = episode_metrics(rec, draws, cmds, comp, mzh, signed=True)
+    per[j] = (r, surv, np.abs(bias), np.asarray(draws["stance"]), bias)  # as EPISODE_FIELDS
   rng = np.random.default_rng(seed)
   names = {**({-2: LAW} if law_alone else {}), -1: ZERO, **dict(enumerate(names))}
   refs = {"diff_vs_zero": -1, **({"diff_vs_law": -2} if law_alone else {})}  # paired differences: to what
@@ -369,8 +376,8 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
     sl = slice(c * n, (c + 1) * n)
     row = dict(command=v)
     for j, name in names.items():
-      r, surv, err, stance = (x[sl] for x in per[j])
-      row[name] = _summary(r, surv, err, stance, n_boot, rng)
+      r, surv, err, stance, bias = (x[sl] for x in per[j])
+      row[name] = _summary(r, surv, err, stance, n_boot, rng, bias)
       for key, ref in paired(j):
         m, lo, hi = bootstrap_ci(r - per[ref][0][sl], n_boot, rng)
         row[name][key] = dict(mean=m, ci=[lo, hi])
@@ -437,6 +444,11 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
   law = LAW in res["overall"]  # the policies' scripted law alone ran too
   cols = ([LAW] if law else []) + names
   f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
+
+  def trk(d):  # the tracking error, and its signed mean where the evaluation has it
+    b = d.get("tracking_bias")
+    return f(d["tracking_error"]) + ("" if b is None else f" ({b:+.3f})")
+
   ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
   trained = ", ".join(dict.fromkeys(res.get("trained_tasks", [res["task"]])))
   on = res["task"] if trained == res["task"] else f"{res['task']} (trained on {trained})"
@@ -445,7 +457,8 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
            f"{res['episode_length']} steps per command (seed {res['seed']}{', with pushes' if res['pushes'] else ''}). "
            f"Return difference: policy - zero residual, mean [bootstrap 95 % CI]"
            f"{'; seeds pooled (seeds, then episodes resampled)' if pooled else ''}. Tracking error: "
-           f"|measured - command| [{res['unit']}] as the command is defined, from {SETTLE_S:.0f} s after the onset."
+           f"|measured - command| [{res['unit']}] as the command is defined, from {SETTLE_S:.0f} s after the onset, "
+           f"in brackets the mean of measured - command (negative: slower than commanded)."
            + (f" The policies act on top of the scripted law {','.join(f'{x:g}' for x in res['residual_law'])} "
               f"(K,B[,A[,V]], train.ppo --residual-law); {LAW} is that law without a policy, and 'vs law' the "
               f"paired difference policy - law." if law else ""),
@@ -456,10 +469,10 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
            "|---" * (4 + 3 * len(cols) + pooled + law) + "|"]
   for r in res["rows"]:
     z = r[ZERO]
-    cells = [f"{r['command']:+.2f}", f"{z['mean_return']:.1f}", f"{z['survival']:.2f}", f(z["tracking_error"])]
+    cells = [f"{r['command']:+.2f}", f"{z['mean_return']:.1f}", f"{z['survival']:.2f}", trk(z)]
     for n in cols:
       a = r[n]
-      cells += [ci(a["diff_vs_zero"]), f"{a['survival']:.2f}", f(a["tracking_error"])]
+      cells += [ci(a["diff_vs_zero"]), f"{a['survival']:.2f}", trk(a)]
     if pooled:
       cells.append(ci(r["seeds"]["diff_vs_zero"]))
     if law:

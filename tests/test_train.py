@@ -613,6 +613,11 @@ def test_compare_statistics():
   r, surv, err = compare.episode_metrics(rec, draws, cmds, 0, mzh=20.0)
   np.testing.assert_array_equal(surv, [True, False])
   np.testing.assert_allclose(err, [0.1, 0.1])  # 10 / 20 = 0.5 against 0.4 (switches 2, 4, 5 and 2, 4)
+  slow = dict(rec, ly=np.where(np.arange(n_t) == 0, 99.0, np.array([[10.0], [6.0]])))  # episode 1: 0.3 m/s
+  _, _, bias = compare.episode_metrics(slow, draws, cmds, 0, mzh=20.0, signed=True)
+  np.testing.assert_allclose(bias, [0.1, -0.1])  # the sign says fast (+) or slow (-)
+  s = compare._summary(np.ones(2), surv, np.abs(bias), np.ones(2), 200, np.random.default_rng(0), bias)
+  assert s["tracking_error"] == pytest.approx(0.1) and s["tracking_bias"] == pytest.approx(0.0, abs=1e-6)
   rec["ly"][1, 5] = 99.0  # after the fall: not counted
   draws["t_on"][1] = 3.5  # onset + settle past every switch before the fall: no measurement
   assert np.isnan(compare.episode_metrics(rec, draws, cmds, 0, mzh=20.0)[2][1])
