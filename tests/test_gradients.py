@@ -31,7 +31,15 @@ def test_gradient_matches_finite_differences():
     return jnp.sum(jax.lax.scan(body, st, a)[1])
 
   a0 = jnp.full((n, 3), 0.1)
-  g = np.asarray(jax.jit(jax.grad(total))(a0))
+  # Compiled without a persistent-cache entry: on the 2-core CPU, XLA's executable.serialize() of this
+  # program has crashed the pytest worker (a segmentation fault) in every cold-cache run of the suite
+  # (docs/PERF.md, "A known CPU problem"); JAX skips the write for programs that compile faster than this.
+  limit = jax.config.jax_persistent_cache_min_compile_time_secs
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
+  try:
+    g = np.asarray(jax.jit(jax.grad(total))(a0))
+  finally:
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", limit)
   assert np.isfinite(g).all() and np.abs(g).max() > 0
 
   def f(a):  # the same sum with the compiled forward step
