@@ -45,6 +45,10 @@ class ControllerConfig:
   # (double support lasts up to plan_every - 1 ticks longer), one MPC evaluation per control step.
   plan_midstep: bool = True
   t_late: float = 0.05  # forced switch this long after T_s
+  # The MPC's model of a step lasts T_s + t_extra (its remaining time is T_s + t_extra - t_step): the time from
+  # the swing's planned landing to the real touchdown, and the double support, which the ALIP model's
+  # instantaneous switch leaves out. The swing, the FSM and the observation keep T_s. 0: the authors' model.
+  t_extra: float = 0.0
   fz_stance: float = 600.0
   fz_double: float = 310.0
   balance_time: float = 0.1  # double-support balance (CoM xy tracked) before the first step
@@ -65,6 +69,8 @@ class ControllerConfig:
   def __post_init__(self):
     # One source for T_s: the ALIP model's. A swing config left at its default follows it.
     t_s = self.mpc_cfg.alip.t_s
+    if not 0.0 <= self.t_extra < t_s:
+      raise ValueError(f"t_extra must be in [0, T_s = {t_s}) s, got {self.t_extra}")
     if self.residual_box not in RESIDUAL_BOXES:
       raise ValueError(f"residual_box must be one of {', '.join(RESIDUAL_BOXES)}, got {self.residual_box!r}")
     if self.swing_cfg.T_s != t_s:
@@ -164,8 +170,10 @@ class Controller:
   def __init__(self, m, idx: robot.Index, cfg: ControllerConfig = ControllerConfig()):
     self.m, self.idx, self.cfg = m, idx, cfg
     self.wbc = wbc.Wbc(m, idx, cfg.wbc_cfg)
-    self.mpc = mpc.make_mpc(cfg.mpc_cfg)
     self.ap = cfg.mpc_cfg.alip
+    # The MPC's own ALIP model: the nominal one with the step time T_s + t_extra.
+    self.ap_mpc = dataclasses.replace(self.ap, t_s=self.ap.t_s + cfg.t_extra) if cfg.t_extra else self.ap
+    self.mpc = mpc.make_mpc(dataclasses.replace(cfg.mpc_cfg, alip=self.ap_mpc) if cfg.t_extra else cfg.mpc_cfg)
     q0 = robot.nominal_qpos(m)
     self.upper_q = jnp.asarray(q0[idx.upper_qadr], jnp.float32)
     self.dt = float(m.opt.timestep)
@@ -227,10 +235,10 @@ class Controller:
       lx = alip.lx_offset_from_speed(self.ap, cmd.vy)
       # The MPC frame is frozen at the step's start (yaw_mpc); pass psi0 so that the planner's footstep
       # frame psi0 + yaw_rate T_s is that same frame even if the yaw command changed within the step.
-      psi0 = s.yaw_mpc - alip.yaw_per_step(self.ap, cmd.yaw_rate)
+      psi0 = s.yaw_mpc - alip.yaw_per_step(self.ap_mpc, cmd.yaw_rate)
       act_in = jnp.zeros(3) if residual is None else jnp.clip(jnp.asarray(residual, jnp.float32), -1.0, 1.0)
       if prior == "mpc":
-        out = self.mpc.solve(x4, self.remaining_time(s), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
+        out = self.mpc.solve(x4, self.remaining_time(s) + cfg.t_extra, s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
                              k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=psi0)
         res = act_in * jnp.asarray(cfg.residual_scale)
         u_fp, frame_yaw, bad = out.u_fp, out.yaw, out.fallback

@@ -258,6 +258,38 @@ def test_residual_lengthens_a_step_the_mpc_saturates(planner, draco):
     controller.ControllerConfig(residual_box="wide")
 
 
+def test_t_extra_makes_the_mpc_expect_a_later_touchdown(planner, draco):
+  """t_extra > 0: the MPC models each step as T_s + t_extra long (the touchdown lag and the double support the
+  ALIP model leaves out), so moving forward it expects more momentum at the impact and puts the next foot
+  further ahead, moving backward further behind; the swing keeps T_s. Its answer is that of an ALIP-MPC of step
+  time T_s + t_extra built apart, asked at the remaining time T_s + t_extra - t_step."""
+  ctrl0, s, _, _ = planner
+  m, idx, mx = draco
+  e, t = 0.03, 0.1
+  ctrl = controller.Controller(m, idx, controller.ControllerConfig(t_extra=e))
+  assert ctrl.cfg.swing_cfg.T_s == T_S and ctrl.cfg.t_s == T_S and ctrl.mpc.cfg.alip.t_s == pytest.approx(T_S + e)
+  ref = mpc.make_mpc(dataclasses.replace(ctrl0.cfg.mpc_cfg, alip=alip.AlipParams(t_s=T_S + e)))
+  s = s._replace(t_step=jnp.float32(t), yaw_mpc=jnp.float32(0.0), yaw0=jnp.float32(0.0))
+  dx = mjx.make_data(m, impl="jax")
+  q0 = jnp.asarray(robot.nominal_qpos(m), dx.qpos.dtype)
+
+  @jax.jit
+  def plans(v):
+    d = mjx.forward(mx, dx.replace(qpos=q0, qvel=jnp.zeros(m.nv).at[0].set(v)))
+    cmd = controller.Command(v, jnp.float32(0.0), jnp.float32(0.0))
+    x4, _, p_st = ctrl0.alip_state(mx, d, s)
+    want = ref.solve(x4, T_S + e - t, s.stance, alip.ly_from_speed(ctrl0.ap, v), 0.0, p_st=p_st, psi0=0.0)
+    return ctrl0.plan(mx, d, s, cmd).mpc_u, ctrl.plan(mx, d, s, cmd).mpc_u, want.u_fp
+
+  for v, sign in ((0.4, 1.0), (-0.4, -1.0)):
+    base, later, want = (np.asarray(u) for u in plans(jnp.float32(v)))
+    assert sign * (later[0] - base[0]) > 0.005, (v, base, later)
+    np.testing.assert_allclose(later, want, atol=1e-5)
+  for bad in (-0.01, T_S):
+    with pytest.raises(ValueError, match="t_extra"):
+      controller.ControllerConfig(t_extra=bad)
+
+
 def test_plan_in_freeze_window_reports_what_the_swing_follows(planner):
   ctrl, s, plan, _ = planner
   early = plan(s, jnp.zeros(3), jnp.float32(0.05))
