@@ -18,6 +18,7 @@ from tools import (
   learning_curves,
   residual_laws,
   seg1_stress,
+  step_timing,
   train_dist_eval,
   wbc_pert_stats,
   wbc_push_stats,
@@ -25,7 +26,8 @@ from tools import (
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TOOLS = {"train_dist_eval": train_dist_eval, "explore_noise": explore_noise, "seg1_stress": seg1_stress,
-         "wbc_pert_stats": wbc_pert_stats, "wbc_push_stats": wbc_push_stats, "residual_laws": residual_laws}
+         "wbc_pert_stats": wbc_pert_stats, "wbc_push_stats": wbc_push_stats, "residual_laws": residual_laws,
+         "step_timing": step_timing}
 
 
 @pytest.mark.parametrize("name", list(TOOLS))
@@ -61,6 +63,9 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("residual_laws", ["--law", "0,0", "--ctrl", "residual_box=wide"], "residual_box"),
     ("residual_laws", ["--law", "0,0.05", "--law", "0,0.05,0"], "the same law is given twice"),
     ("residual_laws", ["--law", "0,0,0.05,inf"], "--law: expected finite K,B[,A[,V]]"),
+    ("step_timing", ["--speeds", "0.3,fast"], "--speeds: expected comma-separated speeds"),
+    ("step_timing", ["--t-r", "0.3"], "--t-r must be in (0, T_s = 0.275) s"),
+    ("step_timing", ["--ctrl", "t_extra=-0.01"], "t_extra must be in [0, T_s"),
 ])
 def test_bad_input_is_one_line(name, argv, message, capsys, monkeypatch):
   monkeypatch.chdir(ROOT)
@@ -70,6 +75,19 @@ def test_bad_input_is_one_line(name, argv, message, capsys, monkeypatch):
   err = capsys.readouterr().err
   assert err.count("\n") == 1 and err.startswith(f"python -m tools.{name}: error: "), err
   assert message in err
+
+
+def test_step_timing_lag_inverts_the_alip_flow():
+  """The effective lag is the extra time the ALIP flow needs to end at a given momentum: given the momentum the
+  flow reaches 27 ms (or -8 ms) later, it finds 27 (-8) ms back, to 0.1 ms; nan when no lag in range reaches it."""
+  from mjx_draco import alip
+
+  p = alip.AlipParams()
+  x = np.asarray(alip.flow(p, np.array([0.1, 0.05, -2.0, 0.6 * p.mzh]), -0.2))  # 0.2 s before a forward step's end
+  for tau in (0.027, -0.008):
+    ly = float(np.asarray(alip.flow(p, x, 0.2 + tau))[3])
+    assert abs(step_timing._lag(p, x, 0.2, ly) - tau) < 1e-4
+  assert np.isnan(step_timing._lag(p, x, 0.2, 1e3))
 
 
 def test_runs_as_a_module():
