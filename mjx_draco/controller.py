@@ -15,7 +15,8 @@ T_s + t_late the switch is forced. The swing's landing height comes from the pla
 (the ground plane under the footstep).
 
 The step time T_s and the CoM height z_H are those of the ALIP model (`mpc_cfg.alip`): the MPC,
-the swing, the FSM and the WBC's CoM-height task all read them from there.
+the swing, the FSM and the WBC's CoM-height task all read them from there; `t_extra` lengthens the
+MPC's own model step only (the robot's steps last longer than T_s, docs/CONTROLLER.md).
 
 Kinematics: `control_step` advances the physics with `robot.physics_step`, which leaves `d` with
 the position/velocity stages evaluated for its own qpos/qvel, so every tick's WBC sees one
