@@ -10,7 +10,7 @@ import numpy as np
 
 import tools
 from eval import rollout
-from mjx_draco import alip, controller
+from mjx_draco import alip, controller, robot
 
 DESCRIPTION = """\
 Walks the MPC alone (zero residual) at each of --speeds forward commands, one env per speed, from the nominal crouch
@@ -78,13 +78,11 @@ def measure(args) -> dict:
                               "--trace-envs", str(n)] + ctrl_flags)
   cfg = controller.config_with(rargs.ctrl_over)
   p = cfg.mpc_cfg.alip
-  dt = 0.00175  # the model's timestep (assets/draco3.xml), checked below against the plan step
+  dt = float(robot.load_model().opt.timestep)  # the control tick
   n_plan = int(np.ceil(args.seconds / (cfg.plan_every * dt)))
   cmds = np.zeros((n, n_plan, 3), np.float32)
   cmds[:, :, 0] = np.asarray(args.speeds, np.float32)[:, None]
-  res, _, m = rollout.rollout(rargs, cmds)
-  if abs(float(m.opt.timestep) - dt) > 1e-9:
-    raise SystemExit(f"the model's timestep is {m.opt.timestep}, not {dt}")
+  res, _, _ = rollout.rollout(rargs, cmds)
   tr = res["traces"]
   A = np.asarray(tr["alip"])
   stance, t_r, alive = np.asarray(tr["stance"]), np.asarray(tr["t_r"]), np.asarray(tr["alive"])
