@@ -172,9 +172,9 @@ class Controller:
     self.m, self.idx, self.cfg = m, idx, cfg
     self.wbc = wbc.Wbc(m, idx, cfg.wbc_cfg)
     self.ap = cfg.mpc_cfg.alip
-    # The MPC's own ALIP model: the nominal one with the step time T_s + t_extra.
-    self.ap_mpc = dataclasses.replace(self.ap, t_s=self.ap.t_s + cfg.t_extra) if cfg.t_extra else self.ap
-    self.mpc = mpc.make_mpc(dataclasses.replace(cfg.mpc_cfg, alip=self.ap_mpc) if cfg.t_extra else cfg.mpc_cfg)
+    # The MPC's own ALIP model (self.mpc.cfg.alip): the nominal one with the step time T_s + t_extra.
+    self.mpc = mpc.make_mpc(dataclasses.replace(
+        cfg.mpc_cfg, alip=dataclasses.replace(self.ap, t_s=self.ap.t_s + cfg.t_extra)))
     q0 = robot.nominal_qpos(m)
     self.upper_q = jnp.asarray(q0[idx.upper_qadr], jnp.float32)
     self.dt = float(m.opt.timestep)
@@ -236,7 +236,7 @@ class Controller:
       lx = alip.lx_offset_from_speed(self.ap, cmd.vy)
       # The MPC frame is frozen at the step's start (yaw_mpc); pass psi0 so that the planner's footstep
       # frame psi0 + yaw_rate T_s is that same frame even if the yaw command changed within the step.
-      psi0 = s.yaw_mpc - alip.yaw_per_step(self.ap_mpc, cmd.yaw_rate)
+      psi0 = s.yaw_mpc - alip.yaw_per_step(self.mpc.cfg.alip, cmd.yaw_rate)
       act_in = jnp.zeros(3) if residual is None else jnp.clip(jnp.asarray(residual, jnp.float32), -1.0, 1.0)
       if prior == "mpc":
         out = self.mpc.solve(x4, self.remaining_time(s) + cfg.t_extra, s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
