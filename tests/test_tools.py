@@ -63,7 +63,7 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("residual_laws", ["--law", "0,0", "--ctrl", "residual_box=wide"], "residual_box"),
     ("residual_laws", ["--law", "0,0.05", "--law", "0,0.05,0"], "the same law is given twice"),
     ("residual_laws", ["--law", "0,0,0.05,inf"], "--law: expected finite K,B[,A[,V]]"),
-    ("step_timing", ["--speeds", "0.3,fast"], "--speeds: expected comma-separated speeds"),
+    ("step_timing", ["--commands", "0.3,fast"], "--commands expects comma-separated numbers"),
     ("step_timing", ["--t-r", "0.3"], "--t-r must be in (0, T_s = 0.275) s"),
     ("step_timing", ["--ctrl", "t_extra=-0.01"], "t_extra must be in [0, T_s"),
 ])

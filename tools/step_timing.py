@@ -1,6 +1,5 @@
 """How long the MJX robot's steps really last, against the ALIP model's T_s (python -m tools.step_timing --help)."""
 
-import argparse
 import json
 import pathlib
 
@@ -9,11 +8,12 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 import numpy as np
 
 import tools
-from eval import rollout
+from eval import compare, rollout
 from mjx_draco import alip, controller, robot
+from mjx_draco.config import glue_negative_lists
 
 DESCRIPTION = """\
-Walks the MPC alone (zero residual) at each of --speeds forward commands, one env per speed, from the nominal crouch
+Walks the MPC alone (zero residual) at each of --commands (forward speeds), one env per speed, from the nominal crouch
 (right foot in stance), and measures per speed over the steps after the first --skip: the step period (touchdown to
 touchdown) against the ALIP model's T_s plus the double support; the error of the MPC's own prediction of the
 end-of-step momentum, L_y / (m z_H) measured at the last plan step before the touchdown (carried to the step's
@@ -24,21 +24,10 @@ exact). Writes timing.json, timing.md and timing.png in --out. `--ctrl` override
 eval.rollout (e.g. t_extra=0.03 to see the prediction with a longer model step)."""
 
 
-def speeds(text: str) -> list[float]:
-  """argparse type: '-0.5,0,0.5' -> [-0.5, 0.0, 0.5], each finite."""
-  try:
-    values = [float(tok) for tok in text.split(",") if tok.strip()]
-  except ValueError:
-    values = []
-  if not values or not np.all(np.isfinite(values)):
-    raise argparse.ArgumentTypeError(f"expected comma-separated speeds [m/s] (e.g. -0.5,0,0.5), got '{text}'")
-  return values
-
-
 def parse_args(argv=None):
-  p = tools.parser("step_timing", DESCRIPTION, "python -m tools.step_timing --speeds=-0.5,0.3,0.5 --out out/timing")
-  p.add_argument("--speeds", type=speeds, default=[-0.5, -0.3, 0.0, 0.3, 0.5],
-                 help="forward commands [m/s] (default -0.5,-0.3,0,0.3,0.5)")
+  p = tools.parser("step_timing", DESCRIPTION, "python -m tools.step_timing --commands -0.5,0.3,0.5 --out out/timing")
+  p.add_argument("--commands", default="-0.5,-0.3,0,0.3,0.5",
+                 help="comma-separated forward commands [m/s] (default -0.5,-0.3,0,0.3,0.5)")
   p.add_argument("--seconds", type=tools.positive_float, default=8.0, help="episode length [s] (default 8)")
   p.add_argument("--skip", type=int, default=4, help="first steps left out (the start from standing; default 4)")
   p.add_argument("--t-r", type=float, default=0.2, dest="t_r",
@@ -46,15 +35,16 @@ def parse_args(argv=None):
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="controller override, as eval.rollout's (repeatable)")
   p.add_argument("--out", default="out/timing", help="output folder (default out/timing)")
-  args = p.parse_args(argv)
+  args = p.parse_args(glue_negative_lists(argv, ("--commands",)))
+  try:
+    args.speeds = compare.parse_commands(args.commands)
+    controller.parse_overrides(args.ctrl)
+  except ValueError as e:
+    p.error(str(e))
   if args.skip < 0:
     p.error(f"--skip must be >= 0, got {args.skip}")
   if not 0.0 < args.t_r < alip.AlipParams().t_s:
     p.error(f"--t-r must be in (0, T_s = {alip.AlipParams().t_s}) s, got {args.t_r}")
-  try:
-    controller.parse_overrides(args.ctrl)
-  except ValueError as e:
-    p.error(str(e))
   args.out = tools.check_out(p, "--out", args.out, folder=True)
   return args
 
