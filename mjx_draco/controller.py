@@ -50,6 +50,10 @@ class ControllerConfig:
   # the swing's planned landing to the real touchdown, and the double support, which the ALIP model's
   # instantaneous switch leaves out. The swing, the FSM and the observation keep T_s. 0: the authors' model.
   t_extra: float = 0.0
+  # (k [s per m/s], v0 [m/s]): forward of the command v0 the MPC's remaining time grows by k (v_cmd - v0) more
+  # (the lag grows with forward speed: 18.5 ms at +0.3, 35.4 ms at +0.5 m/s, under 9 ms backward; tools.step_timing).
+  # Only the remaining time follows the command (the model step, T_s + t_extra, is built once). (0, 0): off.
+  t_extra_speed: tuple = (0.0, 0.0)
   fz_stance: float = 600.0
   fz_double: float = 310.0
   balance_time: float = 0.1  # double-support balance (CoM xy tracked) before the first step
@@ -72,6 +76,8 @@ class ControllerConfig:
     t_s = self.mpc_cfg.alip.t_s
     if not 0.0 <= self.t_extra < t_s:
       raise ValueError(f"t_extra must be in [0, T_s = {t_s}) s, got {self.t_extra}")
+    if len(self.t_extra_speed) != 2 or not 0.0 <= self.t_extra_speed[0] < t_s:
+      raise ValueError(f"t_extra_speed must be (k, v0) with k in [0, T_s = {t_s}) s per m/s, got {self.t_extra_speed}")
     if self.residual_box not in RESIDUAL_BOXES:
       raise ValueError(f"residual_box must be one of {', '.join(RESIDUAL_BOXES)}, got {self.residual_box!r}")
     if self.swing_cfg.T_s != t_s:
@@ -215,6 +221,11 @@ class Controller:
     """T_r >= 0 of the current step."""
     return jnp.maximum(self.cfg.t_s - s.t_step, 0.0)
 
+  def mpc_time_shift(self, vx_cmd):
+    """What the MPC's remaining time adds to T_r: t_extra + k max(v_cmd - v0, 0) (ControllerConfig.t_extra_speed)."""
+    k, v0 = self.cfg.t_extra_speed
+    return self.cfg.t_extra + k * jnp.maximum(vx_cmd - v0, 0.0)
+
   # ------------------------------------------------------------------------- plan
 
   def plan(self, mx, d, s: CtrlState, cmd: Command, residual=None, prior: str = "mpc") -> CtrlState:
@@ -239,7 +250,7 @@ class Controller:
       psi0 = s.yaw_mpc - alip.yaw_per_step(self.mpc.cfg.alip, cmd.yaw_rate)
       act_in = jnp.zeros(3) if residual is None else jnp.clip(jnp.asarray(residual, jnp.float32), -1.0, 1.0)
       if prior == "mpc":
-        out = self.mpc.solve(x4, self.remaining_time(s) + cfg.t_extra, s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
+        out = self.mpc.solve(x4, self.remaining_time(s) + self.mpc_time_shift(cmd.vx), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
                              k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=psi0)
         res = act_in * jnp.asarray(cfg.residual_scale)
         u_fp, frame_yaw, bad = out.u_fp, out.yaw, out.fallback

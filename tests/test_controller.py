@@ -290,6 +290,37 @@ def test_t_extra_makes_the_mpc_expect_a_later_touchdown(planner, draco):
       controller.ControllerConfig(t_extra=bad)
 
 
+def test_t_extra_speed_shifts_the_remaining_time_with_the_forward_command(planner, draco):
+  """t_extra_speed = (k, v0): above the command v0 the MPC is asked k (v_cmd - v0) later in the step (its model step
+  unchanged), so moving at +0.4 m/s it expects more momentum and puts the foot further ahead; below v0 (here
+  backward) nothing changes. Its answer equals the authors' MPC asked at T_s - t_step + k (v_cmd - v0)."""
+  ctrl0, s, _, _ = planner
+  m, idx, mx = draco
+  k, v0, t = 0.1, 0.2, 0.1
+  ctrl = controller.Controller(m, idx, controller.ControllerConfig(t_extra_speed=(k, v0)))
+  assert ctrl.mpc.cfg.alip.t_s == pytest.approx(T_S)
+  s = s._replace(t_step=jnp.float32(t), yaw_mpc=jnp.float32(0.0), yaw0=jnp.float32(0.0))
+  dx = mjx.make_data(m, impl="jax")
+  q0 = jnp.asarray(robot.nominal_qpos(m), dx.qpos.dtype)
+
+  @jax.jit
+  def plans(v, t_r):
+    d = mjx.forward(mx, dx.replace(qpos=q0, qvel=jnp.zeros(m.nv).at[0].set(v)))
+    cmd = controller.Command(v, jnp.float32(0.0), jnp.float32(0.0))
+    x4, _, p_st = ctrl0.alip_state(mx, d, s)
+    want = ctrl0.mpc.solve(x4, t_r, s.stance, alip.ly_from_speed(ctrl0.ap, v), 0.0, p_st=p_st, psi0=0.0)
+    return ctrl0.plan(mx, d, s, cmd).mpc_u, ctrl.plan(mx, d, s, cmd).mpc_u, want.u_fp
+
+  base, later, want = (np.asarray(u) for u in plans(jnp.float32(0.4), jnp.float32(T_S - t + k * (0.4 - v0))))
+  assert later[0] - base[0] > 0.005, (base, later)
+  np.testing.assert_allclose(later, want, atol=1e-5)
+  base, same, _ = (np.asarray(u) for u in plans(jnp.float32(-0.4), jnp.float32(T_S - t)))
+  np.testing.assert_allclose(same, base, atol=1e-6)
+  for bad in ((-0.01, 0.0), (0.1,), (T_S, 0.0)):
+    with pytest.raises(ValueError, match="t_extra_speed"):
+      controller.ControllerConfig(t_extra_speed=bad)
+
+
 def test_plan_in_freeze_window_reports_what_the_swing_follows(planner):
   ctrl, s, plan, _ = planner
   early = plan(s, jnp.zeros(3), jnp.float32(0.05))
