@@ -205,18 +205,21 @@ SHIPPED = __import__("pathlib").Path(__file__).parents[1] / "policies" / "forwar
 
 
 def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
-  """A policy of the current recipe (on the scripted law, acting on x only) fine-tunes in its own action space:
-  the APG actor starts as that policy, action for action (the npz run by NumPy), and the zero-init default is
-  train.ppo's recipe for the task."""
+  """A policy of the current recipe (acting on x only, over the recipe's MPC) fine-tunes in its own action space
+  and controller: the APG actor starts as that policy, action for action (the npz run by NumPy), and the zero-init
+  default is train.ppo's recipe for the task."""
+  from mjx_draco import env as env_mod
   from mjx_draco import policy as pol
 
   p = pol.load_policy(SHIPPED)
   law, comps = p.env_config["env"]["residual_law"], p.env_config["env"]["action_components"]
-  assert law and comps == ["x"]  # what the test is about: not the paper's plain action space
+  ctrl = env_mod.policy_ctrl(p.env_config)
+  assert comps == ["x"] and ctrl["t_extra_speed"]  # what the test is about: not the paper's action space and MPC
   run = apg.resolve(apg.parse_args(["--envs", "2", "--horizon", "4", "--probe-envs", "0", "--init", f"ppo:{SHIPPED}",
                                     "--out", str(tmp_path / "ft")]))
-  assert run["residual_law"] == law and run["components"] == comps
+  assert run["residual_law"] == law and run["components"] == comps and run["ctrl"] == ctrl
   trainer = shac.Trainer(run, apg.make_env(run))
+  assert trainer.env.ctrl.cfg.t_extra_speed == tuple(ctrl["t_extra_speed"])
   # the env it fine-tunes in applies the policy's law and masks the components it does not act on
   assert tuple(trainer.env.cfg.residual_law) == tuple(law)
   np.testing.assert_array_equal(trainer.env.action_mask, [1.0, 0.0, 0.0])
@@ -225,6 +228,7 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), p(obs), atol=1e-5)
   zero = apg.resolve(apg.parse_args(["--out", str(tmp_path / "z")]))
   assert zero["residual_law"] == law and zero["components"] == comps  # the forward task's recipe, as train.ppo
+  assert {k: zero["ctrl"][k] for k in ("t_extra_speed", "mpc_cfg")} == {k: ctrl[k] for k in ("t_extra_speed", "mpc_cfg")}
   plain = apg.resolve(apg.parse_args(["--residual-law", "none", "--components", "x,y,yaw",
                                       "--out", str(tmp_path / "p")]))
   assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
@@ -242,9 +246,11 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
 
 
 # A 0.05 s initial balance (default 0.1 s): the residual acts from the 6th step on, 12 steps make two windows of it.
-# The paper's plain action space (all three components, no law): the finite-difference check below was measured in it.
+# The paper's plain action space (all three components, no law) over the authors' MPC (the forward recipe's
+# controller overrides set back): the finite-difference check below was measured in it.
 DRACO_ARGV = ["--envs", "2", "--horizon", "3", "--timesteps", "24", "--epoch-updates", "2", "--critic-iterations", "2",
               "--critic-minibatches", "2", "--probe-envs", "0", "--ctrl", "balance_time=0.05",
+              "--ctrl", "t_extra_speed=[0,0]", "--ctrl", "mpc_cfg.u_x_max=0.25",
               "--residual-law", "none", "--components", "x,y,yaw"]
 _CACHE = {}  # the DRACO run every slow test here reads: one Trainer, one compile of the window
 

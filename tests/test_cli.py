@@ -275,13 +275,14 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
           "--mjx-iterations", "1", "--mjx-ls-iterations", "3", "--components", "x,yaw"]
   run = ppo.resolve(ppo.parse_args(argv))
   assert run["components"] == ["x", "yaw"]
-  assert run["ctrl"] == {"wbc_cfg": {"rho_segments": 1}}
+  recipe = {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}  # the forward recipe's, before --ctrl's
+  assert run["ctrl"] == {**recipe, "wbc_cfg": {"rho_segments": 1}}
   assert (run["solver_iterations"], run["solver_ls_iterations"]) == (1, 3)
   env = env_mod.make("forward", **ppo.env_overrides(json.loads(json.dumps(run))))
   assert env.ctrl.cfg.wbc_cfg.rho_segments == 1 and env.ctrl.wbc.cfg.rho_segments == 1
   assert (env.m.opt.iterations, env.m.opt.ls_iterations, env.mx.opt.iterations) == (1, 3, 1)
   info = env.config_dict()
-  assert info["ctrl"] == {"wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}
+  assert info["ctrl"] == {**recipe, "wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}
 
   norm = running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32))
   actor = pol.make_networks(env.observation_size, 3).policy_network.init(jax.random.PRNGKey(0))
@@ -295,7 +296,7 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   with pytest.raises(SystemExit, match="other dynamics than"):  # not two seeds of one recipe: refused
     compare.main(["--policy", f"{path},{other}", "--out", str(tmp_path / "c")])
   over, it, ls = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path)]))
-  assert (over, it, ls) == ({"wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}, 1, 3)
+  assert (over, it, ls) == ({**recipe, "wbc_cfg": {"rho_segments": 1}, "residual_box": "extended"}, 1, 3)
   old = dict(info, ctrl={"wbc_cfg": {"rho_segments": 1}})  # exported before residual_box was recorded
   assert env_mod.dynamics_overrides(old)["ctrl_cfg"].residual_box == "mpc"
   over, it, _ = rollout.policy_dynamics(rollout.parse_args(["--policy", str(path), "--ctrl", "plan_midstep=false",

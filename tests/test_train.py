@@ -96,15 +96,26 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   env = env_mod.make(run["task"], mode=run["mode"], **ppo.env_overrides(run))
   np.testing.assert_array_equal(env.law, np.float32([-0.02, 0.0, 0.05, 0.45]))
   assert env_mod.dynamics_overrides(env.config_dict())["residual_law"] == (-0.02, 0.0, 0.05, 0.45)
-  # The task's recipe when neither is given: the gated law and x alone on the forward tasks, the paper's action
-  # space elsewhere; 'none' and x,y,yaw turn the forward recipe back into it.
+  # The task's recipe when neither is given: x alone on the forward tasks, over an MPC whose remaining time follows
+  # the command's lag and whose box reaches 0.30 m (no law); the paper's action space and the authors' MPC
+  # elsewhere; 'none' and x,y,yaw turn the forward recipe's action space back into the paper's, --ctrl its MPC.
   fwd = ppo.resolve(ppo.parse_args(["--out", str(tmp_path / "n")]))
-  assert fwd["residual_law"] == [0.0, 0.0, 0.05, 0.45] and fwd["components"] == ["x"]
+  assert fwd["residual_law"] == [] and fwd["components"] == ["x"]
+  assert fwd["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}
   assert fwd["ppo"]["init_noise_std"] == 0.1
   env = env_mod.make(fwd["task"], mode=fwd["mode"], **ppo.env_overrides(fwd))
   assert env.cfg.action_components == ("x",) and list(env.action_mask) == [1.0, 0.0, 0.0]
+  assert env.ctrl.cfg.t_extra_speed == (0.08, 0.4) and env.ctrl.cfg.mpc_cfg.u_x_max == 0.3
+  assert env.ctrl.mpc.cfg.u_x_max == 0.3  # the MPC the controller built, not only its config
+  assert env_mod.dynamics_overrides(env.config_dict())["ctrl_cfg"] == env.ctrl.cfg  # what a policy keeps
+  back = ppo.resolve(ppo.parse_args(["--ctrl", "t_extra_speed=[0,0]", "--ctrl", "mpc_cfg.u_x_max=0.25", "--out",
+                                     str(tmp_path / "b")]))
+  assert back["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
+  with pytest.raises(SystemExit, match="t_extra_speed"):
+    ppo.resolve(ppo.parse_args(["--ctrl", "t_extra_speed=[-1,0]", "--out", str(tmp_path / "bad")]))
+  assert not (tmp_path / "bad").exists()
   lat = ppo.resolve(ppo.parse_args(["--task", "lateral", "--out", str(tmp_path / "lat")]))
-  assert lat["residual_law"] == [] and lat["components"] == ["x", "y", "yaw"]
+  assert lat["residual_law"] == [] and lat["components"] == ["x", "y", "yaw"] and lat["ctrl"] == {}
   plain = ppo.resolve(ppo.parse_args(["--residual-law", "none", "--components", "x,y,yaw", "--out",
                                       str(tmp_path / "p")]))
   assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]

@@ -187,12 +187,7 @@ def resolve(args):
     action = p["action"]
   law, comps = ppo.action_space(args.task, args.residual_law, args.components, _err, default=action)
   if ctrl is None:  # before the folder is made: a bad value leaves nothing behind
-    from mjx_draco import controller  # pylint: disable=import-outside-toplevel  (MJX: not for --help)
-
-    try:
-      ctrl = controller.parse_overrides(args.ctrl)
-    except ValueError as e:
-      _err(str(e))
+    ctrl = ppo.controller_overrides(args.task, args.ctrl, _err)
   if out is None:
     out = pathlib.Path("runs") / f"apg-{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   seeds = ppo.parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]

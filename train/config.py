@@ -65,16 +65,19 @@ def ppo_config() -> PPOConfig:
   return PPOConfig()
 
 
-# The task-dependent part of the default recipe: train.ppo's --residual-law and --components when not given
-# (a task not listed: no law, all three components, the paper's action space).
-FORWARD_RECIPE = dict(residual_law="0,0,0.05,0.45", components="x")
+# The task-dependent part of the default recipe: train.ppo's --residual-law and --components when not given, and
+# controller overrides that come before any --ctrl (a task not listed: no law, all three components, the authors'
+# controller, the paper's action space). Forward: the MPC's remaining time follows the forward command's lag and its
+# foot box reaches 0.30 m (docs/PERF.md, "A forward-speed schedule of the MPC's remaining time"); no scripted law.
+FORWARD_RECIPE = dict(residual_law=None, components="x", ctrl=("t_extra_speed=[0.08,0.4]", "mpc_cfg.u_x_max=0.3"))
 TASK_RECIPES = {"forward": FORWARD_RECIPE, "forward-changing": FORWARD_RECIPE}
 
 
 def task_recipe(task: str) -> dict:
-  """{'residual_law': 'K,B,A,V' or None, 'components': 'x,...' or None} for a task (None: no law / all three)."""
+  """{'residual_law': 'K,B,A,V' or None, 'components': 'x,...' or None, 'ctrl': (NAME=VALUE, ...)} for a task
+  (None: no law / all three components; ctrl: --ctrl items that precede the command line's)."""
   r = TASK_RECIPES.get(task, {})
-  return dict(residual_law=r.get("residual_law"), components=r.get("components"))
+  return dict(residual_law=r.get("residual_law"), components=r.get("components"), ctrl=tuple(r.get("ctrl", ())))
 
 
 def noise_schedule(text: str) -> tuple[float, float] | None:

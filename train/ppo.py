@@ -97,6 +97,18 @@ def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None)
   return law, comps
 
 
+def controller_overrides(task: str, items, err) -> dict:
+  """ControllerConfig overrides of a run: the task's recipe's (train.config.task_recipe) and then --ctrl's `items`,
+  which win on a name both set (--ctrl t_extra_speed=[0,0] --ctrl mpc_cfg.u_x_max=0.25 gives the forward task the
+  authors' MPC back). `err(msg)` reports a bad value."""
+  from mjx_draco import controller  # pylint: disable=import-outside-toplevel  (MJX: not for --help)
+
+  try:
+    return controller.parse_overrides([*tconfig.task_recipe(task)["ctrl"], *items])
+  except ValueError as e:
+    err(str(e))
+
+
 def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   d = tconfig.ppo_config()
@@ -143,7 +155,9 @@ def parse_args(argv=None):
                       "share of --episode-length, so later resets (and an update's samples) are out of phase")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="ControllerConfig override, e.g. --ctrl wbc_cfg.rho_segments=1 (repeatable; recorded in the "
-                      "run and the exported policy, so eval.compare / eval.rollout --policy use the same controller)")
+                      "run and the exported policy, so eval.compare / eval.rollout --policy use the same controller). "
+                      "After the task's recipe's: on the forward tasks "
+                      f"{' '.join(tconfig.FORWARD_RECIPE['ctrl'])}, which --ctrl can set back")
   p.add_argument("--reward", action="append", default=[], metavar="NAME=VALUE",
                  help="training reward override, a tasks.RewardConfig field, e.g. --reward s_pi=0.1 (the authors' "
                       "r_pi width; repeatable; recorded in the run). Evaluations score every policy with the "
@@ -154,7 +168,7 @@ def parse_args(argv=None):
                       "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
                       "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so "
                       "probe/gain_per_step is the gain over the law). Default: the task's recipe "
-                      f"({tconfig.FORWARD_RECIPE['residual_law']} on the forward tasks, none on the others); "
+                      "(none on every task since the forward recipe's MPC models its step's lag); "
                       "'none': no law (the MPC alone under the policy)")
   p.add_argument("--components", default=None, metavar="x,y,yaw",
                  help="the residual components the policy acts on, the others held at zero (recorded in the run and "
@@ -249,12 +263,12 @@ def resolve(args):
     check_devices(n_dev, envs, bs, nmb)
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
-  from mjx_draco import config, controller  # pylint: disable=import-outside-toplevel
+  from mjx_draco import config  # pylint: disable=import-outside-toplevel
 
   law, comps = action_space(args.task, args.residual_law, args.components, _err)
 
-  try:  # before the folder is made: a bad value leaves nothing behind
-    ctrl = controller.parse_overrides(args.ctrl)
+  ctrl = controller_overrides(args.task, args.ctrl, _err)  # before the folder is made: a bad value leaves nothing
+  try:
     tasks.check_task(dataclasses.replace(tasks.get_task(args.task), cmd_tilt=args.cmd_tilt))
     reward = config.parse(args.reward, tasks.RewardConfig(), "--reward")
   except ValueError as e:
