@@ -250,8 +250,9 @@ class Controller:
       psi0 = s.yaw_mpc - alip.yaw_per_step(self.mpc.cfg.alip, cmd.yaw_rate)
       act_in = jnp.zeros(3) if residual is None else jnp.clip(jnp.asarray(residual, jnp.float32), -1.0, 1.0)
       if prior == "mpc":
-        out = self.mpc.solve(x4, self.remaining_time(s) + self.mpc_time_shift(cmd.vx), s.stance, ly, lx, yaw_rate=cmd.yaw_rate,
-                             k_x=s.slope[0], k_y=s.slope[1], p_st=p_st, psi0=psi0)
+        t_r = self.remaining_time(s) + self.mpc_time_shift(cmd.vx)
+        out = self.mpc.solve(x4, t_r, s.stance, ly, lx, yaw_rate=cmd.yaw_rate, k_x=s.slope[0], k_y=s.slope[1],
+                             p_st=p_st, psi0=psi0)
         res = act_in * jnp.asarray(cfg.residual_scale)
         u_fp, frame_yaw, bad = out.u_fp, out.yaw, out.fallback
         u = u_fp + res[:2]

@@ -228,7 +228,8 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), p(obs), atol=1e-5)
   zero = apg.resolve(apg.parse_args(["--out", str(tmp_path / "z")]))
   assert zero["residual_law"] == law and zero["components"] == comps  # the forward task's recipe, as train.ppo
-  assert {k: zero["ctrl"][k] for k in ("t_extra_speed", "mpc_cfg")} == {k: ctrl[k] for k in ("t_extra_speed", "mpc_cfg")}
+  recipe = ("t_extra_speed", "mpc_cfg")
+  assert {k: zero["ctrl"][k] for k in recipe} == {k: ctrl[k] for k in recipe}
   plain = apg.resolve(apg.parse_args(["--residual-law", "none", "--components", "x,y,yaw",
                                       "--out", str(tmp_path / "p")]))
   assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
