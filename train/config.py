@@ -9,12 +9,14 @@ normalisation (clip 60). Departures, for the high-frequency env (one RL step per
   foot, and at std 0.5 the noise alone halves the MPC's survival on the training distribution where 0.1
   costs 2-3 % of the return (`tools.explore_noise`; docs/PERF.md);
 * 32-step unrolls: an 8-step unroll (70 ms) ends before the footstep an action moves has landed;
-* per task, a recipe (`TASK_RECIPES`): on the forward tasks the policy learns a correction on top of the
-  command-gated scripted law dx = 0.05 v_cmd m (v_cmd >= 0.45 m/s) and acts on the forward footstep only.
-  Measured (CPU, docs/PERF.md "PPO on top of the law"): the law alone is +28.2 [+22.5, +34.3] over the MPC
-  on the held-out grid; PPO on it acting on x (3 seeds, 32 envs) beats the MPC by +55.8 [+47.2, +64.3] and
-  the law by +2.2 [-0.6, +4.8], acting on all three it drifts away from the law (heading jitter); the
-  earlier recipe (no law, std 0.5, all three) trained on a GPU reached +6.0 over the MPC.
+* per task, a recipe (`TASK_RECIPES`): on the forward tasks the policy acts on the forward footstep only, over an
+  MPC whose remaining time grows with the forward command (`t_extra_speed` (0.08, 0.4): the lag of the robot's
+  steps behind the ALIP model's) and whose foot box reaches 0.30 m, with no scripted law. Measured (H200, 3 seeds,
+  19 speeds x 32 held-out episodes; docs/PERF.md "A forward-speed schedule of the MPC's remaining time"): that MPC
+  alone keeps every episode up (the authors' falls from +0.6 m/s on) and the policies beat it by +2.1 .. +3.4, each
+  CI above zero, all 608 episodes up, tracking <= 0.096 m/s; the previous recipe (a correction on the gated law
+  dx = 0.05 v_cmd over the authors' MPC) fell at +0.8 / +0.9 m/s, and the earlier one (no law, std 0.5, all three
+  components) reached +6.0 over the MPC.
 
 At 4096 envs: unroll 32, 64 trajectories x 64 minibatches (2048 samples per minibatch, 131072 per update:
 one unroll of every env); `adapt_batch` picks the same and adapts other env counts.

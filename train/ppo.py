@@ -380,6 +380,8 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
   prior = " (no MPC prior)" if run["no_mpc"] else ""
   if run.get("residual_law"):
     prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
+  if run.get("ctrl"):
+    prior += f" (controller {json.dumps(run['ctrl'], separators=(',', ':'))})"
   if run.get("components") and len(run["components"]) < 3:  # (runs before --components act on all three)
     prior += f" (acting on {','.join(run['components'])} only)"
   if run.get("cmd_tilt"):
