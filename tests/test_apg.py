@@ -105,14 +105,15 @@ def test_training_loop_on_a_toy_env(tmp_path):
 
 
 def test_seeds_share_one_compiled_window_and_resume(tmp_path):
-  """--seeds: each seed trains as its own run would (the same policy as a --seed run of that seed), through one
-  compiled window; the folder resumes every seed."""
+  """--seeds: the seeds vmapped in one program, each trained as its own run would be (the same policy as a --seed
+  run of that seed), through one compiled window; the folder resumes every seed; seeds at different env steps
+  (one resumed alone) are refused in one line."""
   from mjx_draco import policy as pol
 
   env = _toy_env()
   run = _toy_run(tmp_path, "--seeds", "3,1", "--timesteps", "320")
   trainer, states, hists = apg.train_seeds(run, progress=False, env=env)
-  assert trainer.grad_traces == 1 and [len(h) for h in hists] == [2, 2]
+  assert trainer.grad_traces == 1 and trainer.population == 2 and [len(h) for h in hists] == [2, 2]
   out = tmp_path / "run"
   assert (out / "learning_curves.png").exists() and (out / "config.json").exists()
   a, b = (pol.load_policy(out / f"seed{k}" / "policy.npz") for k in (3, 1))
@@ -127,6 +128,11 @@ def test_seeds_share_one_compiled_window_and_resume(tmp_path):
   again = apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--timesteps", "480"]))
   _, states2, hists2 = apg.train_seeds(again, progress=False, env=env)
   assert [ppo.env_steps(t) for t in states2] == [480, 480] and [len(h) for h in hists2] == [3, 3]
+  apg.train(apg.resolve(apg.parse_args(["--resume", "--out", str(out / "seed3"), "--timesteps", "640"])),
+            progress=False, env=env)
+  with pytest.raises(SystemExit, match=r"different env steps \(640, 480\)"):
+    apg.train_seeds(apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--timesteps", "800"])),
+                    progress=False, env=env)
   with pytest.raises(SystemExit, match="drop --seeds"):
     apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--seeds", "1,2"]))
   with pytest.raises(SystemExit, match="already holds a run"):

@@ -2,7 +2,7 @@
 
   python -m train.apg --envs 1024 --task forward --horizon 32 --timesteps 16000000 --seed 0 --out runs/apg
   python -m train.apg --resume --out runs/apg [--timesteps 32000000]
-  python -m train.apg --seeds 0,1,2 --time-limit 300 --out runs/apg3   # 3 policies, one compile, 300 s each
+  python -m train.apg --seeds 0,1,2 --out runs/apg3   # 3 policies vmapped in one program, one compile
   python -m train.apg --init ppo:runs/fwd/policy.npz --out runs/apg-ft ...   # fine-tune a PPO policy
   python -m train.apg --grad-stats 5,10,20,40 --envs 256 --out runs/apg-grads  # gradient health, no training
   python -m train.apg                        # CPU only: a small complete demo run (says so)
@@ -64,10 +64,10 @@ def parse_args(argv=None):
   p.add_argument("--timesteps", type=int, default=None, help="env steps in all (default 16M; 1024 on CPU)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--seeds", default=None, metavar="S0,S1,...",
-                 help="train one policy per seed, one after another in ONE process that traces and compiles the "
-                      "window once; --out DIR gets DIR/seed<S>/ per seed (each a run folder of its own, resumable "
-                      "alone) and DIR/learning_curves.png with their spread; --resume --out DIR continues every "
-                      "seed; --time-limit then holds for each seed, counted from the end of the shared compilation")
+                 help="train one policy per seed, vmapped in ONE program (traced and compiled once; the seeds "
+                      "share the device, --envs each); --out DIR gets DIR/seed<S>/ per seed (each a run folder of "
+                      "its own, resumable alone) and DIR/learning_curves.png with their spread; --resume --out DIR "
+                      "continues every seed; --time-limit then counts from the end of the compilation")
   p.add_argument("--probe-envs", type=int, default=None,
                  help="extra envs stepped with the zero residual and with the policy outside the loss (probe/*, "
                       "the gain over the MPC; default 64; 0 on a CPU-only machine)")
@@ -360,141 +360,184 @@ def plot_gradients(history: list, path: pathlib.Path):
   _save_fig(fig, plt, path)
 
 
-def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
-          clock_after_compile: bool = False):
-  """Run (or resume) an APG training; returns (trainer, training state, history). A trainer built for the
-  same settings may be passed in (its compiled window is reused). time_limit counts from the call, or with
-  clock_after_compile from the end of the window's compilation (--seeds: the same limit for every seed)."""
-  from train import shac
-
-  t_start = time.time()
-  out = pathlib.Path(run["out"])
-  trainer = trainer or shac.Trainer(run, env or make_env(run))
-  k_init, key = jax.random.split(jax.random.PRNGKey(run["seed"]))
-  init = None if run.get("resume") or run["init"] == "zero" else init_params(trainer, run["init"][4:], k_init)
+def _start(m: dict, trainer):
+  """One member's starting point: (training state, key, epoch, env states, checkpoint manager, history), fresh
+  or from its newest checkpoint."""
+  out = pathlib.Path(m["out"])
+  k_init, key = jax.random.split(jax.random.PRNGKey(m["seed"]))
+  init = None if m.get("resume") or m["init"] == "zero" else init_params(trainer, m["init"][4:], k_init)
   ts = trainer.init_state(k_init, init)
   mgr = _manager(out)
   epoch0, env_state = 0, None
-  if run.get("resume"):
+  if m.get("resume"):
     env_shape = jax.eval_shape(trainer.reset_envs, key)
     ts, key, epoch0, env_state = ppo.restore_checkpoint(mgr, ts, key, env_shape)
     ts, key, env_state = _from_host((ts, key, env_state))
     print(f"resumed {out} at {ppo.env_steps(ts)} env steps (epoch {epoch0})"
-          f"{ppo.NEW_EPISODES if env_state is None else ''}",
-          flush=True)
+          f"{ppo.NEW_EPISODES if env_state is None else ''}", flush=True)
   if env_state is None:
     key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
     env_state = trainer.reset_envs(k_env)
   env_state = _strong(jax.tree_util.tree_map(jnp.asarray, env_state))
-  history = ppo.load_history(out, ppo.env_steps(ts))
-  n_updates = -(-run["timesteps"] // trainer.steps_per_update)
-  epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
+  return ts, key, epoch0, env_state, mgr, ppo.load_history(out, ppo.env_steps(ts))
+
+
+def _stack(trees: list):
+  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def _member(tree, i: int):
+  return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compile: bool, on_epoch=None):
+  """Train the members (one run, or the seeds of --seeds vmapped in one program when trainer.population) to
+  their timesteps; each member keeps its own folder, metrics, TensorBoard, checkpoints and outputs. Returns
+  ([training state], [history])."""
   from tensorboardX import SummaryWriter
 
-  tb = SummaryWriter(str(out / "tb"))
+  t_start = time.time()
+  pop = trainer.population > 0
+  starts = [_start(m, trainer) for m in members]
+  steps0 = [ppo.env_steps(s[0]) for s in starts]
+  if len(set(steps0)) > 1:
+    _err(f"the seeds are at different env steps ({', '.join(map(str, steps0))}) and train in one program; resume "
+         f"each alone with --out {pathlib.Path(members[0]['out']).parent}/seed<S>")
+  outs = [pathlib.Path(m["out"]) for m in members]
+  mgrs, histories = [s[4] for s in starts], [s[5] for s in starts]
+  epoch0 = starts[0][2]
+  ts, key, env_state = ((_stack([s[i] for s in starts]) for i in (0, 1, 3)) if pop else
+                        (starts[0][0], starts[0][1], starts[0][3]))
+  run = members[0]
+  n_updates = -(-run["timesteps"] // trainer.steps_per_update)
+  epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
+  tbs = [SummaryWriter(str(o / "tb")) for o in outs]
   c = run["apg"]
   prior = f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})" if run.get("residual_law") else ""
   if run.get("components") and len(run["components"]) < 3:
     prior += f" (acting on {','.join(run['components'])} only)"
-  print(f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) with {c['num_envs']} envs"
+  who = (f"seeds {','.join(str(m['seed']) for m in members)} vmapped in one program, each" if pop else "")
+  print(f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) {who} with {c['num_envs']} envs"
         f"{f' + {2 * trainer.n_probe} probe envs' if trainer.n_probe else ''}, horizon {c['horizon']} "
         f"({trainer.steps_per_update} env steps/update), {epoch_updates} updates/epoch, init {run['init']}; "
-        f"target {run['timesteps']} env steps -> {out}", flush=True)
+        f"target {run['timesteps']} env steps -> {', '.join(map(str, outs))}", flush=True)
   bar = None
   if progress:
     from tqdm import tqdm
 
-    bar = tqdm(total=run["timesteps"], initial=min(ppo.env_steps(ts), run["timesteps"]), unit="step",
-               unit_scale=True, dynamic_ncols=True)
-  if ppo.env_steps(ts) < run["timesteps"]:
+    bar = tqdm(total=run["timesteps"], initial=min(steps0[0], run["timesteps"]), unit="step", unit_scale=True,
+               dynamic_ncols=True)
+  if steps0[0] < run["timesteps"]:
     reused = bool(trainer.compile_info)
     info = trainer.compile(_strong(ts), env_state)
     mem = (f"; memory {info['temp_mib']:.0f} MiB temporaries, {info['per_env_mib']:.2f} MiB per env"
            if "per_env_mib" in info else "")
-    print(f"window (forward + reverse through {c['horizon']} steps) {'reused: ' if reused else ''}traced in "
-          f"{info['trace_s']:.0f} s, compiled in {info['compile_s']:.0f} s{mem}", flush=True)
+    print(f"window (forward + reverse through {c['horizon']} steps{f', {len(members)} policies' if pop else ''}) "
+          f"{'reused: ' if reused else ''}traced in {info['trace_s']:.0f} s, compiled in {info['compile_s']:.0f} s"
+          f"{mem}", flush=True)
   if clock_after_compile:
     t_start = time.time()
-  epoch, stop, t_saved = epoch0, "", time.time()
-  while ppo.env_steps(ts) < run["timesteps"] and not stop:
+  split = jax.vmap(jax.random.split) if pop else jax.random.split
+  epoch, stop, t_saved, n = epoch0, "", time.time(), steps0[0]
+  while n < run["timesteps"] and not stop:
     t0 = time.time()
     stats = []
     for _ in range(epoch_updates):
-      key, k = jax.random.split(key)
+      ks = split(key)
+      key, k = (ks[:, 0], ks[:, 1]) if pop else (ks[0], ks[1])
       ts, env_state, s = trainer.update(_strong(ts), env_state, k)
       stats.append(s)
     stats = jax.device_get(stats)
     dt = time.time() - t0
     epoch += 1
-    n = ppo.env_steps(ts)
-    row = epoch_row(stats, trainer)
-    row.update(env_steps=n, epoch=epoch, sps=epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
     peak = (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
-    if peak is not None:
-      row["device_peak_mib"] = peak / 2**20
-    history.append(row)
-    with open(out / "metrics.jsonl", "a") as f:
-      f.write(json.dumps(row) + "\n")
-    for k, v in row.items():
-      if k not in ("env_steps", "epoch"):
-        tb.add_scalar(k, v, n)
-    tb.flush()
-    msg = (f"{row['sps']:.0f} steps/s, r/step {row['train/reward_per_step']:.4f}, |g| {row['grad/norm']:.3g}, "
-           f"non-finite {row['grad/nonfinite_share']:.2f}, critic {row['loss/critic']:.3g}")
-    if "probe/gain_per_step" in row:
-      msg += f", gain/step {row['probe/gain_per_step']:+.4f}"
+    msgs = []
+    for i, (m, out, tb) in enumerate(zip(members, outs, tbs)):
+      ts_i = _member(ts, i) if pop else ts
+      n = ppo.env_steps(ts_i)
+      row = epoch_row([_member(s, i) for s in stats] if pop else stats, trainer)
+      row.update(env_steps=n, epoch=epoch, sps=epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
+      if peak is not None:
+        row["device_peak_mib"] = peak / 2**20
+      histories[i].append(row)
+      with open(out / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+      for k_, v in row.items():
+        if k_ not in ("env_steps", "epoch"):
+          tb.add_scalar(k_, v, n)
+      tb.flush()
+      msg = (f"{row['sps']:.0f} steps/s, r/step {row['train/reward_per_step']:.4f}, |g| {row['grad/norm']:.3g}, "
+             f"non-finite {row['grad/nonfinite_share']:.2f}, critic {row['loss/critic']:.3g}")
+      if "probe/gain_per_step" in row:
+        msg += f", gain/step {row['probe/gain_per_step']:+.4f}"
+      msgs.append(f"seed {m['seed']}: {msg}" if pop else msg)
     if bar is not None:
       bar.update(min(n, run["timesteps"]) - bar.n)
-      bar.set_postfix_str(msg)
+      bar.set_postfix_str(" | ".join(msgs))
     else:
-      print(f"epoch {epoch}: {n} steps, {msg}", flush=True)
+      print(f"epoch {epoch}: {n} steps, " + "; ".join(msgs), flush=True)
     if time_limit is not None and time.time() - t_start + dt > time_limit:
       stop = f"--time-limit {time_limit:g} s"
     if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
-      ppo.save_checkpoint(mgr, epoch, ts, key, env=jax.device_get(env_state))
-      write_outputs(out, run, trainer, ts, history)
+      host_env = jax.device_get(env_state)
+      for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
+        ts_i, key_i = (_member(ts, i), _member(key, i)) if pop else (ts, key)
+        ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=_member(host_env, i) if pop else host_env)
+        write_outputs(out, m, trainer, ts_i, histories[i])
+      if on_epoch is not None:
+        on_epoch(histories)
       t_saved = time.time()
   if bar is not None:
     bar.close()
+  states = [_member(ts, i) for i in range(len(members))] if pop else [ts]
   if epoch == epoch0:  # nothing left to do (resumed a finished run)
-    write_outputs(out, run, trainer, ts, history)
-  tb.close()
+    for m, out, ts_i, h in zip(members, outs, states, histories):
+      write_outputs(out, m, trainer, ts_i, h)
+  for tb in tbs:
+    tb.close()
+  where = str(outs[0].parent) if pop else str(outs[0])
   if stop:
-    print(f"stopped by {stop} at {ppo.env_steps(ts)} env steps; continue with: python -m train.apg --resume "
-          f"--out {out}", flush=True)
-  print(f"done: {ppo.env_steps(ts)} env steps in {time.time() - t_start:.0f} s ({int(ts.skipped)} of "
-        f"{int(ts.updates)} updates skipped for non-finite gradients); wrote {out}/policy.npz, config.json, "
-        f"learning_curve.png, gradients.png, metrics.jsonl, checkpoints/", flush=True)
-  return trainer, ts, history
+    print(f"stopped by {stop} at {n} env steps; continue with: python -m train.apg --resume --out {where}",
+          flush=True)
+  skipped = ", ".join(f"{int(t.skipped)}" for t in states)
+  print(f"done: {n} env steps{' per policy' if pop else ''} in {time.time() - t_start:.0f} s ({skipped} of "
+        f"{int(states[0].updates)} updates skipped for non-finite gradients); wrote "
+        f"{where}{'/seed<S>' if pop else ''}/policy.npz, config.json, learning_curve.png, gradients.png, "
+        f"metrics.jsonl, checkpoints/", flush=True)
+  return states, histories
+
+
+def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
+          clock_after_compile: bool = False):
+  """Run (or resume) an APG training; returns (trainer, training state, history). A trainer built for the
+  same settings may be passed in (its compiled window is reused). time_limit counts from the call, or with
+  clock_after_compile from the end of the window's compilation."""
+  from train import shac
+
+  trainer = trainer or shac.Trainer(run, env or make_env(run))
+  states, histories = _loop(trainer, [run], progress, time_limit, clock_after_compile)
+  return trainer, states[0], histories[0]
 
 
 def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
-  """--seeds: every seed's run (train.trainer.member_runs: <out>/seed<S>), one after another through one Trainer,
-  so the window is traced and compiled once; <out>/config.json names the seeds' folders (for --resume) and
-  <out>/learning_curves.png shows their spread. A resumed seed continues from its checkpoint, a finished one is
-  left as it is, one not begun starts. Returns (trainer, [training state per seed], [history per seed])."""
+  """--seeds: every seed's run (train.trainer.member_runs: <out>/seed<S>) vmapped in one program, so the window
+  is traced and compiled once and the seeds share the device (as train.ppo's --seeds); each seed's folder is
+  its own run (resumable alone); <out>/config.json names them (for --resume) and <out>/learning_curves.png
+  shows their spread. time_limit counts from the end of the compilation. Returns (trainer, [training state
+  per seed], [history per seed])."""
   from train import shac
   from train.trainer import member_runs
 
   out = pathlib.Path(run["out"])
   members = member_runs(dict(run, resume=False))
-  trainer = shac.Trainer(members[0], env or make_env(run))
-
+  for m in members:
+    pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
+  members = [dict(m, resume=bool(run.get("resume")) and _has_checkpoints(pathlib.Path(m["out"]))) for m in members]
+  trainer = shac.Trainer(members[0], env or make_env(run), population=len(members))
   ppo.write_population(out, run, members, [])
-  states, histories = [], []
-  for i, m in enumerate(members):
-    m_out = pathlib.Path(m["out"])
-    m_out.mkdir(parents=True, exist_ok=True)
-    m = dict(m, resume=bool(run.get("resume")) and _has_checkpoints(m_out))
-    print(f"seed {m['seed']} ({i + 1} of {len(members)}) -> {m_out}", flush=True)
-    _, ts, hist = train(m, progress, trainer.env, time_limit, trainer=trainer, clock_after_compile=True)
-    states.append(ts)
-    histories.append(hist)
-    ppo.write_population(out, run, members, histories)
-  left = [m["seed"] for m, ts in zip(members, states) if ppo.env_steps(ts) < run["timesteps"]]
-  more = f"; seeds {', '.join(map(str, left))} stopped early, continue with: python -m train.apg --resume --out {out}"
-  print(f"done: {len(members)} seeds; wrote {out}/seed<S>/ and {out}/learning_curves.png{more if left else ''}",
-        flush=True)
+  states, histories = _loop(trainer, members, progress, time_limit, True,
+                            on_epoch=lambda hs: ppo.write_population(out, run, members, hs))
+  print(f"done: {len(members)} seeds; wrote {out}/seed<S>/ and {out}/learning_curves.png", flush=True)
   return trainer, states, histories
 
 

@@ -71,7 +71,7 @@ class Trainer:
   envs, that many envs stepped with the zero residual and as many with the policy (same episodes,
   outside the loss), whose rewards give the gain over the MPC."""
 
-  def __init__(self, run: dict, env):
+  def __init__(self, run: dict, env, population: int = 0):
     from brax.envs.wrappers import training as wrappers
     from brax.training.acme import running_statistics
 
@@ -111,9 +111,13 @@ class Trainer:
     self.grad_traces = 0  # traces of the window's gradient (more than 1: a recompile)
     self.compile_info = {}
     self.reset_envs = jax.jit(self._reset_all)
-    self.actor_grad = jax.jit(self._actor_grad)
+    # population > 0: that many policies (train.apg --seeds) vmapped in one program; every input of
+    # actor_grad, learn and update then has a leading axis of that size
+    self.population = int(population)
+    vm = jax.vmap if self.population else (lambda f: f)
+    self.actor_grad = jax.jit(vm(self._actor_grad))
     self.warm_up = jax.jit(self._warm_up, static_argnums=(2, 3))
-    self.learn = jax.jit(self._learn)
+    self.learn = jax.jit(vm(self._learn))
 
   # ------------------------------------------------------------------ state
 
@@ -271,7 +275,7 @@ class Trainer:
     t1 = time.time()
     compiled = lowered.compile()
     self.compile_info = dict(trace_s=t1 - t0, compile_s=time.time() - t1, horizon=self.horizon,
-                             **_memory(compiled, int(env_state.done.shape[0])))
+                             **_memory(compiled, int(env_state.done.size)))
     return self.compile_info
 
   def update(self, ts, env_state, key):
