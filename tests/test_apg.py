@@ -30,10 +30,11 @@ def test_td_lambda_matches_reference():
       np.testing.assert_allclose(got[t, i], ref, rtol=1e-5, atol=1e-6)
 
 
-def _toy_env(nan_after: float = np.inf):
+def _toy_env(nan_after: float = np.inf, nan_from_step: int = 0):
   """A point in R^3 moved by 0.1 x action towards (0.5, 0.5, 0.5), rewarded by minus its squared distance; the
   observation is the point (padded to 23). With nan_after finite, 0 x sqrt(min(x0 - nan_after, 0)) puts a NaN in
-  the gradient (0 x inf), not in the reward, while x0 > nan_after."""
+  the gradient (0 x inf), not in the reward, while x0 > nan_after; with nan_from_step k > 0, 0 x sqrt(0 x x0)
+  does so in every step after the k-th of an episode."""
   from brax.envs import base
 
   class Reach(base.Env):
@@ -52,17 +53,21 @@ def _toy_env(nan_after: float = np.inf):
     def reset(self, rng):
       x = jax.random.uniform(rng, (3,), jnp.float32, -1.0, 1.0)
       z = jnp.float32(0.0)
-      return base.State(pipeline_state=x, obs=self._obs(x), reward=z, done=z, metrics={"reward/reach": z}, info={})
+      return base.State(pipeline_state=(x, jnp.int32(0)), obs=self._obs(x), reward=z, done=z,
+                        metrics={"reward/reach": z}, info={})
 
     def _obs(self, x):
       return jnp.concatenate([x, jnp.zeros(20, jnp.float32)])
 
     def step(self, state, action):
-      x = state.pipeline_state + 0.1 * jnp.clip(action, -1.0, 1.0)
+      x, t = state.pipeline_state
+      x, t = x + 0.1 * jnp.clip(action, -1.0, 1.0), t + 1
       r = -jnp.sum(jnp.square(x - 0.5))
       if np.isfinite(nan_after):
         r = r + 0.0 * jnp.sqrt(jnp.minimum(x[0] - nan_after, 0.0))
-      return state.replace(pipeline_state=x, obs=self._obs(x), reward=r, metrics={"reward/reach": r})
+      if nan_from_step:
+        r = r + 0.0 * jnp.sqrt(jnp.where(t > nan_from_step, 0.0 * x[0], 1.0))
+      return state.replace(pipeline_state=(x, t), obs=self._obs(x), reward=r, metrics={"reward/reach": r})
 
     def config_dict(self):
       return dict(env=dict(task="forward", mode="high"), obs_layout=list(self.obs_layout), residual_scale=[1.0] * 3)
@@ -153,7 +158,9 @@ def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
 
 
 def test_gradient_statistics_on_a_toy_env(tmp_path):
-  """Batch gradients (weights pick the envs) average to the gradient of all envs; --grad-stats writes its
+  """One program (the window of the largest horizon, the horizon traced) gives, in one run, each batch's plain
+  APG gradient of a shorter window: equal to jax.grad of that window itself, batch by batch; a non-finite
+  gradient in the steps after the horizon stays out (and is there one step later); --grad-stats writes its
   table and plot, and a second call adds its horizons."""
   from jax.flatten_util import ravel_pytree
 
@@ -164,16 +171,25 @@ def test_gradient_statistics_on_a_toy_env(tmp_path):
                                           ts.policy)
   ts = ts.replace(policy=head)
   st = trainer.reset_envs(jax.random.PRNGKey(1))
-  halves = [trainer.batch_grad(ts, st, jnp.asarray(np.arange(8) // 4 == k, jnp.float32), 3)[1] for k in (0, 1)]
-  loss, g_all = trainer.batch_grad(ts, st, jnp.ones(8), 3)
-  full = jax.grad(lambda p: jnp.mean(trainer.window(p, ts.normalizer, ts.target_value, st, 3, critic=False)[0]))
-  np.testing.assert_allclose(g_all, ravel_pytree(full(ts.policy))[0], rtol=1e-5, atol=1e-8)
-  np.testing.assert_allclose((halves[0] + halves[1]) / 2, g_all, rtol=1e-4, atol=1e-7)
-  assert loss.shape == (8,) and not np.allclose(halves[0], halves[1])
+  group = jnp.asarray(np.arange(8) // 2, jnp.int32)  # 4 batches of 2 envs
+  for h in (2, 3):
+    loss, g = trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(h))
+    ref = [ravel_pytree(jax.grad(lambda p, b=b: jnp.mean(
+        trainer.window(p, ts.normalizer, ts.target_value, st, h, critic=False)[0][2 * b:2 * b + 2]))(ts.policy))[0]
+           for b in range(4)]
+    np.testing.assert_allclose(g, np.stack(ref), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(loss, trainer.window(ts.policy, ts.normalizer, ts.target_value, st, h, critic=False)[0],
+                               rtol=1e-6)
+  assert not np.allclose(g[0], g[1])
+  nan_trainer = shac.Trainer(run, _toy_env(nan_from_step=3))
+  g3 = nan_trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(3))[1]
+  np.testing.assert_allclose(g3, trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(3))[1], rtol=1e-6)
+  assert not np.isfinite(nan_trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(4))[1]).all()
   rows = shac.grad_stats(trainer, ts, jax.random.PRNGKey(2), [2, 4], 4, tmp_path / "gs")
   shac.grad_stats(trainer, ts, jax.random.PRNGKey(2), [3], 4, tmp_path / "gs")  # a second call adds its horizon
   doc = json.loads((tmp_path / "gs" / "grad_stats.json").read_text())
   assert [r["horizon"] for r in doc["rows"]] == [2, 3, 4] and (tmp_path / "gs" / "grad_stats.png").exists()
+  assert [r["program_horizon"] for r in doc["rows"]] == [4, 3, 4]
   for r in rows:
     assert r["nonfinite_share"] == 0.0 and r["norm_mean"] > 0 and (r["batches"], r["batch_size"]) == (4, 2)
     assert r["compile_s"] >= 0 and np.isfinite(r["rel_var"]) and r["norm_mean"] >= r["mean_grad_norm"] * 0.5

@@ -19,9 +19,10 @@ continues exactly), policy.npz (the format train.ppo exports: `mjx_draco.policy.
 eval.compare evaluates it with one MJX Newton iteration too.
 
 --grad-stats H1,H2,... measures, at the initial policy (zero, or --init), the plain APG gradient of a window
-(no critic) for each horizon, once per batch of envs (--grad-batches): the gradient norm's mean and spread
-across batches, the variance it implies for one env and for all of them, the share of non-finite gradients,
-trace and compile times and the compiled program's memory (per env); it writes grad_stats.json and
+(no critic) for each horizon and each batch of envs (--grad-batches), all horizons through one program (the
+window of the largest, the horizon traced; one run per horizon gives every batch's gradient): the gradient
+norm's mean and spread across batches, the variance it implies for one env and for all of them, the share of
+non-finite gradients, trace and compile times and the program's memory (per env); it writes grad_stats.json and
 grad_stats.png to --out (calls with other horizons add to the table). On a 2-core CPU its program can stall
 after compiling (no CPU used; docs/PERF.md, "A known CPU problem"): run it under `taskset -c 0`.
 """

@@ -165,22 +165,40 @@ class Trainer:
     pipeline = jax.tree_util.tree_map(where, state.info["first_pipeline_state"], state.pipeline_state)
     return state.replace(pipeline_state=pipeline, obs=where(state.info["first_obs"], state.obs)), pre_obs
 
-  def window(self, policy, norm, target_value, env_state, horizon=None, critic=True):
+  def window(self, policy, norm, target_value, env_state, horizon=None, critic=True, until=None, per_env=False):
     """Roll the envs over one window; returns (per-env actor losses (train envs), (env states, data)).
 
     Per env: -(1/H) sum over the window's episode pieces of sum_t gamma^t r_t + gamma^(t+1) V(s_{t+1}) at
-    the piece's end (V = 0 after a termination; without `critic` V = 0 everywhere: plain APG)."""
+    the piece's end (V = 0 after a termination; without `critic` V = 0 everywhere: plain APG).
+
+    For --grad-stats (plain APG only): `until` (traced, <= horizon) makes the loss that of a window of `until`
+    steps (H = until; the steps after it are run but cut from the gradient: their rewards count 0 and their
+    states and actions are stop_gradient, selected by `where`, so a non-finite value there cannot leak in),
+    and `per_env` takes policy params with a leading axis of envs (each env acts with its own copy)."""
     h = horizon or self.horizon
     n = self.n_envs
     kind = self.kind[:, None]
+    if until is not None and critic:
+      raise ValueError("window(until=...) is the plain APG loss (critic=False)")
+    act = (jax.vmap(lambda p, o: self.act(norm, p, o)) if per_env else lambda p, o: self.act(norm, p, o))
 
-    def body(carry, _):
+    def cut(live, tree):  # tree where live, else tree with its gradient stopped
+      return jax.tree_util.tree_map(lambda x: jnp.where(live, x, jax.lax.stop_gradient(x)), tree)
+
+    def body(carry, t):
       st, gam, acc = carry
-      a = self.act(norm, policy, st.obs)
+      live = True if until is None else t < until
+      if until is not None:
+        st = cut(live, st)
+      a = act(policy, st.obs)
+      if until is not None:
+        a = cut(live, a)
       if self.n_probe:  # probes: the zero residual and the policy outside the loss
         a = jnp.where(kind == 0, a, jnp.where(kind == 1, 0.0, jax.lax.stop_gradient(a)))
       nst, pre_obs = self.step(st, a)
       r = nst.reward * self.run["apg"]["reward_scaling"]
+      if until is not None:
+        r = jnp.where(live, r, 0.0)
       done = nst.done
       term = done * (1.0 - nst.info["truncation"])
       v = self.nets.value_network.apply(norm, target_value, pre_obs) if critic else jnp.zeros_like(r)
@@ -196,9 +214,9 @@ class Trainer:
 
     n_all = env_state.done.shape[0]
     init = (env_state, jnp.ones((n_all,)), jnp.zeros((n_all,)))
-    (env_state, _, _), tr = jax.lax.scan(body, init, (), length=h)
+    (env_state, _, _), tr = jax.lax.scan(body, init, jnp.arange(h))
     ends = tr["done"].at[-1].set(1.0)
-    loss = -jnp.sum((tr["ret"] * ends)[:, :n], axis=0) / h
+    loss = -jnp.sum((tr["ret"] * ends)[:, :n], axis=0) / (h if until is None else until)
     return loss, (jax.lax.stop_gradient(env_state), jax.tree_util.tree_map(jax.lax.stop_gradient, tr))
 
   def _actor_grad(self, ts, env_state):
@@ -301,17 +319,24 @@ class Trainer:
 
     return jax.lax.scan(body, env_state, jnp.arange(hi))[0]
 
-  def batch_grad(self, ts, env_state, weights, horizon: int):
-    """(per-env plain-APG losses (N,), the flat gradient (P,) of their weights-weighted mean) of a window of
-    `horizon` steps; weights (N,) pick a batch of envs (the same program for every batch)."""
+  def batch_grads(self, ts, env_state, group, n_batches: int, horizon: int, until):
+    """(per-env plain-APG losses (N,), the flat gradients (n_batches, P) of each batch's mean loss) of a window
+    of `until` steps (traced, <= horizon: every horizon up to `horizon` runs this one program); group (N,)
+    puts each env in a batch. One pass gives every batch's gradient: each batch acts with its own copy of the
+    policy params, and the gradient of the sum of the batch means w.r.t. copy b is batch b's gradient."""
     from jax.flatten_util import ravel_pytree
 
-    def f(p):
-      loss, _ = self.window(p, ts.normalizer, ts.target_value, env_state, horizon=horizon, critic=False)
-      return jnp.sum(weights * loss) / jnp.sum(weights), loss
+    copies = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n_batches,) + x.shape), ts.policy)
+    size = jax.ops.segment_sum(jnp.ones_like(group, jnp.float32), group, n_batches)
 
-    g, loss = jax.grad(f, has_aux=True)(ts.policy)
-    return loss, ravel_pytree(g)[0]
+    def f(c):
+      per_env = jax.tree_util.tree_map(lambda x: x[group], c)
+      loss, _ = self.window(per_env, ts.normalizer, ts.target_value, env_state, horizon=horizon, critic=False,
+                            until=until, per_env=True)
+      return jnp.sum(jax.ops.segment_sum(loss, group, n_batches) / size), loss
+
+    g, loss = jax.grad(f, has_aux=True)(copies)
+    return loss, jax.vmap(lambda t: ravel_pytree(t)[0])(g)
 
 
 def grad_summary(g: np.ndarray, batch_size: int) -> dict:
@@ -350,17 +375,18 @@ def _memory(compiled, n_envs: int) -> dict:
 
 def grad_stats(trainer, ts, key, horizons, n_batches: int, out: pathlib.Path) -> list:
   """Gradient health at the policy of `ts` for each horizon: the envs are reset and walked out of the initial
-  balance with the zero residual (to spread phases of a footstep); then each horizon's window gradient is traced
-  and compiled (times printed), and run once per batch of envs (n_batches disjoint batches, the same program:
-  the training's window without the critic) and summarised (`grad_summary`). Writes grad_stats.json (merged
-  with the other horizons of an earlier call on the same device, env and batch count) and grad_stats.png to
-  `out`; returns the rows."""
+  balance with the zero residual (to spread phases of a footstep); then one program, the window of the largest
+  horizon with the horizon as a traced input (`Trainer.batch_grads`), is traced and compiled (times printed)
+  and run once per horizon, giving the gradient of each of n_batches disjoint batches of envs in that one run
+  (summarised by `grad_summary`; the program's time and memory are those of the largest horizon). Writes
+  grad_stats.json (merged with the other horizons of an earlier call on the same device, env and batch count)
+  and grad_stats.png to `out`; returns the rows."""
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
   env, n = trainer.env, trainer.n_envs
   if trainer.n_probe or not 1 <= n_batches <= n:
     raise ValueError(f"grad_stats needs no probe envs and 1 <= batches <= envs ({n}), got {n_batches}")
-  groups = np.array_split(np.arange(n), n_batches)
+  group = jnp.asarray(np.arange(n) * n_batches // n, jnp.int32)  # n_batches contiguous batches, sizes differ by <= 1
   k_env, k_warm = jax.random.split(key)
   lo = int(np.ceil(env.ctrl.cfg.balance_time / env.dt_plan)) + 2
   hi = lo + int(np.ceil(env.ctrl.cfg.t_s / env.dt_plan))
@@ -368,32 +394,32 @@ def grad_stats(trainer, ts, key, horizons, n_batches: int, out: pathlib.Path) ->
   env_state = jax.block_until_ready(trainer.warm_up(trainer.reset_envs(k_env), k_warm, lo, hi))
   print(f"grad-stats: {n} envs walked {lo}-{hi} steps with the zero residual in {time.time() - t0:.1f} s "
         f"(compile included) on {jax.devices()[0].device_kind}", flush=True)
+  h_max = max(horizons)
+  fn = jax.jit(lambda ts, st, until: trainer.batch_grads(ts, st, group, n_batches, h_max, until))
+  t0 = time.time()
+  lowered = fn.lower(ts, env_state, jnp.int32(h_max))
+  t_trace = time.time() - t0
+  t0 = time.time()
+  compiled = lowered.compile()
+  t_compile = time.time() - t0
+  mem = _memory(compiled, n)
+  print(f"window of {h_max} steps, the horizon traced: trace {t_trace:.1f} s, compile {t_compile:.1f} s"
+        + (f", {mem['per_env_mib']:.2f} MiB/env (temp {mem['temp_mib']:.0f} MiB)" if mem else ""), flush=True)
   rows = []
   for h in horizons:
-    fn = jax.jit(lambda ts, st, w, h=h: trainer.batch_grad(ts, st, w, h))
-    w0 = jnp.ones((n,), jnp.float32)
     t0 = time.time()
-    lowered = fn.lower(ts, env_state, w0)
-    t_trace = time.time() - t0
-    t0 = time.time()
-    compiled = lowered.compile()
-    t_compile = time.time() - t0
-    t0 = time.time()
-    res = [jax.block_until_ready(compiled(ts, env_state, jnp.asarray(np.isin(np.arange(n), gr), jnp.float32)))
-           for gr in groups]
-    t_run = (time.time() - t0) / len(groups)
-    loss = np.asarray(res[0][0])
-    row = dict(horizon=h, trace_s=t_trace, compile_s=t_compile, run_s=t_run, return_mean=float(-np.mean(loss) * h),
-               **_memory(compiled, n), **grad_summary(np.stack([np.asarray(r[1]) for r in res]), n // n_batches))
+    loss, g = jax.block_until_ready(compiled(ts, env_state, jnp.int32(h)))
+    t_run = time.time() - t0
+    row = dict(horizon=h, program_horizon=h_max, trace_s=t_trace, compile_s=t_compile, run_s=t_run,
+               return_mean=float(-np.mean(np.asarray(loss)) * h), **mem, **grad_summary(np.asarray(g), n // n_batches))
     stats = jax.devices()[0].memory_stats() or {}
     if "peak_bytes_in_use" in stats:
       row["device_peak_mib"] = stats["peak_bytes_in_use"] / 2**20  # of the process so far
     rows.append(row)
-    mem = f", {row['per_env_mib']:.2f} MiB/env (temp {row['temp_mib']:.0f} MiB)" if "per_env_mib" in row else ""
-    print(f"H={h}: trace {t_trace:.1f} s, compile {t_compile:.1f} s, {t_run:.2f} s per window{mem}; batch |g| "
-          f"{row.get('norm_mean', np.nan):.3g} +- {row.get('norm_std', np.nan):.3g} ({len(groups)} batches of "
-          f"{n // n_batches}), |mean g| {row.get('mean_grad_norm', np.nan):.3g}, Var/|g|^2 per env "
-          f"{row.get('rel_var', np.nan) * (n // n_batches):.3g}, non-finite {row['nonfinite_share']:.3f}", flush=True)
+    print(f"H={h}: {t_run:.2f} s (window of {h_max}); batch |g| {row.get('norm_mean', np.nan):.3g} +- "
+          f"{row.get('norm_std', np.nan):.3g} ({n_batches} batches of {n // n_batches}), |mean g| "
+          f"{row.get('mean_grad_norm', np.nan):.3g}, Var/|g|^2 per env {row.get('rel_var', np.nan) * (n // n_batches):.3g}, "
+          f"non-finite {row['nonfinite_share']:.3f}", flush=True)
   device = jax.devices()[0].device_kind
   path = out / "grad_stats.json"
   if path.exists():  # horizons measured before (same device, envs, batches) stay: several calls fill one table
@@ -403,7 +429,8 @@ def grad_stats(trainer, ts, key, horizons, n_batches: int, out: pathlib.Path) ->
   doc = dict(device=device, envs=n, batches=n_batches, warm_up=[lo, hi], rows=rows,
              written=time.strftime("%Y-%m-%d %H:%M:%S"),
              loss="per env: -(1/H) sum_t gamma^t r_t over the window, no critic (plain APG); gradient w.r.t. the "
-                  "actor params of its mean over a batch of envs")
+                  "actor params of its mean over a batch of envs; every horizon of one call runs one program, "
+                  "the window of the largest (program_horizon) with the horizon traced")
   tmp = out / "grad_stats.json.tmp"
   tmp.write_text(json.dumps(doc, indent=1))
   os.replace(tmp, path)
