@@ -146,6 +146,37 @@ def test_seeds_share_one_compiled_window_and_resume(tmp_path):
     _toy_run(tmp_path / "x", "--seeds", "1,1")
 
 
+def test_a_signal_stops_the_seeds_after_the_epoch_checkpointed(tmp_path, capsys):
+  """SIGTERM (what `timeout` sends) while --seeds trains: every seed stops after the epoch in flight, all at the
+  same epoch, checkpointed, and the folder resumes to the target."""
+  import os
+  import signal
+
+  from train import shac
+
+  env = _toy_env()
+  run = _toy_run(tmp_path, "--seeds", "0,1", "--timesteps", "640")
+  calls = []
+  update = shac.Trainer.update
+
+  def spy(self, *a):
+    calls.append(1)
+    if len(calls) == 7:  # in the second epoch (5 updates an epoch)
+      os.kill(os.getpid(), signal.SIGTERM)
+    return update(self, *a)
+
+  shac.Trainer.update = spy
+  try:
+    _, states, hists = apg.train_seeds(run, progress=False, env=env)
+  finally:
+    shac.Trainer.update = update
+  assert [ppo.env_steps(t) for t in states] == [320, 320] and [len(h) for h in hists] == [2, 2]
+  assert "stopped by signal SIGTERM at 320 env steps" in capsys.readouterr().out
+  again = apg.resolve(apg.parse_args(["--resume", "--out", str(tmp_path / "run")]))
+  _, states2, hists2 = apg.train_seeds(again, progress=False, env=env)
+  assert [ppo.env_steps(t) for t in states2] == [640, 640] and [len(h) for h in hists2] == [4, 4]
+
+
 def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
   env = _toy_env(nan_after=-2.0)  # x0 > -2 always: every window's gradient is NaN, its rewards are finite
   run = _toy_run(tmp_path, "--timesteps", "320")

@@ -440,6 +440,7 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
     t_start = time.time()
   split = jax.vmap(jax.random.split) if pop else jax.random.split
   epoch, stop, t_saved, n = epoch0, "", time.time(), steps0[0]
+  signals = ppo._StopRequest()  # SIGTERM / SIGINT: stop after the epoch in flight, checkpointed
   while n < run["timesteps"] and not stop:
     t0 = time.time()
     stats = []
@@ -479,6 +480,7 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
       print(f"epoch {epoch}: {n} steps, " + "; ".join(msgs), flush=True)
     if time_limit is not None and time.time() - t_start + dt > time_limit:
       stop = f"--time-limit {time_limit:g} s"
+    stop = signals.reason or stop
     if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
       host_env = jax.device_get(env_state)
       for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
@@ -488,6 +490,7 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
       if on_epoch is not None:
         on_epoch(histories)
       t_saved = time.time()
+  signals.restore()
   if bar is not None:
     bar.close()
   states = [_member(ts, i) for i in range(len(members))] if pop else [ts]

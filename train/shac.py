@@ -418,8 +418,8 @@ def grad_stats(trainer, ts, key, horizons, n_batches: int, out: pathlib.Path) ->
     rows.append(row)
     print(f"H={h}: {t_run:.2f} s (window of {h_max}); batch |g| {row.get('norm_mean', np.nan):.3g} +- "
           f"{row.get('norm_std', np.nan):.3g} ({n_batches} batches of {n // n_batches}), |mean g| "
-          f"{row.get('mean_grad_norm', np.nan):.3g}, Var/|g|^2 per env {row.get('rel_var', np.nan) * (n // n_batches):.3g}, "
-          f"non-finite {row['nonfinite_share']:.3f}", flush=True)
+          f"{row.get('mean_grad_norm', np.nan):.3g}, Var/|g|^2 per env "
+          f"{row.get('rel_var', np.nan) * (n // n_batches):.3g}, non-finite {row['nonfinite_share']:.3f}", flush=True)
   device = jax.devices()[0].device_kind
   path = out / "grad_stats.json"
   if path.exists():  # horizons measured before (same device, envs, batches) stay: several calls fill one table
