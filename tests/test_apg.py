@@ -148,14 +148,15 @@ def test_seeds_share_one_compiled_window_and_resume(tmp_path):
 
 def test_a_signal_stops_the_seeds_after_the_epoch_checkpointed(tmp_path, capsys):
   """SIGTERM (what `timeout` sends) while --seeds trains: every seed stops after the epoch in flight, all at the
-  same epoch, checkpointed, and the folder resumes to the target."""
+  same epoch, checkpointed, and the folder resumes to the target; with --no-ckpt-envs the checkpoints hold no
+  env states and the resume says it starts new episodes."""
   import os
   import signal
 
   from train import shac
 
   env = _toy_env()
-  run = _toy_run(tmp_path, "--seeds", "0,1", "--timesteps", "640")
+  run = _toy_run(tmp_path, "--seeds", "0,1", "--timesteps", "640", "--no-ckpt-envs")
   calls = []
   update = shac.Trainer.update
 
@@ -175,6 +176,7 @@ def test_a_signal_stops_the_seeds_after_the_epoch_checkpointed(tmp_path, capsys)
   again = apg.resolve(apg.parse_args(["--resume", "--out", str(tmp_path / "run")]))
   _, states2, hists2 = apg.train_seeds(again, progress=False, env=env)
   assert [ppo.env_steps(t) for t in states2] == [640, 640] and [len(h) for h in hists2] == [4, 4]
+  assert capsys.readouterr().out.count(ppo.NEW_EPISODES) == 2  # one line per seed
 
 
 def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):

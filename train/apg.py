@@ -205,6 +205,7 @@ def resolve(args):
   return dict(algo="apg", task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps),
               seed=seeds[0], seeds=seeds, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,
               epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
+              ckpt_envs=args.ckpt_envs,
               apg=apg, init=args.init, demo=demo,
               resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
               solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches,
@@ -482,10 +483,10 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
       stop = f"--time-limit {time_limit:g} s"
     stop = signals.reason or stop
     if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
-      host_env = jax.device_get(env_state)
+      host_env = jax.device_get(env_state) if run.get("ckpt_envs", True) else None
       for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
         ts_i, key_i = (_member(ts, i), _member(key, i)) if pop else (ts, key)
-        ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=_member(host_env, i) if pop else host_env)
+        ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=_member(host_env, i) if pop and host_env is not None else host_env)
         write_outputs(out, m, trainer, ts_i, histories[i])
       if on_epoch is not None:
         on_epoch(histories)

@@ -286,7 +286,7 @@ def resolve(args):
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ppo=ppo, demo=demo, resume=False,
+              ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo, resume=False,
               devices=n_dev, stagger=bool(args.stagger),
               ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt),
               solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
@@ -438,7 +438,8 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
       stop.reason = f"--time-limit {time_limit:g} s"
     final = n >= run["timesteps"] or bool(stop.reason)
     if checkpoint_due(run, epoch, time.time() - t_saved) or final:
-      _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, env=jax.device_get(env_state))
+      _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories,
+                env=jax.device_get(env_state) if run.get("ckpt_envs", True) else None)
       t_saved = time.time()
   if bar is not None:
     bar.close()

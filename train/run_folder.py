@@ -128,6 +128,10 @@ def add_checkpoint_args(p):
                  help=f"with --ckpt-every 0: checkpoint after the first epoch that ends this many seconds after "
                       f"the last checkpoint (default {CKPT_SECONDS:g}); the end of a run and a stop by signal or "
                       f"--time-limit are always checkpointed")
+  p.add_argument("--no-ckpt-envs", dest="ckpt_envs", action="store_false",
+                 help="checkpoints hold no env states (they take about 0.1 MiB an env; without them a checkpoint "
+                      "is the networks and optimiser states, small enough to carry a run to another machine); "
+                      "--resume then continues the training state with new episodes")
 
 
 def checkpoint_due(run: dict, epoch: int, since_last: float) -> bool:
