@@ -486,7 +486,8 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
       host_env = jax.device_get(env_state) if run.get("ckpt_envs", True) else None
       for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
         ts_i, key_i = (_member(ts, i), _member(key, i)) if pop else (ts, key)
-        ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=_member(host_env, i) if pop and host_env is not None else host_env)
+        env_i = _member(host_env, i) if pop and host_env is not None else host_env
+        ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=env_i)
         write_outputs(out, m, trainer, ts_i, histories[i])
       if on_epoch is not None:
         on_epoch(histories)

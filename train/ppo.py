@@ -286,7 +286,8 @@ def resolve(args):
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo, resume=False,
+              ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo,
+              resume=False,
               devices=n_dev, stagger=bool(args.stagger),
               ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt),
               solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
