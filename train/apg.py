@@ -418,8 +418,8 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
   prior = f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})" if run.get("residual_law") else ""
   if run.get("components") and len(run["components"]) < 3:
     prior += f" (acting on {','.join(run['components'])} only)"
-  who = (f"seeds {','.join(str(m['seed']) for m in members)} vmapped in one program, each" if pop else "")
-  print(f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) {who} with {c['num_envs']} envs"
+  who = f"seeds {','.join(str(m['seed']) for m in members)} vmapped in one program, each " if pop else ""
+  print(f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) {who}with {c['num_envs']} envs"
         f"{f' + {2 * trainer.n_probe} probe envs' if trainer.n_probe else ''}, horizon {c['horizon']} "
         f"({trainer.steps_per_update} env steps/update), {epoch_updates} updates/epoch, init {run['init']}; "
         f"target {run['timesteps']} env steps -> {', '.join(map(str, outs))}", flush=True)
