@@ -117,10 +117,19 @@ SOLVER_KEYS = ("solver_iterations", "solver_ls_iterations", "differentiable")
 
 def dynamics(env_config: dict, physics: str = "trained") -> dict:
   """env.make overrides for a policy's exported env config: env.dynamics_overrides, without its MJX solver settings
-  for physics 'model' (the model's own solver)."""
+  for physics 'model' (the model's own solver) and with the WBC's default kernel for its matrix products (the
+  differentiable env records 'dot', since the Pallas kernel has no reverse-mode rule: the same product)."""
+  import dataclasses
+
+  from mjx_draco import controller
+
   over = env_mod.dynamics_overrides(env_config)
   if physics == "model":
     over = {k: v for k, v in over.items() if k not in SOLVER_KEYS}
+    c = over.get("ctrl_cfg")
+    if c is not None:
+      kernel = controller.ControllerConfig().wbc_cfg.matvec
+      over["ctrl_cfg"] = dataclasses.replace(c, wbc_cfg=dataclasses.replace(c.wbc_cfg, matvec=kernel))
   return over
 
 

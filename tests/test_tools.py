@@ -222,14 +222,19 @@ def test_negative_lists_reach_their_flags():
 
 
 def test_compare_model_physics_drops_only_the_solver():
-  """eval.compare --physics model: a policy trained in train.apg's solver settings (one Newton iteration) runs in
-  the physics of a train.ppo policy with the same controller, law and action components; 'trained' keeps them."""
+  """eval.compare --physics model: a policy trained in train.apg's solver settings (one Newton iteration, the WBC's
+  'dot' kernel) runs in the physics of a train.ppo policy with the same controller, law and action components;
+  'trained' keeps them; a policy of another controller stays apart."""
   from eval import compare
   ppo_like = dict(env=dict(residual_law=[0.0, 0.0, 0.05, 0.45], action_components=["x"]),
                   ctrl=dict(residual_box="none"))
-  apg_like = dict(ppo_like, env=dict(ppo_like["env"], differentiable=True, solver_iterations=1, solver_ls_iterations=4))
+  apg_like = dict(env=dict(ppo_like["env"], differentiable=True, solver_iterations=1, solver_ls_iterations=4),
+                  ctrl=dict(residual_box="none", wbc_cfg=dict(matvec="dot")))
   trained, model = compare.dynamics(apg_like, "trained"), compare.dynamics(apg_like, "model")
   assert trained["differentiable"] and trained["solver_iterations"] == 1 and trained["solver_ls_iterations"] == 4
+  assert trained["ctrl_cfg"].wbc_cfg.matvec == "dot" and model["ctrl_cfg"].wbc_cfg.matvec == "auto"
+  other = dict(apg_like, ctrl=dict(apg_like["ctrl"], mpc_cfg=dict(u_x_max=0.3)))
+  assert compare.dynamics(other, "model") != model
   assert model == compare.dynamics(ppo_like, "model") == compare.dynamics(ppo_like, "trained") != trained
   assert model["action_components"] == ("x",) and model["residual_law"] == [0.0, 0.0, 0.05, 0.45]
   assert compare.parse_args(["--policy", "p.npz", "--out", "x", "--physics", "model"]).physics == "model"
