@@ -26,6 +26,7 @@ same episodes.
 """
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -38,8 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from eval import rollout
+from mjx_draco import controller, geometry, tasks
 from mjx_draco import env as env_mod
-from mjx_draco import geometry, tasks
 from mjx_draco import policy as pol
 from mjx_draco.config import glue_negative_lists, make_out
 
@@ -119,10 +120,6 @@ def dynamics(env_config: dict, physics: str = "trained") -> dict:
   """env.make overrides for a policy's exported env config: env.dynamics_overrides, without its MJX solver settings
   for physics 'model' (the model's own solver) and with the WBC's default kernel for its matrix products (the
   differentiable env records 'dot', since the Pallas kernel has no reverse-mode rule: the same product)."""
-  import dataclasses
-
-  from mjx_draco import controller
-
   over = env_mod.dynamics_overrides(env_config)
   if physics == "model":
     over = {k: v for k, v in over.items() if k not in SOLVER_KEYS}

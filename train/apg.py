@@ -384,19 +384,13 @@ def _start(m: dict, trainer):
   return ts, key, epoch0, env_state, mgr, ppo.load_history(out, ppo.env_steps(ts))
 
 
-def _stack(trees: list):
-  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
-
-
-def _member(tree, i: int):
-  return jax.tree_util.tree_map(lambda x: x[i], tree)
-
-
 def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compile: bool, on_epoch=None):
   """Train the members (one run, or the seeds of --seeds vmapped in one program when trainer.population) to
   their timesteps; each member keeps its own folder, metrics, TensorBoard, checkpoints and outputs. Returns
   ([training state], [history])."""
   from tensorboardX import SummaryWriter
+
+  from train.trainer import member, stack
 
   t_start = time.time()
   pop = trainer.population > 0
@@ -408,7 +402,7 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
   outs = [pathlib.Path(m["out"]) for m in members]
   mgrs, histories = [s[4] for s in starts], [s[5] for s in starts]
   epoch0 = starts[0][2]
-  ts, key, env_state = ((_stack([s[i] for s in starts]) for i in (0, 1, 3)) if pop else
+  ts, key, env_state = ((stack([s[i] for s in starts]) for i in (0, 1, 3)) if pop else
                         (starts[0][0], starts[0][1], starts[0][3]))
   run = members[0]
   n_updates = -(-run["timesteps"] // trainer.steps_per_update)
@@ -456,9 +450,9 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
     peak = (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
     msgs = []
     for i, (m, out, tb) in enumerate(zip(members, outs, tbs)):
-      ts_i = _member(ts, i) if pop else ts
+      ts_i = member(ts, i) if pop else ts
       n = ppo.env_steps(ts_i)
-      row = epoch_row([_member(s, i) for s in stats] if pop else stats, trainer)
+      row = epoch_row([member(s, i) for s in stats] if pop else stats, trainer)
       row.update(env_steps=n, epoch=epoch, sps=epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
       if peak is not None:
         row["device_peak_mib"] = peak / 2**20
@@ -485,8 +479,8 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
     if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
       host_env = jax.device_get(env_state) if run.get("ckpt_envs", True) else None
       for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
-        ts_i, key_i = (_member(ts, i), _member(key, i)) if pop else (ts, key)
-        env_i = _member(host_env, i) if pop and host_env is not None else host_env
+        ts_i, key_i = (member(ts, i), member(key, i)) if pop else (ts, key)
+        env_i = member(host_env, i) if pop and host_env is not None else host_env
         ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=env_i)
         write_outputs(out, m, trainer, ts_i, histories[i])
       if on_epoch is not None:
@@ -495,7 +489,7 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
   signals.restore()
   if bar is not None:
     bar.close()
-  states = [_member(ts, i) for i in range(len(members))] if pop else [ts]
+  states = [member(ts, i) for i in range(len(members))] if pop else [ts]
   if epoch == epoch0:  # nothing left to do (resumed a finished run)
     for m, out, ts_i, h in zip(members, outs, states, histories):
       write_outputs(out, m, trainer, ts_i, h)

@@ -37,7 +37,6 @@ import time
 import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from mjx_draco.config import make_out
@@ -64,6 +63,7 @@ from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and t
   write_population,
 )
 from train.trainer import AXIS, Trainer, env_overrides, epoch_metrics, member_runs, stagger_reset  # noqa: F401
+from train.trainer import stack as stack_trees
 
 CPU_DEMO = dict(envs=16, timesteps=16384)
 
@@ -341,7 +341,7 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
   t_start = time.time()
   trainer = Trainer(run, env=env)
   mjx_draco.compat.warn_cpu_stall(trainer.pop * (trainer.n_envs + 2 * trainer.n_probe), "train.ppo")
-  stack = (lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)) if pop > 1 else (lambda xs: xs[0])
+  stack = stack_trees if pop > 1 else (lambda xs: xs[0])
   keys = [jax.random.split(jax.random.PRNGKey(m["seed"])) for m in members]  # (init, loop) per policy
   ts = trainer.init_state(stack([k[0] for k in keys]))
   key = stack([k[1] for k in keys])

@@ -27,6 +27,17 @@ def member_runs(run: dict) -> list:
   return [dict(run, seed=k, seeds=[k], out=str(out / f"seed{k}"), population=str(out)) for k in seeds]
 
 
+def stack(trees: list):
+  """Pytrees of one layout stacked on a new leading (policy) axis."""
+  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def member(tree, k: int):
+  """Slice k of the leading (policy) axis of a pytree (of arrays or of jax.ShapeDtypeStructs)."""
+  return jax.tree_util.tree_map(
+      lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x[k], tree)
+
+
 def env_overrides(run: dict) -> dict:
   """env.make overrides of a run: episode length, RL-only prior, controller, reward and MJX solver (runs
   written before --ctrl / --reward / --mjx-iterations existed give the defaults)."""
@@ -296,10 +307,7 @@ class Trainer:
 
   def member(self, tree, k: int):
     """Policy k's slice of a population pytree (the tree itself for one seed)."""
-    if self.pop == 1:
-      return tree
-    return jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x[k], tree)
+    return tree if self.pop == 1 else member(tree, k)
 
   def epoch(self, ts, env_state, key):
     """One compiled epoch; (training state, env states, stats), stats un-replicated (with several seeds every
