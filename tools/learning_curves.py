@@ -103,7 +103,7 @@ def plot(res: dict, metric: str, path: pathlib.Path):
     ax.grid(alpha=0.3)
   axes[0].set_title("mean and range over seeds")
   axes[1].set_title("each seed")
-  axes[0].legend()
+  axes[0].legend(loc="upper left", fontsize="small")
   fig.tight_layout()
   fig.savefig(path, dpi=110)
   plt.close(fig)
