@@ -42,6 +42,7 @@ import numpy as np
 from mjx_draco.config import make_out
 from train import ppo
 from train.run_folder import _save_fig
+from train.trainer import member, member_runs, stack
 
 CPU_DEMO = dict(envs=4, timesteps=1024, horizon=8)
 DEFAULTS = dict(horizon=32, learning_rate=1e-3, critic_learning_rate=5e-4, grad_clip=1.0, discounting=0.99,
@@ -390,10 +391,12 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
   ([training state], [history])."""
   from tensorboardX import SummaryWriter
 
-  from train.trainer import member, stack
-
   t_start = time.time()
   pop = trainer.population > 0
+
+  def part(tree, i):  # member i's slice of a stacked pytree (the tree itself for one run)
+    return member(tree, i) if pop else tree
+
   starts = [_start(m, trainer) for m in members]
   steps0 = [ppo.env_steps(s[0]) for s in starts]
   if len(set(steps0)) > 1:
@@ -450,9 +453,9 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
     peak = (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
     msgs = []
     for i, (m, out, tb) in enumerate(zip(members, outs, tbs)):
-      ts_i = member(ts, i) if pop else ts
+      ts_i = part(ts, i)
       n = ppo.env_steps(ts_i)
-      row = epoch_row([member(s, i) for s in stats] if pop else stats, trainer)
+      row = epoch_row([part(s, i) for s in stats], trainer)
       row.update(env_steps=n, epoch=epoch, sps=epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
       if peak is not None:
         row["device_peak_mib"] = peak / 2**20
@@ -479,9 +482,8 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
     if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
       host_env = jax.device_get(env_state) if run.get("ckpt_envs", True) else None
       for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
-        ts_i, key_i = (member(ts, i), member(key, i)) if pop else (ts, key)
-        env_i = member(host_env, i) if pop and host_env is not None else host_env
-        ppo.save_checkpoint(mgr, epoch, ts_i, key_i, env=env_i)
+        ts_i = part(ts, i)
+        ppo.save_checkpoint(mgr, epoch, ts_i, part(key, i), env=part(host_env, i))
         write_outputs(out, m, trainer, ts_i, histories[i])
       if on_epoch is not None:
         on_epoch(histories)
@@ -489,7 +491,7 @@ def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compil
   signals.restore()
   if bar is not None:
     bar.close()
-  states = [member(ts, i) for i in range(len(members))] if pop else [ts]
+  states = [part(ts, i) for i in range(len(members))]
   if epoch == epoch0:  # nothing left to do (resumed a finished run)
     for m, out, ts_i, h in zip(members, outs, states, histories):
       write_outputs(out, m, trainer, ts_i, h)
@@ -526,7 +528,6 @@ def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | 
   shows their spread. time_limit counts from the end of the compilation. Returns (trainer, [training state
   per seed], [history per seed])."""
   from train import shac
-  from train.trainer import member_runs
 
   out = pathlib.Path(run["out"])
   members = member_runs(dict(run, resume=False))
