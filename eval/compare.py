@@ -58,7 +58,9 @@ COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (de
 SETTLE_S = 1.0  # tracking is measured from this long after the command onset
 SURVIVAL_OK = 0.95
 ZERO = "zero_residual"
-EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance", "tracking_bias")  # per episode (episodes.npz)
+# per episode (episodes.npz)
+EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance", "tracking_bias", "tracking_rms")
+SPLITS = {"select": 10_000, "report": 20_000}  # held-out episode seeds: choose on one, report on the other
 LAW = "law_alone"  # the scripted law a policy was trained on top of (train.ppo --residual-law), without the policy
 
 
@@ -75,7 +77,11 @@ def parse_args(argv=None):
   p.add_argument("--out", required=True)
   p.add_argument("--commands", default=None, help="comma-separated commanded values of the task's component")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's, 1120 high / 35 low)")
-  p.add_argument("--seed", type=int, default=10_000, help="held-out seed (training draws from keys of its --seed)")
+  p.add_argument("--split", choices=tuple(SPLITS), default="select",
+                 help=f"which held-out episodes: 'select' (seed {SPLITS['select']}) to choose recipes and checkpoints "
+                      f"on, 'report' (seed {SPLITS['report']}) for the numbers reported (default select)")
+  p.add_argument("--seed", type=int, default=None, help="held-out seed, in place of --split's (training draws "
+                 "from keys of its --seed)")
   p.add_argument("--task", default=None,
                  help="evaluate on this task (default: the policies'); it must command the same component with the "
                       "same prior, e.g. forward for a forward-changing policy")
@@ -253,6 +259,38 @@ def episode_metrics(rec, draws, cmds, comp: int, mzh: float, signed: bool = Fals
   return r, survived.astype(bool), (err if signed else np.abs(err))
 
 
+def tracking_rms(rec, draws, cmds, comp: int, mzh: float):
+  """Per episode: the RMS over its footsteps of (end-of-step speed - command), over the switches from SETTLE_S after
+  the onset until a fall (forward: L_y / (m z_H) at each switch; lateral: -L_x / (m z_H) averaged over each pair of
+  switches, since L_x alternates +-main about the offset). An oscillating gait shows here and not in the bias. NaN
+  with fewer than 2 values, and for the turning task (its command is a rate over the episode)."""
+  out = np.full(len(cmds), np.nan)
+  if comp == 2:
+    return out
+  alive, t, t_on = np.asarray(rec["alive"]), np.asarray(rec["t"]), np.asarray(draws["t_on"])
+  sw, val = np.asarray(rec["switch"]), np.asarray(rec["lx" if comp == 1 else "ly"])
+  for e in range(len(out)):
+    v = val[e][alive[e] & (t[e] >= t_on[e] + SETTLE_S) & sw[e]] / mzh
+    if comp == 1:
+      v = -v[:len(v) // 2 * 2].reshape(-1, 2).mean(1)
+    if len(v) >= 2:
+      out[e] = float(np.sqrt(np.mean((v - float(cmds[e, comp])) ** 2)))
+  return out
+
+
+def seed_t_ci(diffs) -> tuple:
+  """(mean, lo, hi): the mean over seeds of per-seed mean differences and its 95 % Student-t interval over the seed
+  means (k - 1 degrees of freedom), which, unlike a bootstrap of k seeds, can reach beyond the seeds' range.
+  diffs: (seeds, episodes). NaN bounds with one seed."""
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
+  m = np.asarray(diffs, np.float64).mean(1)
+  if len(m) < 2:
+    return float(m.mean()), float("nan"), float("nan")
+  half = stats.t.ppf(0.975, len(m) - 1) * m.std(ddof=1) / np.sqrt(len(m))
+  return float(m.mean()), float(m.mean() - half), float(m.mean() + half)
+
+
 def bootstrap_ci(x, n_boot: int, rng) -> tuple:
   """(mean, lo, hi): the mean of x and its 95 % percentile-bootstrap interval."""
   x = np.asarray(x, np.float64)
@@ -262,13 +300,19 @@ def bootstrap_ci(x, n_boot: int, rng) -> tuple:
   return float(x.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
-def pooled_ci(diffs, n_boot: int, rng) -> tuple:
+def pooled_ci(diffs, n_boot: int, rng, strata: int = 1) -> tuple:
   """(mean, lo, hi) of the mean over seeds of per-seed mean differences, resampling seeds and then episodes
-  within each drawn seed. diffs: (seeds, episodes)."""
+  within each drawn seed; with `strata` > 1 the episodes are that many equal consecutive blocks (the commands,
+  command-major) and each is resampled within its block, so every resample keeps the grid's commands.
+  diffs: (seeds, episodes)."""
   d = np.asarray(diffs, np.float64)
   k, n = d.shape
   s = rng.integers(0, k, (n_boot, k))
-  e = rng.integers(0, n, (n_boot, k, n))
+  if strata > 1 and n % strata == 0:
+    w = n // strata
+    e = (rng.integers(0, w, (n_boot, k, strata, w)) + w * np.arange(strata)[:, None]).reshape(n_boot, k, n)
+  else:
+    e = rng.integers(0, n, (n_boot, k, n))
   means = d[s[..., None], e].mean((1, 2))
   return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
@@ -289,7 +333,7 @@ def frontier(values, survival) -> dict:
   return out
 
 
-def _summary(r, surv, err, stance, n_boot, rng, bias=None) -> dict:
+def _summary(r, surv, err, stance, n_boot, rng, bias=None, rms=None) -> dict:
   """One run at one command; `bias`: the signed tracking errors (measured - command), whose mean tells a slow
   policy from a fast one (the error alone does not)."""
   m, lo, hi = bootstrap_ci(r, n_boot, rng)
@@ -298,6 +342,9 @@ def _summary(r, surv, err, stance, n_boot, rng, bias=None) -> dict:
              tracking_error=float(err[fin].mean()) if fin.any() else None, episodes=int(len(r)))
   if bias is not None:
     out["tracking_bias"] = float(bias[fin].mean()) if fin.any() else None
+  if rms is not None:
+    ok = np.isfinite(rms)
+    out["tracking_rms"] = float(np.sqrt(np.mean(rms[ok] ** 2))) if ok.any() else None
   for name, sign in (("right", 1.0), ("left", -1.0)):
     sel = stance == sign
     if sel.any():
@@ -313,15 +360,7 @@ def compare(args):
   why = cross_task_error(p0.task, task)
   if why:
     _err(why)
-  over = dict(episode_length=args.episode_length) if args.episode_length else {}
-  over.update(dynamics(p0.env_config, args.physics))  # the controller (and solver) it was trained with
-  try:
-    env = env_mod.make(task, mode=p0.mode, **over)
-    p0.check_env(env.obs_layout, mode=env.cfg.mode)
-  except (ValueError, NotImplementedError) as e:
-    _err(str(e))
-  base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p0.mode,
-                                                               prior="mpc", **over)
+  env, base_env = make_envs(p0, task, args.physics, args.episode_length, _err)
   try:
     values = parse_commands(args.commands) if args.commands else DEFAULT_COMMANDS.get(task, [0.0])
   except ValueError as e:
@@ -329,12 +368,32 @@ def compare(args):
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = policy_names(pols, paths)
   law = bool(env.cfg.residual_law)  # trained on a scripted law: the law alone runs too
-  res = evaluate(env, base_env, params, names, values, args.episodes, args.seed, args.pushes, args.bootstrap,
-                 law_alone=law)
+  res = evaluate(env, base_env, params, names, values, args.episodes, episode_seed(args), args.pushes,
+                 args.bootstrap, law_alone=law)
   if law:
     res["residual_law"] = list(env.cfg.residual_law)
   return dict(policies=[str(p) for p in paths], **res, physics=args.physics, trained_tasks=[p.task for p in pols],
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
+
+
+def make_envs(p0, task: str, physics: str, episode_length: int, err=_err):
+  """(env, base_env) to evaluate policy p0 (a pol.Policy) on `task`: the env with the controller (and solver) it was
+  trained with, and the MPC-prior env of the zero residual (the same env unless p0 is an RL-only policy)."""
+  over = dict(episode_length=episode_length) if episode_length else {}
+  over.update(dynamics(p0.env_config, physics))
+  try:
+    env = env_mod.make(task, mode=p0.mode, **over)
+    p0.check_env(env.obs_layout, mode=env.cfg.mode)
+  except (ValueError, NotImplementedError) as e:
+    err(str(e))
+  base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p0.mode,
+                                                               prior="mpc", **over)
+  return env, base_env
+
+
+def episode_seed(args) -> int:
+  """The held-out episodes' seed: --seed if given, else the --split's."""
+  return args.seed if args.seed is not None else SPLITS[args.split]
 
 
 def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pushes: bool, n_boot: int,
@@ -372,7 +431,8 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
   per = {}
   for j, (rec, draws) in runs.items():
     r, surv, bias = episode_metrics(rec, draws, cmds, comp, mzh, signed=True)
-    per[j] = (r, surv, np.abs(bias), np.asarray(draws["stance"]), bias)  # as EPISODE_FIELDS
+    rms = tracking_rms(rec, draws, cmds, comp, mzh)
+    per[j] = (r, surv, np.abs(bias), np.asarray(draws["stance"]), bias, rms)  # as EPISODE_FIELDS
   rng = np.random.default_rng(seed)
   names = {**({-2: LAW} if law_alone else {}), -1: ZERO, **dict(enumerate(names))}
   refs = {"diff_vs_zero": -1, **({"diff_vs_law": -2} if law_alone else {})}  # paired differences: to what
@@ -382,16 +442,17 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
     sl = slice(c * n, (c + 1) * n)
     row = dict(command=v)
     for j, name in names.items():
-      r, surv, err, stance, bias = (x[sl] for x in per[j])
-      row[name] = _summary(r, surv, err, stance, n_boot, rng, bias)
+      r, surv, err, stance, bias, rms = (x[sl] for x in per[j])
+      row[name] = _summary(r, surv, err, stance, n_boot, rng, bias, rms)
       for key, ref in paired(j):
         m, lo, hi = bootstrap_ci(r - per[ref][0][sl], n_boot, rng)
         row[name][key] = dict(mean=m, ci=[lo, hi])
     row["seeds"] = dict(mean_return=float(np.mean([per[j][0][sl].mean() for j in range(n_pol)])),
                         survival=float(np.mean([per[j][1][sl].mean() for j in range(n_pol)])))
     for key, ref in refs.items():
-      m, lo, hi = pooled_ci(np.stack([per[j][0][sl] - per[ref][0][sl] for j in range(n_pol)]), n_boot, rng)
-      row["seeds"][key] = dict(mean=m, ci=[lo, hi])
+      d = np.stack([per[j][0][sl] - per[ref][0][sl] for j in range(n_pol)])
+      m, lo, hi = pooled_ci(d, n_boot, rng)
+      row["seeds"][key] = dict(mean=m, ci=[lo, hi], t_ci=list(seed_t_ci(d)[1:]))
     rows.append(row)
   overall = {}
   for j in [k for k in names if k != -1]:
@@ -404,8 +465,9 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
                        frontier=frontier(values, [r[ZERO]["survival"] for r in rows]))
   overall["seeds"] = dict(n=n_pol)
   for key, ref in refs.items():
-    m, lo, hi = pooled_ci(np.stack([per[j][0] - per[ref][0] for j in range(n_pol)]), n_boot, rng)
-    overall["seeds"][key] = dict(mean=m, ci=[lo, hi])
+    d = np.stack([per[j][0] - per[ref][0] for j in range(n_pol)])
+    m, lo, hi = pooled_ci(d, n_boot, rng, strata=len(values))
+    overall["seeds"][key] = dict(mean=m, ci=[lo, hi], t_ci=list(seed_t_ci(d)[1:]), stratified=True)
   unit = {0: "m/s", 1: "m/s", 2: "rad/s"}[comp]
   per_episode = {names[j]: dict(zip(EPISODE_FIELDS, x)) for j, x in per.items()}  # for eval.recipes: episodes.npz
   return dict(names=[names[i] for i in range(n_pol)], task=task, mode=env.cfg.mode, episodes_per_command=n,

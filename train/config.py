@@ -67,19 +67,70 @@ def ppo_config() -> PPOConfig:
   return PPOConfig()
 
 
-# The task-dependent part of the default recipe: train.ppo's --residual-law and --components when not given, and
-# controller overrides that come before any --ctrl (a task not listed: no law, all three components, the authors'
-# controller, the paper's action space). Forward: the MPC's remaining time follows the forward command's lag and its
-# foot box reaches 0.30 m (docs/PERF.md, "A forward-speed schedule of the MPC's remaining time"); no scripted law.
-FORWARD_RECIPE = dict(residual_law=None, components="x", ctrl=("t_extra_speed=[0.08,0.4]", "mpc_cfg.u_x_max=0.3"))
-TASK_RECIPES = {"forward": FORWARD_RECIPE, "forward-changing": FORWARD_RECIPE}
+# Named recipes: the task-dependent part of a run that is not a PPO hyperparameter of brax's, chosen by
+# `train.ppo --recipe NAME` (any flag given on the command line wins over the recipe's value). A run and its policy
+# record the recipe by name and in full (config.json "run.recipe", policy.npz "extra.run.recipe").
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+  """residual_law: 'K,B,A,V' or None (no scripted law); components: 'x,y,yaw'-style text or None (all three);
+  ctrl: ControllerConfig NAME=VALUE overrides (before --ctrl's); init_noise_std, noise_schedule: PPO's exploration
+  (PPOConfig fields); timesteps: the GPU budget (env steps per policy) when --timesteps is not given."""
+  name: str
+  residual_law: str | None = None
+  components: str | None = None
+  ctrl: tuple = ()
+  init_noise_std: float = 0.1
+  noise_schedule: str = ""
+  timesteps: int = 0
+  about: str = ""
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
 
 
-def task_recipe(task: str) -> dict:
-  """{'residual_law': 'K,B,A,V' or None, 'components': 'x,...' or None, 'ctrl': (NAME=VALUE, ...)} for a task
-  (None: no law / all three components; ctrl: --ctrl items that precede the command line's)."""
-  r = TASK_RECIPES.get(task, {})
-  return dict(residual_law=r.get("residual_law"), components=r.get("components"), ctrl=tuple(r.get("ctrl", ())))
+# The paper's setting: the authors' MPC unchanged (t_extra_speed (0, 0), the 0.25 m foot box: ControllerConfig's
+# defaults, written out here so the record is explicit), the residual on x, y and yaw, a learned exploration std from
+# 0.5 held for a footstep, trained past the 18 updates that do not reach +0.9 m/s (docs/PERF.md).
+PAPER = Recipe(name="paper", residual_law=None, components="x,y,yaw",
+               ctrl=("t_extra_speed=[0,0]", "mpc_cfg.u_x_max=0.25"), init_noise_std=0.5, timesteps=72 * 131072,
+               about="the authors' MPC unchanged, residual x, y, yaw, learned std from 0.5")
+# A retuned MPC (an ablation beside the paper's): its remaining time follows the forward command's measured lag and
+# its foot box reaches 0.30 m; the policy acts on the forward footstep only, std 0.1, 18 updates.
+TUNED = Recipe(name="tuned", residual_law=None, components="x",
+               ctrl=("t_extra_speed=[0.08,0.4]", "mpc_cfg.u_x_max=0.3"), init_noise_std=0.1, timesteps=TIMESTEPS,
+               about="MPC remaining time t_extra_speed (0.08, 0.4), 0.30 m box, residual x only, std 0.1")
+FORWARD_TASKS = ("forward", "forward-changing")
+RECIPES = {"paper": PAPER, "tuned": TUNED}
+DEFAULT_RECIPE = "paper"
+
+
+def recipe_error(name: str, task: str) -> str | None:
+  """Why recipe `name` cannot train `task` (None when it can)."""
+  if name not in RECIPES:
+    return f"unknown --recipe '{name}'; choose from {', '.join(RECIPES)}"
+  if name != "paper" and task not in FORWARD_TASKS:
+    return f"--recipe {name} is a forward-walking recipe ({', '.join(FORWARD_TASKS)}); task '{task}' has 'paper' only"
+  return None
+
+
+def get_recipe(name: str, task: str) -> Recipe:
+  """The recipe `name` for `task`: on tasks other than the forward ones 'paper' is the paper's action space on the
+  authors' controller with brax's defaults (no overrides). ValueError on an unknown name or task."""
+  why = recipe_error(name, task)
+  if why:
+    raise ValueError(why)
+  r = RECIPES[name]
+  if task not in FORWARD_TASKS:
+    r = Recipe(name=name, components="x,y,yaw", init_noise_std=r.init_noise_std, timesteps=TIMESTEPS,
+               about="the paper's action space on the authors' controller")
+  return r
+
+
+def task_recipe(task: str, name: str = DEFAULT_RECIPE) -> dict:
+  """{'residual_law': 'K,B,A,V' or None, 'components': 'x,...' or None, 'ctrl': (NAME=VALUE, ...)} of recipe `name`
+  on `task` (None: no law / all three components; ctrl: --ctrl items that precede the command line's)."""
+  r = get_recipe(name, task)
+  return dict(residual_law=r.residual_law, components=r.components, ctrl=tuple(r.ctrl))
 
 
 def noise_schedule(text: str) -> tuple[float, float] | None:

@@ -61,24 +61,27 @@ from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and t
   write_config,
   write_outputs,
   write_population,
+  write_snapshot,
 )
 from train.trainer import AXIS, Trainer, env_overrides, epoch_metrics, member_runs, stagger_reset  # noqa: F401
 from train.trainer import stack as stack_trees
 
 CPU_DEMO = dict(envs=16, timesteps=16384)
+SNAPSHOTS = 12
 
 
 def _err(msg):
   raise SystemExit(f"train.ppo: error: {msg}")
 
 
-def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None):
+def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None, recipe: str = tconfig.DEFAULT_RECIPE):
   """(residual law as a list (empty: none), action components) from --residual-law / --components, each
   falling back to `default` (a {'residual_law', 'components'} of texts, e.g. an --init policy's) or else the
-  task's recipe (train.config.task_recipe). `err(msg)` reports a bad value (train.ppo's and train.apg's _err)."""
+  recipe's for the task (train.config.task_recipe). `err(msg)` reports a bad value (train.ppo's and train.apg's
+  _err)."""
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
-  fallback = default if default is not None else tconfig.task_recipe(task)
+  fallback = default if default is not None else tconfig.task_recipe(task, recipe)
   law_text = law_arg if law_arg is not None else fallback["residual_law"]
   law = []
   if law_text is not None and law_text.strip().lower() != "none":
@@ -97,14 +100,13 @@ def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None)
   return law, comps
 
 
-def controller_overrides(task: str, items, err) -> dict:
-  """ControllerConfig overrides of a run: the task's recipe's (train.config.task_recipe) and then --ctrl's `items`,
-  which win on a name both set (--ctrl t_extra_speed=[0,0] --ctrl mpc_cfg.u_x_max=0.25 gives the forward task the
-  authors' MPC back). `err(msg)` reports a bad value."""
+def controller_overrides(task: str, items, err, recipe: str = tconfig.DEFAULT_RECIPE) -> dict:
+  """ControllerConfig overrides of a run: the recipe's for the task (train.config.task_recipe) and then --ctrl's
+  `items`, which win on a name both set. `err(msg)` reports a bad value."""
   from mjx_draco import controller  # pylint: disable=import-outside-toplevel  (MJX: not for --help)
 
   try:
-    return controller.parse_overrides([*tconfig.task_recipe(task)["ctrl"], *items])
+    return controller.parse_overrides([*tconfig.task_recipe(task, recipe)["ctrl"], *items])
   except ValueError as e:
     err(str(e))
 
@@ -114,11 +116,15 @@ def parse_args(argv=None):
   d = tconfig.ppo_config()
   p.add_argument("--envs", type=int, default=None, help="parallel envs (default 4096; 16 on a CPU-only machine)")
   p.add_argument("--task", default="forward")
+  p.add_argument("--recipe", default=tconfig.DEFAULT_RECIPE, choices=tuple(tconfig.RECIPES),
+                 help="named recipe (train.config.RECIPES): the controller, action components, exploration and "
+                      "budget a run starts from; any flag given wins over it. 'paper' (default): "
+                      f"{tconfig.PAPER.about}; 'tuned' (an ablation, forward tasks): {tconfig.TUNED.about}")
   p.add_argument("--mode", default="high", help="high (114 Hz, one MPC call) or low (one footstep)")
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
   p.add_argument("--timesteps", type=int, default=None,
-                 help=f"env steps in all (default {tconfig.TIMESTEPS} = 18 updates at 4096 envs, "
-                      f"train.config's budget; 16384 on CPU)")
+                 help=f"env steps per policy (default: the recipe's, {tconfig.PAPER.timesteps} for 'paper', "
+                      f"{tconfig.TUNED.timesteps} for 'tuned'; 16384 on CPU)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--seeds", default=None, metavar="S0,S1,...",
                  help="train one independent policy per seed in ONE compiled program (vmapped training states, "
@@ -139,12 +145,13 @@ def parse_args(argv=None):
   p.add_argument("--discounting", type=float, default=d.discounting)
   p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
-  p.add_argument("--init-noise-std", type=float, default=d.init_noise_std,
-                 help=f"initial exploration std in action units (default {d.init_noise_std}; x the residual scale)")
+  p.add_argument("--init-noise-std", type=float, default=None,
+                 help="initial exploration std in action units, x the residual scale (default: the recipe's, "
+                      f"{tconfig.PAPER.init_noise_std} for 'paper', {tconfig.TUNED.init_noise_std} for 'tuned')")
   p.add_argument("--noise", default=d.noise, choices=("footstep", "step"),
                  help=f"exploration noise held for a footstep (redrawn after each leg switch) or drawn every RL "
                       f"step as in brax (default {d.noise})")
-  p.add_argument("--noise-schedule", default=d.noise_schedule, metavar="START:END",
+  p.add_argument("--noise-schedule", default=None, metavar="START:END",
                  help="exploration std annealed linearly from START to END (action units) over --timesteps and not "
                       "learned (the paper's scheduled sigma); default: a learned std from --init-noise-std")
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per jitted epoch (0: about 1/50 of the run)")
@@ -156,8 +163,8 @@ def parse_args(argv=None):
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
                  help="ControllerConfig override, e.g. --ctrl wbc_cfg.rho_segments=1 (repeatable; recorded in the "
                       "run and the exported policy, so eval.compare / eval.rollout --policy use the same controller). "
-                      "After the task's recipe's: on the forward tasks "
-                      f"{' '.join(tconfig.FORWARD_RECIPE['ctrl'])}, which --ctrl can set back")
+                      "After the recipe's (paper: " f"{' '.join(tconfig.PAPER.ctrl)}; tuned: "
+                      f"{' '.join(tconfig.TUNED.ctrl)}), which --ctrl can set back")
   p.add_argument("--reward", action="append", default=[], metavar="NAME=VALUE",
                  help="training reward override, a tasks.RewardConfig field, e.g. --reward s_pi=0.1 (the authors' "
                       "r_pi width; repeatable; recorded in the run). Evaluations score every policy with the "
@@ -167,13 +174,11 @@ def parse_args(argv=None):
                       "term only at v_cmd >= V (tools.residual_laws' law): the env adds it to the action, so the "
                       "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
                       "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so "
-                      "probe/gain_per_step is the gain over the law). Default: the task's recipe "
-                      "(none on every task since the forward recipe's MPC models its step's lag); "
+                      "probe/gain_per_step is the gain over the law). Default: the recipe's (none in both); "
                       "'none': no law (the MPC alone under the policy)")
   p.add_argument("--components", default=None, metavar="x,y,yaw",
                  help="the residual components the policy acts on, the others held at zero (recorded in the run and "
-                      "the exported policy). Default: the task's recipe (x on the forward tasks, which command no "
-                      "lateral speed or turn; all three, the paper's, on the others); x,y,yaw: all three")
+                      "the exported policy). Default: the recipe's (paper: x,y,yaw; tuned: x)")
   p.add_argument("--cmd-tilt", type=float, default=0.0, metavar="K",
                  help="training commands drawn with density (or level probability) proportional to exp(K |x|), x "
                       "in [-1, 1] the command's place in the task's range: K 2 draws the forward task's +-0.925 m/s "
@@ -181,6 +186,12 @@ def parse_args(argv=None):
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   add_checkpoint_args(p)
+  p.add_argument("--snapshots", type=int, default=SNAPSHOTS, metavar="N",
+                 help=f"export the policy N times, evenly over --timesteps, to snapshots/policy_<env steps>.npz "
+                      f"(default {SNAPSHOTS}; 0: none), the candidates eval.select rates on held-out episodes")
+  p.add_argument("--select", action=argparse.BooleanOptionalAction, default=None,
+                 help="after training, rate every snapshot on the select split's held-out episodes (eval.select) and "
+                      "make the best one policy.npz (default: on a GPU; off on a CPU-only machine)")
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time (compile included), "
@@ -220,9 +231,15 @@ def resolve(args):
     run["resume"] = True
     return run
   cpu = jax.default_backend() == "cpu"
+  why = tconfig.recipe_error(args.recipe, args.task)
+  if why:
+    _err(why)
+  recipe = tconfig.get_recipe(args.recipe, args.task)
   demo = cpu and args.envs is None and args.timesteps is None
   envs = args.envs if args.envs is not None else (CPU_DEMO["envs"] if cpu else 4096)
-  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else tconfig.TIMESTEPS)
+  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else recipe.timesteps)
+  std = args.init_noise_std if args.init_noise_std is not None else recipe.init_noise_std
+  schedule = args.noise_schedule if args.noise_schedule is not None else recipe.noise_schedule
   if steps <= 0:
     _err(f"--timesteps must be > 0, got {steps}")
   if envs < 1:
@@ -237,10 +254,12 @@ def resolve(args):
     _err(f"--ckpt-seconds must be > 0, got {args.ckpt_seconds:g}")
   if args.episode_length < 0:
     _err(f"--episode-length must be >= 0, got {args.episode_length}")
-  if not args.init_noise_std > 0:
-    _err(f"--init-noise-std must be > 0, got {args.init_noise_std}")
+  if not std > 0:
+    _err(f"--init-noise-std must be > 0, got {std}")
+  if args.snapshots < 0:
+    _err(f"--snapshots must be >= 0, got {args.snapshots}")
   try:
-    tconfig.noise_schedule(args.noise_schedule)
+    tconfig.noise_schedule(schedule)
   except ValueError as e:
     _err(str(e))
   if (args.batch_size is None) != (args.num_minibatches is None):
@@ -265,9 +284,9 @@ def resolve(args):
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
   from mjx_draco import config  # pylint: disable=import-outside-toplevel
 
-  law, comps = action_space(args.task, args.residual_law, args.components, _err)
+  law, comps = action_space(args.task, args.residual_law, args.components, _err, recipe=args.recipe)
 
-  ctrl = controller_overrides(args.task, args.ctrl, _err)  # before the folder is made: a bad value leaves nothing
+  ctrl = controller_overrides(args.task, args.ctrl, _err, recipe=args.recipe)  # before the folder is made
   try:
     tasks.check_task(dataclasses.replace(tasks.get_task(args.task), cmd_tilt=args.cmd_tilt))
     reward = config.parse(args.reward, tasks.RewardConfig(), "--reward")
@@ -282,7 +301,7 @@ def resolve(args):
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
              discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost,
-             init_noise_std=args.init_noise_std, noise=args.noise, noise_schedule=args.noise_schedule)
+             init_noise_std=std, noise=args.noise, noise_schedule=schedule)
   return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
@@ -290,7 +309,9 @@ def resolve(args):
               resume=False,
               devices=n_dev, stagger=bool(args.stagger),
               ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt),
-              solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations)
+              solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations,
+              recipe=recipe.to_dict(), snapshot_every=int(max(1, steps // args.snapshots)) if args.snapshots else 0,
+              select=bool(args.select if args.select is not None else not cpu))
 
 
 def parse_seeds(text: str, err=_err) -> list:
@@ -438,6 +459,10 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
     if time_limit is not None and time.time() - t_start + dt > time_limit:
       stop.reason = f"--time-limit {time_limit:g} s"
     final = n >= run["timesteps"] or bool(stop.reason)
+    every = run.get("snapshot_every", 0)
+    if every and (n // every > (n - pop_steps(trainer)) // every or final):
+      for i, m in enumerate(members):
+        write_snapshot(pathlib.Path(m["out"]), m, trainer, trainer.member(host_ts, i))
     if checkpoint_due(run, epoch, time.time() - t_saved) or final:
       _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories,
                 env=jax.device_get(env_state) if run.get("ckpt_envs", True) else None)
@@ -461,6 +486,11 @@ def train(run: dict, progress: bool = True, env=None, time_limit: float | None =
         f"{time.time() - t_start:.0f} s; wrote {where}policy.npz, config.json, learning_curve.png, metrics.jsonl, "
         f"checkpoints/{' and ' + str(out) + '/learning_curves.png' if pop > 1 else ''}", flush=True)
   return trainer, host_ts, (histories if pop > 1 else histories[0])
+
+
+def pop_steps(trainer) -> int:
+  """Env steps one policy makes in an epoch."""
+  return trainer.epoch_updates * trainer.steps_per_update
 
 
 class _StopRequest:
@@ -524,6 +554,10 @@ def main(argv=None):
     train(run, progress=not args.no_progress, env=env, time_limit=args.time_limit)
   except CheckpointError as e:
     _err(str(e))
+  if run.get("select") and run.get("snapshot_every"):
+    from eval import select  # pylint: disable=import-outside-toplevel
+
+    select.main(["--run", run["out"], "--episode-length", str(run.get("episode_length", 0))])
   return 0
 
 

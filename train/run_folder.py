@@ -171,9 +171,24 @@ def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
   info = trainer.env.config_dict()
   steps = env_steps(ts)
   pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["ppo"]["clip_obs"],
-                 extra=dict(env_steps=steps, run=run["out"]))
+                 extra=dict(env_steps=steps, run=run["out"], recipe=run.get("recipe", {}).get("name")))
   write_config(out, run=run, env=info, env_steps=steps)
   plot_curve(history, out / "learning_curve.png")
+
+
+SNAPSHOTS = "snapshots"
+
+
+def write_snapshot(out: pathlib.Path, run: dict, trainer, ts) -> pathlib.Path:
+  """The policy as it is now, as snapshots/policy_<env steps>.npz (the candidates eval.select rates)."""
+  from mjx_draco import policy as pol
+
+  steps = env_steps(ts)
+  path = out / SNAPSHOTS / f"policy_{steps:09d}.npz"
+  path.parent.mkdir(parents=True, exist_ok=True)
+  pol.export_npz(path, trainer.params(ts), trainer.env.config_dict(), clip_obs=run["ppo"]["clip_obs"],
+                 extra=dict(env_steps=steps, run=run["out"], recipe=run.get("recipe", {}).get("name")))
+  return path
 
 
 def _curve_axes(plt):

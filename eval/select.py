@@ -1,0 +1,169 @@
+"""Choose each seed's checkpoint on held-out episodes: rate every policy snapshot of a run on the select split.
+
+  python -m eval.select --run runs/fwd5              # every seed*/snapshots/policy_*.npz (or snapshots/ of one run)
+  python -m eval.select --run runs/fwd5 --no-apply   # rate only; policy.npz stays the last one
+
+train.ppo writes `snapshots/policy_<env steps>.npz` a --snapshots number of times over a run. Here every snapshot of
+every seed, and the zero residual (the MPC alone), run the same held-out episodes of the select split (eval.compare's
+`--split select` seed, never the report split's), in one batch: --episodes distinct episodes at each of --commands
+(default: the grid's slow and fast ends and its middle). A snapshot's score is its mean return over those episodes;
+each seed keeps its best (ties: the earlier). With --apply (default) the best becomes the seed's `policy.npz` (the
+last one is still the newest snapshot) and the seed's `select.json` records every score. Also written: `select.png`,
+the held-out learning curve (the return over the MPC alone's against env steps, per seed), and `select.json` at the
+run's root.
+The numbers to report come from `python -m eval.compare --split report` on the chosen policies.
+"""
+
+import argparse
+import json
+import pathlib
+import shutil
+import sys
+
+import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
+
+import numpy as np
+
+from eval import compare
+from mjx_draco.config import glue_negative_lists
+
+COMMANDS = (-0.9, -0.6, -0.3, 0.0, 0.3, 0.5, 0.7, 0.9)
+SNAPSHOTS = "snapshots"
+
+
+def _err(msg):
+  raise SystemExit(f"eval.select: error: {msg}")
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--run", required=True, help="a train.ppo run folder (one policy, or seed*/ of --seeds)")
+  p.add_argument("--episodes", type=int, default=6, help="distinct episodes per command (default 6)")
+  p.add_argument("--commands", default=",".join(f"{v:g}" for v in COMMANDS),
+                 help="comma-separated commands of the task's component (default %(default)s)")
+  p.add_argument("--last", type=int, default=0, metavar="K", help="rate only each seed's K latest snapshots (0: all)")
+  p.add_argument("--apply", action=argparse.BooleanOptionalAction, default=True,
+                 help="make each seed's best snapshot its policy.npz (default on)")
+  p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's)")
+  args = p.parse_args(glue_negative_lists(argv))
+  if args.episodes < 1 or args.last < 0 or args.episode_length < 0:
+    _err("--episodes must be >= 1, --last and --episode-length >= 0")
+  try:
+    args.values = compare.parse_commands(args.commands)
+  except ValueError as e:
+    _err(str(e))
+  return args
+
+
+def members(run: pathlib.Path) -> list[pathlib.Path]:
+  """The run folders that hold snapshots: run/seed*/ (sorted by seed) or run itself."""
+  seeds = sorted((d for d in run.glob("seed*") if (d / SNAPSHOTS).is_dir()), key=lambda d: int(d.name[4:] or 0))
+  return seeds or ([run] if (run / SNAPSHOTS).is_dir() else [])
+
+
+def snapshots(folder: pathlib.Path, last: int = 0) -> list[pathlib.Path]:
+  found = sorted((folder / SNAPSHOTS).glob("policy_*.npz"))
+  return found[-last:] if last else found
+
+
+def steps_of(path: pathlib.Path) -> int:
+  return int(path.stem.split("_")[-1])
+
+
+def best_index(scores) -> int:
+  """The index of the highest score, the earliest among equals (NaN counts as the lowest)."""
+  s = np.where(np.isfinite(scores), np.asarray(scores, np.float64), -np.inf)
+  return int(np.argmax(s))
+
+
+def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length: int = 0) -> dict:
+  """Every snapshot of `run` and the zero residual on the select split's episodes: {'members': [{'folder',
+  'snapshots': [{'path', 'env_steps', 'mean_return', 'diff_vs_zero', 'survival'}], 'best'}], 'zero_residual': ...}."""
+  import jax  # pylint: disable=import-outside-toplevel
+  import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+
+  folders = members(run)
+  if not folders:
+    _err(f"{run} holds no snapshots/ (train.ppo --snapshots N writes them)")
+  paths = [snapshots(f, last) for f in folders]
+  if not all(paths):
+    _err(f"{[str(f) for f, p in zip(folders, paths) if not p][0]}/snapshots holds no policy_*.npz")
+  flat = [p for ps in paths for p in ps]
+  pols = compare._load(flat)  # one recipe: same task, layout and dynamics, or a one-line error
+  p0 = pols[0]
+  env, base_env = compare.make_envs(p0, p0.task, "trained", episode_length, _err)
+  params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
+  names = [f"{f.name}/{p.stem}" for f, ps in zip(folders, paths) for p in ps]
+  res = compare.evaluate(env, base_env, params, names, values, episodes, compare.SPLITS["select"], False, 200)
+  per = res["per_episode"]
+  zero = per[compare.ZERO]
+  out, k = [], 0
+  for f, ps in zip(folders, paths):
+    rows = []
+    for p in ps:
+      e = per[names[k]]
+      rows.append(dict(path=str(p), env_steps=steps_of(p), mean_return=float(e["return"].mean()),
+                       diff_vs_zero=float((e["return"] - zero["return"]).mean()),
+                       survival=float(np.mean(e["survived"]))))
+      k += 1
+    b = best_index([r["mean_return"] for r in rows])
+    out.append(dict(folder=str(f), snapshots=rows, best=b, best_env_steps=rows[b]["env_steps"]))
+  return dict(split="select", seed=compare.SPLITS["select"], commands=list(values), episodes_per_command=episodes,
+              task=res["task"], mode=res["mode"], wall_s=res["wall_s"], members=out,
+              zero_residual=dict(mean_return=float(zero["return"].mean()), survival=float(np.mean(zero["survived"]))))
+
+
+def apply(res: dict) -> None:
+  """Each member's best snapshot becomes its policy.npz (atomic; the last policy stays the newest snapshot)."""
+  for m in res["members"]:
+    folder = pathlib.Path(m["folder"])
+    best = pathlib.Path(m["snapshots"][m["best"]]["path"])
+    tmp = folder / "policy.npz.tmp"
+    shutil.copy2(best, tmp)
+    tmp.replace(folder / "policy.npz")
+    (folder / "select.json").write_text(json.dumps(dict(m, split=res["split"], seed=res["seed"]), indent=1) + "\n")
+
+
+def plot(res: dict, path: pathlib.Path) -> None:
+  import matplotlib  # pylint: disable=import-outside-toplevel
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
+
+  fig, ax = plt.subplots(figsize=(7, 4))
+  for m in res["members"]:
+    x = [r["env_steps"] / 1e6 for r in m["snapshots"]]
+    y = [r["diff_vs_zero"] for r in m["snapshots"]]
+    line, = ax.plot(x, y, marker="o", ms=3, label=pathlib.Path(m["folder"]).name)
+    ax.plot(x[m["best"]], y[m["best"]], marker="*", ms=12, color=line.get_color())
+  ax.axhline(0.0, color="k", lw=0.8)
+  ax.set_xlabel("env steps per policy [M]")
+  ax.set_ylabel("held-out return - MPC alone (per episode)")
+  ax.set_title(f"select split ({len(res['commands'])} commands x {res['episodes_per_command']} episodes); "
+               "star: kept", fontsize=9)
+  ax.legend(fontsize=7)
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  plt.close(fig)
+
+
+def main(argv=None):
+  args = parse_args(argv)
+  run = pathlib.Path(args.run)
+  if not run.is_dir():
+    _err(f"--run {run} is not a folder")
+  res = rate(run, args.values, args.episodes, args.last, args.episode_length)
+  (run / "select.json").write_text(json.dumps(res, indent=1) + "\n")
+  plot(res, run / "select.png")
+  if args.apply:
+    apply(res)
+  for m in res["members"]:
+    b = m["snapshots"][m["best"]]
+    print(f"{m['folder']}: best {b['env_steps']} env steps, {b['diff_vs_zero']:+.2f} over the MPC alone, survival "
+          f"{b['survival']:.2f} (of {len(m['snapshots'])} snapshots){'; now policy.npz' if args.apply else ''}")
+  print(f"wrote {run}/select.json, select.png")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
