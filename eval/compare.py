@@ -189,10 +189,11 @@ def parse_commands(text: str) -> list[float]:
     raise ValueError(f"--commands expects comma-separated numbers, got '{text}'") from None
 
 
-def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):
+def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False):
   """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
   zero residual (the MPC alone) or -2 for the env's scripted law alone) -> per-step records (B, n_steps) and
-  per-episode draws. act(params, obs) -> action."""
+  per-episode draws. act(params, obs) -> action. With `terms`, the records also hold every reward term
+  (`reward/<term>`, zero after a fall) and the action taken (`action`)."""
   lay = env.obs_layout
   i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
@@ -219,6 +220,9 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply):
       rec = dict(r=jnp.where(alive, nxt.reward, 0.0), alive=alive_new, switch=nxt.metrics["switch"] > 0,
                  lx=nxt.obs[i_lx], ly=nxt.obs[i_ly], yaw=geometry.heading(d.site_xmat[idx.torso_site].reshape(3, 3)),
                  t=d.time)
+      if terms:
+        rec.update({k: jnp.where(alive, v, 0.0) for k, v in nxt.metrics.items() if k.startswith("reward/")})
+        rec["action"] = a
       return (nxt, alive_new), rec
 
     _, rec = jax.lax.scan(body, (st, jnp.array(True)), None, length=n_steps)

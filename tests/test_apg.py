@@ -256,7 +256,7 @@ def test_init_from_a_ppo_policy_takes_its_architecture_and_controller(tmp_path):
   assert run["residual_law"] == [] and run["components"] == ["x", "y", "yaw"]  # exported before the law: none, all
 
 
-SHIPPED = __import__("pathlib").Path(__file__).parents[1] / "policies" / "forward_hf.npz"
+SHIPPED = __import__("pathlib").Path(__file__).parents[1] / "policies" / "forward_hf_tuned.npz"  # the tuned recipe's
 
 
 def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
@@ -281,13 +281,13 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   norm, policy, _ = apg.init_params(trainer, str(SHIPPED), jax.random.PRNGKey(0))
   obs = np.random.default_rng(0).normal(size=(5, trainer.env.observation_size)).astype(np.float32)
   np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), p(obs), atol=1e-5)
-  zero = apg.resolve(apg.parse_args(["--out", str(tmp_path / "z")]))
-  assert zero["residual_law"] == law and zero["components"] == comps  # the forward task's recipe, as train.ppo
+  zero = apg.resolve(apg.parse_args(["--recipe", "tuned", "--out", str(tmp_path / "z")]))
+  assert zero["residual_law"] == law and zero["components"] == comps  # the tuned recipe, as train.ppo's
   recipe = ("t_extra_speed", "mpc_cfg")
   assert {k: zero["ctrl"][k] for k in recipe} == {k: ctrl[k] for k in recipe}
-  plain = apg.resolve(apg.parse_args(["--residual-law", "none", "--components", "x,y,yaw",
-                                      "--out", str(tmp_path / "p")]))
+  plain = apg.resolve(apg.parse_args(["--out", str(tmp_path / "p")]))  # the default recipe: the paper's
   assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
+  assert plain["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
   with pytest.raises(SystemExit, match="--components"):
     apg.resolve(apg.parse_args(["--components", "x,z", "--out", str(tmp_path / "bad")]))
   # a law of more digits than a short print keeps comes over exactly

@@ -96,30 +96,38 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   env = env_mod.make(run["task"], mode=run["mode"], **ppo.env_overrides(run))
   np.testing.assert_array_equal(env.law, np.float32([-0.02, 0.0, 0.05, 0.45]))
   assert env_mod.dynamics_overrides(env.config_dict())["residual_law"] == (-0.02, 0.0, 0.05, 0.45)
-  # The task's recipe when neither is given: x alone on the forward tasks, over an MPC whose remaining time follows
-  # the command's lag and whose box reaches 0.30 m (no law); the paper's action space and the authors' MPC
-  # elsewhere; 'none' and x,y,yaw turn the forward recipe's action space back into the paper's, --ctrl its MPC.
+  # The named recipes. 'paper' (the default): the authors' MPC unchanged, all three components, no law, std 0.5 and
+  # its budget; 'tuned': x alone over an MPC whose remaining time follows the command's lag and whose box reaches
+  # 0.30 m, std 0.1. A flag given wins over the recipe's value; the run records the recipe by name and in full.
   fwd = ppo.resolve(ppo.parse_args(["--out", str(tmp_path / "n")]))
-  assert fwd["residual_law"] == [] and fwd["components"] == ["x"]
-  assert fwd["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}
-  assert fwd["ppo"]["init_noise_std"] == 0.1
+  assert fwd["residual_law"] == [] and fwd["components"] == ["x", "y", "yaw"]
+  assert fwd["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
+  assert fwd["ppo"]["init_noise_std"] == 0.5 and fwd["recipe"]["name"] == "paper"
   env = env_mod.make(fwd["task"], mode=fwd["mode"], **ppo.env_overrides(fwd))
+  assert env.ctrl.cfg.t_extra_speed == (0.0, 0.0) and env.ctrl.mpc.cfg.u_x_max == 0.25
+  assert list(env.action_mask) == [1.0, 1.0, 1.0]
+  tuned = ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--out", str(tmp_path / "tu")]))
+  assert tuned["residual_law"] == [] and tuned["components"] == ["x"] and tuned["recipe"]["name"] == "tuned"
+  assert tuned["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}
+  assert tuned["ppo"]["init_noise_std"] == 0.1
+  env = env_mod.make(tuned["task"], mode=tuned["mode"], **ppo.env_overrides(tuned))
   assert env.cfg.action_components == ("x",) and list(env.action_mask) == [1.0, 0.0, 0.0]
   assert env.ctrl.cfg.t_extra_speed == (0.08, 0.4) and env.ctrl.cfg.mpc_cfg.u_x_max == 0.3
   assert env.ctrl.mpc.cfg.u_x_max == 0.3  # the MPC the controller built, not only its config
   assert env_mod.dynamics_overrides(env.config_dict())["ctrl_cfg"] == env.ctrl.cfg  # what a policy keeps
-  back = ppo.resolve(ppo.parse_args(["--ctrl", "t_extra_speed=[0,0]", "--ctrl", "mpc_cfg.u_x_max=0.25", "--out",
-                                     str(tmp_path / "b")]))
-  assert back["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
+  mixed = ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--init-noise-std", "0.3", "--components", "x,y",
+                                      "--ctrl", "mpc_cfg.u_x_max=0.25", "--out", str(tmp_path / "mx")]))
+  assert mixed["ppo"]["init_noise_std"] == 0.3 and mixed["components"] == ["x", "y"]
+  assert mixed["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.25}}
+  with pytest.raises(SystemExit, match="forward-walking recipe"):
+    ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--task", "lateral", "--out", str(tmp_path / "bad")]))
+  assert not (tmp_path / "bad").exists()
   with pytest.raises(SystemExit, match="t_extra_speed"):
     ppo.resolve(ppo.parse_args(["--ctrl", "t_extra_speed=[-1,0]", "--out", str(tmp_path / "bad")]))
   assert not (tmp_path / "bad").exists()
   lat = ppo.resolve(ppo.parse_args(["--task", "lateral", "--out", str(tmp_path / "lat")]))
   assert lat["residual_law"] == [] and lat["components"] == ["x", "y", "yaw"] and lat["ctrl"] == {}
-  plain = ppo.resolve(ppo.parse_args(["--residual-law", "none", "--components", "x,y,yaw", "--out",
-                                      str(tmp_path / "p")]))
-  assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
-  over = env_mod.dynamics_overrides(env_mod.make("forward", **ppo.env_overrides(plain)).config_dict())
+  over = env_mod.dynamics_overrides(env_mod.make("forward", **ppo.env_overrides(fwd)).config_dict())
   assert "residual_law" not in over and "action_components" not in over
   # --cmd-tilt reaches the training env's draw (its spec), not the evaluation's dynamics; a negative one is refused
   tilt = ppo.resolve(ppo.parse_args(["--cmd-tilt", "2", "--out", str(tmp_path / "t")]))

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_draco.config import make_out
+from train import config as tconfig
 from train import ppo
 from train.run_folder import _save_fig
 from train.trainer import member, member_runs, stack
@@ -59,6 +60,9 @@ def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--envs", type=int, default=None, help="parallel envs (default 1024; 4 on a CPU-only machine)")
   p.add_argument("--task", default="forward")
+  p.add_argument("--recipe", default=tconfig.DEFAULT_RECIPE, choices=tuple(tconfig.RECIPES),
+                 help="train.ppo's named recipe whose controller and action components the run takes (an --init "
+                      "policy's own win over it; default %(default)s)")
   p.add_argument("--mode", default="high", help="high (114 Hz, one MPC call) or low (one footstep)")
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
   p.add_argument("--horizon", type=int, default=None, help=f"RL steps per window (default {d['horizon']}; "
@@ -187,9 +191,13 @@ def resolve(args):
     if not args.ctrl:
       ctrl = p["ctrl"]
     action = p["action"]
-  law, comps = ppo.action_space(args.task, args.residual_law, args.components, _err, default=action)
+  why = tconfig.recipe_error(args.recipe, args.task)
+  if why:
+    _err(why)
+  law, comps = ppo.action_space(args.task, args.residual_law, args.components, _err, default=action,
+                                recipe=args.recipe)
   if ctrl is None:  # before the folder is made: a bad value leaves nothing behind
-    ctrl = ppo.controller_overrides(args.task, args.ctrl, _err)
+    ctrl = ppo.controller_overrides(args.task, args.ctrl, _err, recipe=args.recipe)
   if out is None:
     out = pathlib.Path("runs") / f"apg-{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   seeds = ppo.parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]

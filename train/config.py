@@ -1,31 +1,21 @@
-"""PPO hyperparameters (keys are brax `ppo.train` kwargs) and the batch-size arithmetic.
+"""PPO hyperparameters (keys are brax `ppo.train` kwargs), the named recipes, and the batch-size arithmetic.
 
-The defaults are the authors' SB3 settings (algorithms.md §7 #26-29): lr 3e-4, gamma 0.99, lambda 0.95,
+The defaults are the authors' SB3 settings (docs/REFERENCE.md §6.6, §7): lr 3e-4, gamma 0.99, lambda 0.95,
 clip 0.2, 10 passes per batch, entropy 0, value coefficient 0.5, gradient norm 0.5, running observation
 normalisation (clip 60). Departures, for the high-frequency env (one RL step per 8.75 ms tick):
 
-* exploration std 0.1 (x the residual scale), not 1, and held for a footstep (`noise="footstep"`): a draw
-  made every tick is zero-mean jitter that the swing replans towards, costing reward without moving the
-  foot, and at std 0.5 the noise alone halves the MPC's survival on the training distribution where 0.1
-  costs 2-3 % of the return (`tools.explore_noise`; docs/PERF.md);
-* 32-step unrolls: an 8-step unroll (70 ms) ends before the footstep an action moves has landed;
-* per task, a recipe (`TASK_RECIPES`): on the forward tasks the policy acts on the forward footstep only, over an
-  MPC whose remaining time grows with the forward command (`t_extra_speed` (0.08, 0.4): the lag of the robot's
-  steps behind the ALIP model's) and whose foot box reaches 0.30 m, with no scripted law. Measured (H200, 3 seeds,
-  19 speeds x 32 held-out episodes; docs/PERF.md "A forward-speed schedule of the MPC's remaining time"): that MPC
-  alone keeps every episode up (the authors' falls from +0.6 m/s on) and the policies beat it by +2.1 .. +3.4, each
-  CI above zero, all 608 episodes up, tracking <= 0.096 m/s; the previous recipe (a correction on the gated law
-  dx = 0.05 v_cmd over the authors' MPC) fell at +0.8 / +0.9 m/s, and the earlier one (no law, std 0.5, all three
-  components) reached +6.0 over the MPC.
+* exploration held for a footstep (`noise="footstep"`): a draw made every tick is zero-mean jitter that the swing
+  replans towards, costing reward without moving the foot;
+* 32-step unrolls: an 8-step unroll (70 ms) ends before the footstep an action moves has landed.
+
+A recipe (`RECIPES`, `train.ppo --recipe`) is the rest of a run's definition: the controller, the residual's
+components, a scripted law, the exploration std and the budget. 'paper' (the default) keeps the authors' MPC and the
+paper's action space (x, y, yaw) with a learned std from 0.5 and trains 72 updates of 4096 envs (9.4 M env steps per
+policy); 'tuned' is an ablation on a retuned MPC (x only, std 0.1, 18 updates). docs/RESULTS.md has what each
+reaches on held-out episodes.
 
 At 4096 envs: unroll 32, 64 trajectories x 64 minibatches (2048 samples per minibatch, 131072 per update:
 one unroll of every env); `adapt_batch` picks the same and adapts other env counts.
-
-Budget (`TIMESTEPS`): 18 updates at 4096 envs (2 359 296 env steps), not the 16 M of earlier recipes. Measured on
-the GPU (docs/PERF.md, "The main command on the GPU"): four policies trained to 16 M steps gain no more return on
-the held-out grid than three stopped at 2.36 M (paired on the CPU's 80 episodes, 16 M - 2.36 M -1.4 [-5.5, +2.3])
-and fall more at the ends (-0.9 m/s: 90 of 128 episodes up against 96 of 96); the gain over the law, probed in
-training, is learned by about 5 M steps and flat after.
 """
 
 import dataclasses
@@ -85,7 +75,8 @@ class Recipe:
   about: str = ""
 
   def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
+    """As config.json stores it (JSON types: the ctrl items as a list)."""
+    return dict(dataclasses.asdict(self), ctrl=list(self.ctrl))
 
 
 # The paper's setting: the authors' MPC unchanged (t_extra_speed (0, 0), the 0.25 m foot box: ControllerConfig's

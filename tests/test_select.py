@@ -1,0 +1,120 @@
+"""Checkpoint selection and the statistics the reported numbers rest on: eval.select's choice and its files, the
+t interval over seed means, the command-stratified bootstrap, tracking RMS; and the named recipes' records. Pure
+NumPy / SciPy, no MJX."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from eval import compare, select
+from train import config as tconfig
+
+
+def test_t_interval_over_seed_means_matches_scipy_and_reaches_past_the_seeds():
+  """seed_t_ci is the 95 % Student-t interval of the seed means (scipy's one-sample t interval), and with three
+  seeds it reaches beyond their range, where a bootstrap over three seeds cannot."""
+  rng = np.random.default_rng(3)
+  d = rng.normal(size=(5, 40)) + np.arange(5)[:, None]  # seeds that differ more than their episodes
+  m, lo, hi = compare.seed_t_ci(d)
+  ref = stats.ttest_1samp(d.mean(1), 0.0).confidence_interval(0.95)
+  np.testing.assert_allclose([m, lo, hi], [d.mean(), ref.low, ref.high], rtol=1e-10)
+  three = np.array([[1.0] * 4, [2.0] * 4, [3.0] * 4])
+  _, lo, hi = compare.seed_t_ci(three)
+  assert lo < 1.0 and hi > 3.0  # t(2) = 4.30: 2 +- 4.30 / sqrt(3) = [-0.48, 4.48], past the seeds 1 .. 3
+  np.testing.assert_allclose([lo, hi], [2 - 4.302653 / np.sqrt(3), 2 + 4.302653 / np.sqrt(3)], rtol=1e-6)
+  _, b_lo, b_hi = compare.pooled_ci(three, 2000, np.random.default_rng(0))
+  assert 1.0 <= b_lo and b_hi <= 3.0
+  assert np.isnan(compare.seed_t_ci(three[:1])[1])
+
+
+def test_stratified_bootstrap_keeps_every_command():
+  """With strata, every resample keeps each command's share of episodes: two commands whose returns differ by 100
+  and not within a command give a zero-width interval, where resampling across commands gives a wide one; the
+  stratified endpoints match an independent seeded resample done here."""
+  d = np.tile(np.r_[np.zeros(8), np.full(8, 100.0)], (3, 1))
+  m, lo, hi = compare.pooled_ci(d, 500, np.random.default_rng(1), strata=2)
+  assert (m, lo, hi) == pytest.approx((50.0, 50.0, 50.0))
+  _, lo_u, hi_u = compare.pooled_ci(d, 500, np.random.default_rng(1))
+  assert hi_u - lo_u > 10.0
+  rng = np.random.default_rng(7)
+  d = rng.normal(size=(4, 12)) + np.repeat([0.0, 5.0, -3.0], 4)
+  m, lo, hi = compare.pooled_ci(d, 3000, np.random.default_rng(11), strata=3)
+  mine, r = [], np.random.default_rng(123)
+  for _ in range(3000):
+    seeds = r.integers(0, 4, 4)
+    mine.append(np.mean([np.concatenate([d[s, c * 4:(c + 1) * 4][r.integers(0, 4, 4)] for c in range(3)])
+                         for s in seeds]))
+  np.testing.assert_allclose([lo, hi], np.percentile(mine, [2.5, 97.5]), atol=0.06)
+
+
+def _rec(ly_at_switches, steps=40, every=5, t_on=0.0, fall_at=None, mzh=2.0, lx=None):
+  """One episode's records: a switch every `every` steps (dt 0.1 s), L_y (or L_x) there from the given values."""
+  t = np.arange(1, steps + 1) * 0.1
+  sw = np.zeros(steps, bool)
+  sw[every - 1::every] = True
+  val = np.zeros(steps)
+  val[sw] = np.asarray(ly_at_switches) * mzh
+  alive = np.ones(steps, bool) if fall_at is None else np.arange(steps) < fall_at
+  rec = dict(alive=alive[None], t=t[None], switch=sw[None], ly=val[None], lx=val[None])
+  return rec, dict(t_on=np.array([t_on]))
+
+
+def test_tracking_rms_sees_oscillation_that_the_bias_does_not():
+  """A gait alternating 0.4 / 0.6 m/s at a 0.5 m/s command: bias 0, RMS 0.1. Only switches from 1 s after the onset
+  and before a fall count; the lateral command is the mean of each pair of switches; turning has none."""
+  cmds = np.array([[0.5, 0.0, 0.0]])
+  rec, draws = _rec([0.4, 0.6] * 4, t_on=-0.5)  # switches at 0.5 ... 4.0 s, all in the window
+  assert compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(0.1)
+  r, _, bias = compare.episode_metrics(dict(rec, r=np.zeros((1, 40)), yaw=np.zeros((1, 40))), draws, cmds, 0, 2.0,
+                                       signed=True)
+  assert bias[0] == pytest.approx(0.0, abs=1e-12)
+  rec, draws = _rec([9.0, 0.5, 0.7, 0.5, 0.7, 0.5, 0.7, 0.5])  # the switch at 0.5 s comes before the window
+  assert compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(np.sqrt(0.12 / 7))
+  rec, draws = _rec([9.0, 0.5, 0.5, 0.9, 0.5, 0.9, 9.0, 9.0], fall_at=30)  # after the fall: not counted
+  assert compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(np.sqrt(0.32 / 5))
+  rec, draws = _rec([-0.2, -0.4] * 4, t_on=-0.5)  # lateral: -L_x pairs average to 0.3 m/s, commanded 0.3: RMS 0
+  assert compare.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
+  assert np.isnan(compare.tracking_rms(rec, draws, cmds, 2, 2.0)[0])
+  rec, draws = _rec([0.5] * 8, t_on=3.5)  # no switch left in the window: no value
+  assert np.isnan(compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0])
+
+
+def test_select_keeps_each_seeds_best_snapshot(tmp_path):
+  """best_index: the highest score, the earliest of equal ones, NaN never; members sorts seeds numerically; apply
+  makes the best snapshot policy.npz (byte for byte) and records the scores beside it."""
+  assert select.best_index([1.0, 3.0, 3.0, 2.0]) == 1
+  assert select.best_index([np.nan, -5.0, np.nan]) == 1
+  run = tmp_path / "run"
+  for s in (10, 2):
+    snaps = run / f"seed{s}" / "snapshots"
+    snaps.mkdir(parents=True)
+    for k, steps in enumerate((100, 200, 300)):
+      (snaps / f"policy_{steps:09d}.npz").write_bytes(f"seed{s} step{steps}".encode())
+    (run / f"seed{s}" / "policy.npz").write_bytes(b"last")
+  (run / "seed7").mkdir()  # a folder without snapshots is not a member
+  assert [m.name for m in select.members(run)] == ["seed2", "seed10"]
+  assert [select.steps_of(p) for p in select.snapshots(run / "seed2")] == [100, 200, 300]
+  assert [select.steps_of(p) for p in select.snapshots(run / "seed2", last=2)] == [200, 300]
+  res = dict(split="select", seed=compare.SPLITS["select"], members=[
+      dict(folder=str(run / f"seed{s}"), best=b, snapshots=[
+          dict(path=str(p), env_steps=select.steps_of(p), mean_return=0.0) for p in select.snapshots(run / f"seed{s}")])
+      for s, b in ((2, 1), (10, 2))])
+  select.apply(res)
+  assert (run / "seed2" / "policy.npz").read_bytes() == b"seed2 step200"
+  assert (run / "seed10" / "policy.npz").read_bytes() == b"seed10 step300"
+  assert json.loads((run / "seed2" / "select.json").read_text())["best"] == 1
+  assert not list(run.glob("seed*/policy.npz.tmp"))
+  assert compare.SPLITS["select"] != compare.SPLITS["report"]
+
+
+def test_recipes_are_recorded_in_full_and_refused_where_they_do_not_apply():
+  paper = tconfig.get_recipe("paper", "forward").to_dict()
+  assert paper["name"] == "paper" and paper["components"] == "x,y,yaw" and paper["residual_law"] is None
+  assert json.loads(json.dumps(paper)) == paper  # what config.json stores
+  assert tconfig.task_recipe("forward", "tuned")["components"] == "x"
+  assert tconfig.get_recipe("paper", "lateral").ctrl == ()  # the authors' controller as it is
+  with pytest.raises(ValueError, match="forward-walking"):
+    tconfig.get_recipe("tuned", "turning")
+  assert "unknown --recipe" in tconfig.recipe_error("fast", "forward")
