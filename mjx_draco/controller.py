@@ -4,7 +4,7 @@ No RL knowledge: a residual (dx, dy, dyaw) in the MPC frame can be passed to pla
 the MPC-only baseline (`prior="none"` makes the action the footstep itself, without the MPC).
 Stance sign: +1 right foot in stance, -1 left foot in stance.
 
-Gait timing per step (the paper's controller, algorithms.md §5.3): the switch tick and then
+Gait timing per step (the paper's controller, docs/REFERENCE.md §5.3): the switch tick and then
 `ds_ticks - 1` more ticks of double support (both feet stance, F_z^max = 310 N each), then single
 support. The first plan of a step runs right after the double support, in whichever tick of the
 control step that falls (so double support lasts exactly `ds_ticks` ticks); in the high-frequency
@@ -389,7 +389,7 @@ class Controller:
     dblend = 6 * ph * (1 - ph) / cfg.t_s
     dyaw = geometry.wrap_angle(s.yaw_mpc - s.yaw0)
     torso_yaw = s.yaw0 + blend * dyaw
-    # CoM height: z_H above the ground plane under the CoM (algorithms.md §2.5, §7 #31); on flat ground
+    # CoM height: z_H above the ground plane under the CoM (docs/REFERENCE.md §2.5, §7); on flat ground
     # z_H above the stance sole (the mean of both in double support).
     ground = jnp.where(in_ds, jnp.mean(st_pos, 0), st_pos[stance_i])
     com_xy = robot.com(mx, d)[:2]

@@ -5,7 +5,7 @@
     state = jax.jit(env.step)(state, jnp.zeros(3))  # residual (dx, dy, dyaw) in [-1, 1]^3
 
 brax's wrappers (`envs.training.wrap`: vmap, episode length, auto-reset) and `ppo.train` use it
-unchanged. Modes (algorithms.md §6.1):
+unchanged. Modes (docs/REFERENCE.md §6.1):
   * "high": one RL step = one `control_step` (one MPC call + `plan_every` WBC ticks, 8.75 ms);
   * "low": one RL step = one footstep: a fixed-length scan of control steps that stops advancing
     after the leg switch (masked, so it vmaps); the plan (and the residual) happens once per step.

@@ -1,6 +1,6 @@
 """Residual policy: the paper's actor as a brax PPO network factory, `.npz` export, NumPy inference.
 
-Actor (algorithms.md §6.6): MLP 2 x 64, tanh, a linear mean head whose kernel starts at zero (and
+Actor (docs/REFERENCE.md §6.6): MLP 2 x 64, tanh, a linear mean head whose kernel starts at zero (and
 whose bias starts at zero, brax's default), so that the deterministic action is exactly 0 at the
 start of training: the policy starts as the MPC-only controller. Gaussian exploration with a learned
 state-independent log-std (init std 1 in action units, §7 #26). The env clips actions to [-1, 1]

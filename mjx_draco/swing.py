@@ -2,7 +2,7 @@
 
 Time ``t`` is always the time since the step (lift-off) started; ``T_s`` the nominal swing duration.
 
-Horizontal (x, y) and foot yaw (algorithms.md §5.2): a quintic in ``u = (t - t_r)/τ`` from the
+Horizontal (x, y) and foot yaw (docs/REFERENCE.md §5.2): a quintic in ``u = (t - t_r)/τ`` from the
 *commanded* state (p, ṗ, p̈) at the last replan time ``t_r`` to the target at rest, ``τ = T_s - t_r``.
 Every replan restarts from the current commanded state, so position, velocity and acceleration are
 continuous (C²). Yaw is a third channel of the same quintic; its target is unwrapped to the shortest

@@ -2,7 +2,7 @@
 
 A `Task` says what is drawn per episode (command ranges, command changes, pushes, slope) and which
 prior the residual is added to. `RewardConfig` holds the kernel weights and widths of
-algorithms.md §6.4 (the authors' values); `reward_config(task, mode)` picks the variant.
+docs/REFERENCE.md §6.4 (the authors' values); `reward_config(task, mode)` picks the variant.
 Speeds are m/s; angular-momentum errors are divided by m z_H inside the reward, so every kernel
 width is a velocity (m/s), as in the authors' code.
 """
@@ -49,7 +49,7 @@ class RewardConfig:
   # The authors' width, 0.1 m/s, is 0.9 mm per 114 Hz step: far narrower than PPO's exploration
   # (sigma 0.3 = 15 mm), so it gives no gradient while training and the deterministic policy loses
   # it to small jitter. Here 20 times wider: 2 m/s = 17.5 mm per step.
-  # The authors' released envs had the term at about exp(-100) = 0 (algorithms.md section 8.4).
+  # The authors' released envs had the term at about exp(-100) = 0 (docs/REFERENCE.md §8.4).
   w_pi: float = 0.04
   s_pi: float = 2.0
 

@@ -64,7 +64,7 @@ def test_periodic_orbit_closes(sigma0, ly_des):
 
 
 def test_orbit_numbers():
-  # Step-average speed 0.919 v_x^des (algorithms.md section 1.5).
+  # Step-average speed 0.919 v_x^des (docs/REFERENCE.md §1.5).
   ly = 20.0
   v_end = ly / P.mzh
   v_avg = 2 * float(alip.xc_des(P, ly)) / P.t_s

@@ -126,7 +126,7 @@ def test_one_foot_moves_per_step_and_stance_foot_holds(walk):
 @pytest.mark.slow
 def test_stance_foot_on_the_ground_and_com_height_on_slopes(walk):
   """On slopes the stance sole lies on the plane (it is only a stance foot after real contact), and
-  the CoM is held z_H above the plane under it (algorithms.md §7 #31)."""
+  the CoM is held z_H above the plane under it (docs/REFERENCE.md §2.5, §7)."""
   tr = walk["traces"]
   for n in ("forward", "uphill 10", "downhill 10", "lateral 10"):
     e = NAMES.index(n)

@@ -99,7 +99,7 @@ def test_condensed_matrices():
   assert mats.H.shape == (8, 8) and mats.C.shape == (32, 8)
   np.testing.assert_allclose(mats.H, mats.H.T, rtol=1e-12)
   ev = np.linalg.eigvalsh(mats.H)
-  assert 1e3 < ev.min() < 2e3 and 1e8 < ev.max() < 4e8  # algorithms.md section 2.2
+  assert 1e3 < ev.min() < 2e3 and 1e8 < ev.max() < 4e8  # docs/REFERENCE.md §2.2
   # Condensed prediction equals stepping the ALIP model sample by sample.
   rng = np.random.default_rng(0)
   x_hat, U = rng.normal(size=4) * [0.05, 0.05, 3, 5], rng.normal(size=8) * 0.1

@@ -369,7 +369,7 @@ def test_adaptive_schedule_matches_numpy():
 
   Reference: per-row rho = rho_bar (1e2 rho_bar on l = u rows, 1e-6 on free rows), rho_bar
   starts at 0.1 and becomes rho_bar sqrt((r_p / max(|Cx|, |z|)) / (r_d / max(|Px|, |C'y|, |q|))),
-  clipped to [1e-6, 1e6], after every segment but the last (algorithms.md 3.1).
+  clipped to [1e-6, 1e6], after every segment but the last (docs/REFERENCE.md §3.1).
   """
   P, q, C, l, u, _, _, _, _, _ = _iterate_problem(8)
   l[0] = u[0] = 0.5 * (np.clip(l[0], -1, 1) + np.clip(u[0], -1, 1))  # an equality row

@@ -1,6 +1,6 @@
 """PPO hyperparameters (keys are brax `ppo.train` kwargs) and the batch-size arithmetic.
 
-The defaults are the authors' SB3 settings (algorithms.md §7 #26-29): lr 3e-4, gamma 0.99, lambda 0.95,
+The defaults are the authors' SB3 settings (docs/REFERENCE.md §6.6, §7): lr 3e-4, gamma 0.99, lambda 0.95,
 clip 0.2, 10 passes per batch, entropy 0, value coefficient 0.5, gradient norm 0.5, running observation
 normalisation (clip 60). Departures, for the high-frequency env (one RL step per 8.75 ms tick):
 

@@ -2,7 +2,7 @@
 `envs.training.wrap`) in one compiled multi-update epoch, for one policy, several vmapped policies
 (--seeds) or one policy data-parallel over local devices (pmap over the axis `i`).
 
-Nothing here touches the file system: train.ppo drives the epochs and train.checkpoints keeps the run folder.
+Nothing here touches the file system: train.ppo drives the epochs and train.run_folder keeps the run folder.
 """
 
 import functools
