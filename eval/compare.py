@@ -444,6 +444,17 @@ def policy_names(pols, paths) -> list[str]:
   return names
 
 
+def fmt_ci(d) -> str:
+  """{"mean": m, "ci": [lo, hi]} -> '+1.2 [+0.3, +2.0]' (compare.json's and recipes.json's differences)."""
+  return f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"
+
+
+def fmt_frontier(d) -> str:
+  """A survival frontier {"forward": v, "backward": v} -> 'forward 0.9, backward 0.9' ('–' where none survives)."""
+  return (f"forward {d['forward'] if d['forward'] is not None else '–'}, backward "
+          f"{d['backward'] if d['backward'] is not None else '–'}")
+
+
 def markdown(res, noun: tuple = ("policy", "policies")) -> str:
   c, names = res["component"], res["names"]
   pooled = len(names) > 1 and noun[0] == "policy"  # seeds of one recipe
@@ -455,7 +466,7 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
     b = d.get("tracking_bias")
     return f(d["tracking_error"]) + ("" if b is None else f" ({b:+.3f})")
 
-  ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
+  ci = fmt_ci
   trained = ", ".join(dict.fromkeys(res.get("trained_tasks", [res["task"]])))
   on = res["task"] if trained == res["task"] else f"{res['task']} (trained on {trained})"
   lines = [f"{len(names)} {noun[len(names) > 1]} ({', '.join(names)}; task {on}, mode "
@@ -485,8 +496,7 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
       cells.append(ci(r["seeds"]["diff_vs_law"]))
     lines.append("| " + " | ".join(cells) + " |")
   o = res["overall"]
-  fr = lambda d: f"forward {d['forward'] if d['forward'] is not None else '–'}, backward " \
-                 f"{d['backward'] if d['backward'] is not None else '–'}"  # noqa: E731
+  fr = fmt_frontier
   lines += ["", f"All commands: zero residual mean return {o[ZERO]['mean_return']:.1f}, survival "
             f"{o[ZERO]['survival']:.2f}, survival frontier ({SURVIVAL_OK:.0%}) {fr(o[ZERO]['frontier'])}."]
   for n in cols:

@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from eval.compare import LAW, SURVIVAL_OK, ZERO, frontier
+from eval.compare import LAW, SURVIVAL_OK, ZERO, fmt_ci, fmt_frontier, frontier
 from mjx_draco.config import make_out
 
 MATCH = ("task", "mode", "seed", "episodes_per_command", "episode_length", "pushes", "component")
@@ -121,9 +121,7 @@ def combine(res_a, per_a, res_b, per_b, n_boot: int = 2000, seed: int = 0, names
 
 def markdown(res) -> str:
   a, b = res["names"]
-  ci = lambda d: f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"  # noqa: E731
-  fr = lambda d: f"forward {d['forward'] if d['forward'] is not None else '–'}, backward " \
-                 f"{d['backward'] if d['backward'] is not None else '–'}"  # noqa: E731
+  ci, fr = fmt_ci, fmt_frontier
   law = lambda n: (f" (on the law {','.join(f'{x:g}' for x in res['residual_law'][n])})"  # noqa: E731
                    if res["residual_law"][n] else "")
   o = res["overall"]
