@@ -241,9 +241,9 @@ def test_arguments_are_validated(tmp_path):
       apg.resolve(apg.parse_args(argv + (["--out", str(tmp_path / "o")] if "--out" not in argv else [])))
 
 
-# The policy shipped until 2026-12-21: exported before ControllerConfig.residual_box existed, so its controller is
-# rebuilt with the MPC's own box (the rule this test checks; the current export names its box).
-PPO_POLICY = __import__("pathlib").Path(__file__).parents[1] / "docs" / "runs" / "forward_hf_h100_e1024" / "policy.npz"
+# The policy shipped until 2026-12-21 (a test fixture now): exported before ControllerConfig.residual_box existed, so
+# its controller is rebuilt with the MPC's own box (the rule this test checks; the current export names its box).
+PPO_POLICY = __import__("pathlib").Path(__file__).parent / "data" / "forward_hf_h100_e1024.npz"
 
 
 def test_init_from_a_ppo_policy_takes_its_architecture_and_controller(tmp_path):
