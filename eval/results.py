@@ -16,7 +16,8 @@ The manifest (docs/results/manifest.json) holds two lists:
         "bench"    an eval.bench JSON; "show": [{"stage": "full@default", "batch": 4096, "label": "..."}], the rows
                    to show (/physics is the stage's ticks/s over "physics" of the same file and batch);
         "bench_qp" an eval.bench_qp JSON (every batch and the accuracy against OSQP);
-        "train"    a run's metrics.jsonl (train.ppo; env steps/s of the whole program, so of every --seeds policy)}.
+        "train"    a run's metrics.jsonl; "rate": "program" (default; train.ppo's sps counts every --seeds policy of
+                   the program) or "policy" (train.apg's counts one)}.
 
 Adding a result (e.g. a new recipe's evaluation):
   1. python -m eval.compare --policy runs/NAME --episodes 32 --out out/NAME   (on the card named below)
@@ -106,6 +107,13 @@ def _train(rows: list) -> dict:
               first_epoch_s=rows[0]["wall_s"], epochs_s=sum(r["wall_s"] for r in rows))
 
 
+def _per(entry: dict) -> str:
+  rate = entry.get("rate", "program")
+  if rate not in ("program", "policy"):
+    _err(f"entry {entry['name']}: rate {rate!r} is not program or policy")
+  return "every policy of the program" if rate == "program" else "per policy"
+
+
 def headline(entry: dict, data) -> str:
   """The README's one-cell summary of an entry."""
   kind = entry["kind"]
@@ -134,7 +142,7 @@ def headline(entry: dict, data) -> str:
     best = max(data["mpc"], key=lambda r: r["batch"])
     return f"{fmt_rate(best['qps_per_s'])} MPC QPs/s at {best['batch']} problems"
   t = _train(data)
-  return (f"{fmt_rate(t['median_sps'])} env steps/s (median epoch, every policy of the program); "
+  return (f"{fmt_rate(t['median_sps'])} env steps/s (median epoch, {_per(entry)}); "
           f"{t['env_steps'] / 1e6:.2f} M env steps per policy in {t['epochs_s']:.0f} s of epochs")
 
 
@@ -183,9 +191,9 @@ def _section(entry: dict, data, rel: str) -> str:
               f"{acc['median_mm']:.2g} mm, p95 {acc['p95_mm']:.2g} mm, max {acc['max_mm']:.2g} mm."]
   else:
     t = _train(data)
-    lines.append(f"{t['epochs']} epochs, {t['env_steps']:,} env steps per policy; the program's env steps/s (every "
-                 f"policy of it) in its median epoch after the first {fmt_rate(t['median_sps'])}; the first epoch "
-                 f"(with compilation) {t['first_epoch_s']:.0f} s, all epochs {t['epochs_s']:.0f} s (checkpoints and "
+    lines.append(f"{t['epochs']} epochs, {t['env_steps']:,} env steps per policy; env steps/s ({_per(entry)}) in "
+                 f"the median epoch after the first {fmt_rate(t['median_sps'])}; the first epoch "
+                 f"{t['first_epoch_s']:.0f} s, all epochs {t['epochs_s']:.0f} s (checkpoints and "
                  "exports between epochs not included).")
   for fig in entry.get("figures", []):
     lines += ["", f"![{entry['title']}]({rel}/{fig})"]
