@@ -1,4 +1,4 @@
-"""The import graph points down (DESIGN.md §2): read with `ast` from the source, no module is imported.
+"""The import graph points down (README, "Layout"): read with `ast` from the source, no module is imported.
 
 Packages: `mjx_draco/` (the library) <- `train/` <- `eval/`, and `tools/` beside eval; nothing imports `tests/`.
 Inside mjx_draco every module sits on a floor and imports only from lower floors, so the library is a DAG.
@@ -107,7 +107,7 @@ def test_packages_import_only_downwards(module):
   tools; no module edits sys.path."""
   forbidden = FORBIDDEN[module.split(".")[0]]
   bad = {m for m in imports_of(MODULES[module]) if m.split(".")[0] in forbidden or m == "sys.path"}
-  assert not _unknown(module, bad), f"{_file(module)} imports {_unknown(module, bad)} (layers: DESIGN.md §2)"
+  assert not _unknown(module, bad), f"{_file(module)} imports {_unknown(module, bad)} (layers: README, 'Layout')"
 
 
 def _library_graph() -> dict:
