@@ -578,7 +578,36 @@ def markdown(res, noun: tuple = ("policy", "policies")) -> str:
            and abs(r[n]["survival_right_stance"] - r[n]["survival_left_stance"]) >= 0.25]
   if split:
     lines += ["", f"Survival that depends on the initial stance (a difference of 0.25 or more): {'; '.join(split)}."]
+  if pooled and all("t_ci" in r["seeds"]["diff_vs_zero"] for r in res["rows"]):
+    lines += ["", seeds_table(res)]
   return "\n".join(lines) + "\n"
+
+
+def seeds_table(res) -> str:
+  """The seeds of one recipe against the MPC alone, per command: the pooled difference with its bootstrap CI and the
+  t interval over the seed means, as a share of the MPC's return, and the worst seed's survival, |tracking bias| and
+  tracking RMS (end-of-step speed against the command)."""
+  names, u = res["names"], res["unit"]
+  f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
+  worst = lambda r, k, fn: fn([r[n][k] for n in names if r[n].get(k) is not None] or [None])  # noqa: E731
+  lines = [f"{len(names)} seeds against the MPC alone: the pooled difference [bootstrap 95 % CI] and [95 % t interval "
+           f"over the {len(names)} seed means], that as a share of the MPC's return, and the worst seed's survival, "
+           f"|tracking bias| and tracking RMS [{u}] (the end-of-step speed at each footstep against the command).", "",
+           "| command | MPC return | MPC survival | MPC bias, RMS | seeds: difference | t interval | share of MPC "
+           "return | survival (worst seed) | bias, abs (worst seed) | RMS (worst seed) |", "|---" * 10 + "|"]
+  for r in res["rows"]:
+    z, d = r[ZERO], r["seeds"]["diff_vs_zero"]
+    b = worst(r, "tracking_bias", lambda v: None if v[0] is None else max(abs(x) for x in v))
+    zb = "–" if z.get("tracking_bias") is None else f"{z['tracking_bias']:+.3f}"
+    lines.append(f"| {r['command']:+.2f} | {z['mean_return']:.1f} | {z['survival']:.2f} | {zb}, "
+                 f"{f(z.get('tracking_rms'))} | {fmt_ci(d)} | [{d['t_ci'][0]:+.1f}, {d['t_ci'][1]:+.1f}] | "
+                 f"{100 * d['mean'] / z['mean_return']:+.1f} % | {worst(r, 'survival', min):.2f} | {f(b)} | "
+                 f"{f(worst(r, 'tracking_rms', lambda v: None if v[0] is None else max(v)))} |")
+  o = res["overall"]["seeds"]["diff_vs_zero"]
+  if "t_ci" in o:
+    lines += ["", f"All commands, seeds pooled: {fmt_ci(o)} (episodes resampled within each command), t interval over "
+              f"the seed means [{o['t_ci'][0]:+.1f}, {o['t_ci'][1]:+.1f}]."]
+  return "\n".join(lines)
 
 
 def plot(res, path, label: str = "MPC+RL"):

@@ -554,10 +554,13 @@ def main(argv=None):
     train(run, progress=not args.no_progress, env=env, time_limit=args.time_limit)
   except CheckpointError as e:
     _err(str(e))
-  if run.get("select") and run.get("snapshot_every"):
-    from eval import select  # pylint: disable=import-outside-toplevel
+  if run.get("select") and run.get("snapshot_every"):  # eval.select in its own process: train/ imports no eval/
+    import subprocess  # pylint: disable=import-outside-toplevel
 
-    select.main(["--run", run["out"], "--episode-length", str(run.get("episode_length", 0))])
+    cmd = [sys.executable, "-m", "eval.select", "--run", run["out"], "--episode-length", str(run["episode_length"])]
+    print(f"rating the snapshots on the select split: {' '.join(cmd[1:])}", flush=True)
+    if subprocess.run(cmd, check=False).returncode:
+      _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {run['out']}")
   return 0
 
 
