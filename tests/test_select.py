@@ -118,3 +118,29 @@ def test_recipes_are_recorded_in_full_and_refused_where_they_do_not_apply():
   with pytest.raises(ValueError, match="forward-walking"):
     tconfig.get_recipe("tuned", "turning")
   assert "unknown --recipe" in tconfig.recipe_error("fast", "forward")
+
+
+def test_terms_summary_splits_the_return_by_term_and_by_run():
+  """eval.terms' bookkeeping on records whose sums are known: two variants and the MPC alone (last), one command of
+  two episodes each; a term's difference is the variant's mean episode sum minus the MPC's, the residual statistics
+  cover only the steps before a fall and use the clipped action."""
+  from eval import terms
+
+  T = 4
+  rec = {"reward/ly": np.zeros((6, T)), "reward/smooth": np.zeros((6, T)), "r": np.zeros((6, T)),
+         "alive": np.ones((6, T), bool), "action": np.zeros((6, T, 3))}
+  rec["reward/ly"][0:2] = 1.0   # variant a: ly 4 per episode
+  rec["reward/ly"][4:6] = 2.0   # MPC alone: 8
+  rec["reward/smooth"][2:4] = -0.5  # variant b: -2
+  rec["r"] = rec["reward/ly"] + rec["reward/smooth"]
+  rec["action"][0:2, :, 2] = 3.0  # clipped to 1
+  rec["alive"][1, 2:] = False  # episode 1 of variant a falls after two steps
+  rec["action"][1, 2:, 2] = -7.0  # after the fall: not counted
+  res = terms.summarize(rec, np.zeros(6), [0.0], ["a", "b"])
+  row = res["rows"][0]["runs"]
+  assert row["a"]["diff"]["ly"] == pytest.approx(-4.0) and row["b"]["diff"]["smooth"] == pytest.approx(-2.0)
+  assert row["a"]["diff_return"] == pytest.approx(-4.0) and row["b"]["diff_return"] == pytest.approx(-10.0)
+  assert row["a"]["survival"] == 0.5 and row[compare.ZERO]["survival"] == 1.0
+  assert row["a"]["residual_mean"] == pytest.approx([0.0, 0.0, 1.0])
+  assert list(terms.variants(("x", "y", "yaw"))) == ["policy", "x only", "y only", "yaw only"]
+  assert list(terms.variants(("x",))) == ["policy"]
