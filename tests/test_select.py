@@ -144,3 +144,24 @@ def test_terms_summary_splits_the_return_by_term_and_by_run():
   assert row["a"]["residual_mean"] == pytest.approx([0.0, 0.0, 1.0])
   assert list(terms.variants(("x", "y", "yaw"))) == ["policy", "x only", "y only", "yaw only"]
   assert list(terms.variants(("x",))) == ["policy"]
+
+
+def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing():
+  """eval.efficiency: the seeds' mean at the snapshots every seed reached, its t interval (scipy's), the wall time as
+  the sum of epoch times up to that env step, and the first point at or above the MPC alone's return."""
+  from eval import efficiency
+
+  select_json = dict(zero_residual=dict(mean_return=10.0), members=[
+      dict(snapshots=[dict(env_steps=100, mean_return=8.0), dict(env_steps=200, mean_return=11.0),
+                      dict(env_steps=300, mean_return=13.0)]),
+      dict(snapshots=[dict(env_steps=100, mean_return=6.0), dict(env_steps=200, mean_return=10.0)])])
+  metrics = [dict(env_steps=50, wall_s=30.0), dict(env_steps=100, wall_s=5.0), dict(env_steps=200, wall_s=5.0)]
+  c = efficiency.curve(select_json, metrics)
+  assert [p["env_steps"] for p in c["points"]] == [100, 200]  # 300: one seed only
+  assert c["points"][1]["mean_return"] == pytest.approx(10.5) and c["points"][0]["wall_s"] == pytest.approx(35.0)
+  ref = stats.ttest_1samp([11.0, 10.0], 0.0).confidence_interval(0.95)
+  np.testing.assert_allclose(c["points"][1]["ci"], [ref.low, ref.high])
+  assert (c["reach_env_steps"], c["reach_wall_s"]) == (200, pytest.approx(40.0))
+  assert np.isnan(efficiency.wall_at(metrics, 10_000))
+  select_json["zero_residual"]["mean_return"] = 50.0
+  assert efficiency.curve(select_json, metrics)["reach_env_steps"] is None
