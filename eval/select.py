@@ -8,7 +8,7 @@ every seed, and the zero residual (the MPC alone), run the same held-out episode
 `--split select` seed, never the report split's), in one batch: --episodes distinct episodes at each of --commands
 (default: the grid's slow and fast ends and its middle). A snapshot's score is its mean return over those episodes;
 each seed keeps its best (ties: the earlier). With --apply (default) the best becomes the seed's `policy.npz` (the
-last one is still the newest snapshot) and the seed's `select.json` records every score. Also written: `select.png`,
+last one is still the newest snapshot) and the seed's `selected.json` records its scores. Also written: `select.png`,
 the held-out learning curve (the return over the MPC alone's against env steps, per seed), and `select.json` at the
 run's root.
 The numbers to report come from `python -m eval.compare --split report` on the chosen policies.
@@ -121,7 +121,7 @@ def apply(res: dict) -> None:
     tmp = folder / "policy.npz.tmp"
     shutil.copy2(best, tmp)
     tmp.replace(folder / "policy.npz")
-    (folder / "select.json").write_text(json.dumps(dict(m, split=res["split"], seed=res["seed"]), indent=1) + "\n")
+    (folder / "selected.json").write_text(json.dumps(dict(m, split=res["split"], seed=res["seed"]), indent=1) + "\n")
 
 
 def plot(res: dict, path: pathlib.Path) -> None:

@@ -102,9 +102,17 @@ def test_select_keeps_each_seeds_best_snapshot(tmp_path):
           dict(path=str(p), env_steps=select.steps_of(p), mean_return=0.0) for p in select.snapshots(run / f"seed{s}")])
       for s, b in ((2, 1), (10, 2))])
   select.apply(res)
+  single = tmp_path / "single"  # one policy: its folder is the run, whose select.json apply leaves alone
+  (single / "snapshots").mkdir(parents=True)
+  (single / "snapshots" / "policy_000000100.npz").write_bytes(b"only")
+  (single / "select.json").write_text("{}")
+  assert select.members(single) == [single]
+  select.apply(dict(split="select", seed=0, members=[dict(folder=str(single), best=0, snapshots=[
+      dict(path=str(single / "snapshots" / "policy_000000100.npz"), env_steps=100, mean_return=0.0)])]))
+  assert (single / "policy.npz").read_bytes() == b"only" and (single / "select.json").read_text() == "{}"
   assert (run / "seed2" / "policy.npz").read_bytes() == b"seed2 step200"
   assert (run / "seed10" / "policy.npz").read_bytes() == b"seed10 step300"
-  assert json.loads((run / "seed2" / "select.json").read_text())["best"] == 1
+  assert json.loads((run / "seed2" / "selected.json").read_text())["best"] == 1
   assert not list(run.glob("seed*/policy.npz.tmp"))
   assert compare.SPLITS["select"] != compare.SPLITS["report"]
 
