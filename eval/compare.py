@@ -189,22 +189,29 @@ def parse_commands(text: str) -> list[float]:
     raise ValueError(f"--commands expects comma-separated numbers, got '{text}'") from None
 
 
-def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False):
+def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False, prepare=None, after=None):
   """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
   zero residual (the MPC alone) or -2 for the env's scripted law alone) -> per-step records (B, n_steps) and
   per-episode draws. act(params, obs) -> action. With `terms`, the records also hold every reward term
-  (`reward/<term>`, zero after a fall) and the action taken (`action`)."""
+  (`reward/<term>`, zero after a fall) and the action taken (`action`).
+
+  An experiment's own episode (eval.pushes, eval.slopes) comes through two hooks, and the jitted function then takes
+  a fifth argument, knobs (B, K) float32, one row per episode: prepare(state, key, knob) -> state, after the reset
+  (and --pushes' schedule) and before the command is held (e.g. another floor); after(prev, next, knob) -> (next,
+  extra records), after every env step (e.g. the next push of a schedule)."""
   lay = env.obs_layout
   i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
 
-  def one(params, key, cmd, which):
+  def one(params, key, cmd, which, knob=None):
     k_reset, k_on = jax.random.split(key)
     st = env.reset(k_reset)
     if pushes:
       spec = dict(st.info["spec"], push=jnp.float32(1.0))
       st = st.replace(info=dict(st.info, spec=spec, **env._draw_push(jax.random.fold_in(key, 7),
                                                                      jnp.float32(env.ctrl.cfg.balance_time), spec)))
+    if prepare is not None:
+      st = prepare(st, jax.random.fold_in(key, 11), knob)
     onset = st.info["spec"]["onset"]
     t_on = jax.random.uniform(k_on, (), jnp.float32, onset[0], onset[1])
     st = _hold(env, st, cmd, t_on)
@@ -215,6 +222,9 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
       st, alive = carry
       a = jnp.where(which >= 0, act(mine, st.obs), 0.0)
       nxt = env.step(st, a)
+      extra = {}
+      if after is not None:
+        nxt, extra = after(st, nxt, knob)
       d = nxt.pipeline_state
       alive_new = alive & (nxt.done == 0)
       rec = dict(r=jnp.where(alive, nxt.reward, 0.0), alive=alive_new, switch=nxt.metrics["switch"] > 0,
@@ -223,12 +233,15 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
       if terms:
         rec.update({k: jnp.where(alive, v, 0.0) for k, v in nxt.metrics.items() if k.startswith("reward/")})
         rec["action"] = a
+      rec.update(extra)
       return (nxt, alive_new), rec
 
     _, rec = jax.lax.scan(body, (st, jnp.array(True)), None, length=n_steps)
     return rec, dict(stance=st.info["ctrl"].stance, t_on=t_on)
 
-  return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+  if prepare is None and after is None:
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+  return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0)))
 
 
 def episode_metrics(rec, draws, cmds, comp: int, mzh: float, signed: bool = False):
