@@ -29,14 +29,15 @@ from mjx_draco.config import glue_negative_lists, make_out
 ZERO = compare.ZERO
 
 
-def add_args(p, episodes: int, seconds: float):
-  """The flags every experiment has."""
+def add_args(p, episodes: int, seconds: float | None):
+  """The flags every experiment has (--seconds unless `seconds` is None: the experiment sets its episodes' length)."""
   p.add_argument("--policy", action="append", default=[],
                  help="policy.npz, or a run folder of seeds (its seed*/policy.npz); repeat or comma-separate")
   p.add_argument("--mpc-only", action="store_true", help="no policy: the MPC alone of --mode")
   p.add_argument("--mode", choices=tasks.MODES, default="high", help="with --mpc-only: high or low (default high)")
   p.add_argument("--episodes", type=int, default=episodes, help=f"distinct episodes per case (default {episodes})")
-  p.add_argument("--seconds", type=float, default=seconds, help=f"episode length [s] (default {seconds:g})")
+  if seconds is not None:
+    p.add_argument("--seconds", type=float, default=seconds, help=f"episode length [s] (default {seconds:g})")
   p.add_argument("--split", choices=tuple(compare.SPLITS), default="select",
                  help="held-out episodes: select (to choose on) or report (the numbers reported; default select)")
   p.add_argument("--seed", type=int, default=None, help="held-out seed, in place of --split's")
@@ -52,7 +53,8 @@ def parse(p, argv, err, lists=("--commands",)):
     err("pass either --policy P (a policy.npz or a run folder of seeds) or --mpc-only")
   if args.episodes < 1:
     err("--episodes must be >= 1")
-  if not (args.seconds > 0 and np.isfinite(args.seconds)):
+  sec = getattr(args, "seconds", 1.0)
+  if not (sec > 0 and np.isfinite(sec)):
     err("--seconds must be a number > 0")
   if args.bootstrap < 100:
     err("--bootstrap must be >= 100")
