@@ -1,0 +1,139 @@
+"""The Section V experiments' metrics (eval.lateral, eval.turning, eval.pushes, eval.slopes) on small synthetic rollouts
+whose answers are known by construction, and their command lines' one-line errors. No MJX program is compiled."""
+
+import numpy as np
+import pytest
+
+from eval import lateral, pushes, slopes, turning
+
+
+def _wrap(a):
+  return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_two_and_a_half_turns_are_two_full_turns():
+  """A heading turning at 1.27 rad/s for 2.5 turns' time, sampled every 8.75 ms and wrapped to [-pi, pi) as the
+  torso heading is: 2.5 turns, 2 full ones; clockwise likewise; a fall at 1.2 turns' time: 1 full turn."""
+  rate, dt = 1.27, 0.00875
+  t_end = 2.5 * 2 * np.pi / rate
+  t = np.arange(0.0, t_end + dt / 2, dt)
+  t = t[t <= t_end]
+  n, full = turning.turns(t, _wrap(0.3 + rate * t), np.ones_like(t, bool), 1.0)
+  assert full == 2 and n == pytest.approx(2.5, abs=rate * dt / (2 * np.pi))
+  n, full = turning.turns(t, _wrap(-rate * t), np.ones_like(t, bool), -1.0)
+  assert full == 2 and n == pytest.approx(2.5, abs=0.01)
+  alive = t < 1.2 * 2 * np.pi / rate  # fell 1.2 turns in
+  n, full = turning.turns(t, _wrap(rate * t), alive, 1.0)
+  assert full == 1 and n == pytest.approx(1.2, abs=0.01)
+  n, full = turning.turns(t, _wrap(-rate * t), np.ones_like(t, bool), 1.0)  # turned the wrong way
+  assert full == 0 and n == pytest.approx(-2.5, abs=0.01)
+  n, full = turning.turns(t, _wrap(rate * t), np.ones_like(t, bool), 1.0, t_end=t_end / 2.5 * 0.5)  # cut at 0.5
+  assert full == 0 and n == pytest.approx(0.5, abs=0.01)
+
+
+def test_highest_yaw_rate_tracked_stops_at_the_first_failure_each_way():
+  rates = [0.6, 1.27, 1.9, 2.5, -0.6, -1.27, -1.9]
+  surv = [1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0]
+  bias = [0.02, -0.1, 0.15, 0.0, 0.0, 0.2, 0.0]  # -1.27: 0.2 > 0.127 breaks cw at 0.6; ccw 1.9 within 0.19
+  assert turning.rate_frontier(rates, surv, bias, tol=0.1) == dict(ccw=1.9, cw=0.6)
+  assert turning.rate_frontier(rates, surv, [None] + bias[1:], tol=0.1)["ccw"] is None
+
+
+def test_lateral_frontier_of_a_saturating_speed():
+  """The measured speed saturates at 0.45 m/s to the left (bias = 0.45 - v beyond it) and survival drops at -0.3
+  to the right: tracked (|bias|, RMS <= 0.1) to 0.5 left, to 0.2 right."""
+  grid = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, -0.1, -0.2, -0.3, -0.4]
+  bias = [min(v, 0.45) - v if v > 0 else 0.0 for v in grid]
+  surv = [1.0] * 7 + [1.0, 1.0, 0.9, 1.0]
+  rms = [abs(b) + 0.02 for b in bias]
+  assert lateral.lateral_frontier(grid, surv, bias, rms) == dict(left=0.5, right=0.2)
+  rms[1] = 0.12  # a noisy 0.2 m/s breaks the left frontier there
+  assert lateral.lateral_frontier(grid, surv, bias, rms)["left"] == 0.1
+  assert lateral.lateral_frontier(grid, [0.5] + surv[1:], bias, rms)["left"] is None
+
+
+def test_lateral_summary_pools_episodes_and_bootstraps_the_frontier():
+  """Two commands each way; every episode of a command alike, so the frontier's bootstrap interval is the point."""
+  vals = [0.3, 0.6, -0.3, -0.6]
+  ep = np.zeros((4, 5, 3))
+  ep[:, :, 0] = 1.0
+  ep[1, :, 1] = -0.2  # +0.6 runs 0.2 slow
+  ep[:, :, 2] = np.array([0.05, 0.25, 0.05, 0.08])[:, None]
+  ep[3, 0, 0] = 0.0  # one of five falls at -0.6: survival 0.8
+  out = lateral.summarize(vals, {"zero_residual": ep}, 0.1, 200, np.random.default_rng(0))["zero_residual"]
+  assert out["frontier"] == dict(left=0.3, right=0.3)
+  assert out["rows"][3]["survival"] == pytest.approx(0.8) and out["rows"][1]["bias"] == pytest.approx(-0.2)
+  assert out["rows"][1]["rms"] == pytest.approx(0.25) and out["frontier_ci"]["left"] == [0.3, 0.3]
+  rms = ep[:, :, 2].copy()
+  rms[0, :2] = 0.2  # per-episode RMS 0.2, 0.2, 0.05 x 3: pooled sqrt(mean of squares)
+  ep[:, :, 2] = rms
+  row = lateral.summarize(vals, {"z": ep}, 0.1, 200, np.random.default_rng(0))["z"]["rows"][0]
+  assert row["rms"] == pytest.approx(np.sqrt((2 * 0.04 + 3 * 0.0025) / 5)) and not row["tracked"]
+
+
+def test_topple_force_of_an_incremental_push_series():
+  """Pushes of 100, 150, 200, 250 N start at steps 100, 300, 500, 700; the fall at step 560 follows the 200 N push."""
+  levels = [100.0, 150.0, 200.0, 250.0]
+  steps = np.arange(900)
+  started = np.searchsorted([100, 300, 500, 700], steps, side="right")
+  alive = steps < 560
+  assert pushes.topple_force(started, alive, levels) == (200.0, False)
+  assert pushes.topple_force(started, np.ones(900, bool), levels) == (250.0, True)  # outlasted: censored
+  early = pushes.topple_force(started, steps < 50, levels)  # fell before the first push
+  assert np.isnan(early[0]) and not early[1]
+  assert pushes.topple_force(np.zeros(900, int), np.ones(900, bool), levels) == (None, True)
+  assert pushes.topple_force(started, steps < 300, levels) == (150.0, False)  # the step a push starts in counts
+
+
+def test_fresh_start_force_survived_and_the_grid():
+  assert list(pushes.forces(150.0, 100.0, 4)) == [150.0, 250.0, 350.0, 450.0]
+  assert pushes.survived_force([150, 250, 350, 450], [1.0, 1.0, 0.75, 1.0]) == 250
+  assert pushes.survived_force([150, 250], [0.5, 1.0]) is None
+
+
+def test_ratios_against_the_mpc_alone():
+  cell = lambda f: {"topple": {"mean": f}, "censored": 0.0}  # noqa: E731
+  res = dict(names=["seed0"], results=dict(
+      incremental=dict(runs=dict(zero_residual={"long": {"0": cell(20.0)}}, seed0={"long": {"0": cell(50.0)}})),
+      fresh=dict(runs=dict(zero_residual={"long": {"0": {"survived": None}}}, seed0={"long": {"0": {"survived": 40}}}))))
+  r = pushes.ratios(res)
+  assert r["incremental"]["seed0"]["long"]["0"] == pytest.approx(2.5) and r["fresh"]["seed0"]["long"]["0"] is None
+
+
+def test_steepest_slope_of_a_known_sweep():
+  """Survived to 20 deg but not at 15: the steepest survived is 10; a 0.15 m/s bias at 10 deg: tracked to 5."""
+  angles = [0, 5, 10, 15, 20, 25]
+  surv = [1.0, 1.0, 1.0, 0.9, 1.0, 0.0]
+  assert slopes.steepest(angles, surv) == 10
+  assert slopes.steepest(angles, surv, [0.0, -0.05, -0.15, 0.0, 0.0, None]) == 5
+  assert slopes.steepest(angles, [1.0] * 5 + [0.96]) == 25
+  assert slopes.steepest(angles, [0.0] + [1.0] * 5) is None
+
+
+@pytest.mark.parametrize("mod, argv, msg", [
+    (lateral, ["--commands", "0.3,x"], "--commands expects comma-separated numbers"),
+    (lateral, ["--tol", "0"], "--tol must be > 0"),
+    (lateral, ["--episodes", "0"], "--episodes must be >= 1"),
+    (turning, ["--sweep", "1.0,-2"], "--sweep expects positive"),
+    (turning, ["--seconds", "nan"], "--seconds must be a number > 0"),
+    (pushes, ["--types", "short,huge"], "--types takes names"),
+    (pushes, ["--grid", "long=10"], "--grid expects TYPE=F0:DF"),
+    (pushes, ["--directions", "0,a"], "--directions expects"),
+    (slopes, ["--angles", "0,40"], "--angles must lie in [0, 30]"),
+    (slopes, ["--ways", "sideways"], "--ways takes names"),
+])
+def test_bad_input_is_a_one_line_error(tmp_path, mod, argv, msg):
+  with pytest.raises(SystemExit) as e:
+    mod.parse_args(["--mpc-only", "--out", str(tmp_path / "o")] + argv)
+  assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_out_is_checked_first_and_one_source_is_needed(tmp_path):
+  blocker = tmp_path / "file"
+  blocker.write_text("")
+  with pytest.raises(SystemExit, match="cannot write --out"):
+    slopes.parse_args(["--mpc-only", "--angles", "0,40", "--out", str(blocker / "sub")])  # --out before --angles
+  with pytest.raises(SystemExit, match="either --policy"):
+    turning.parse_args(["--out", str(tmp_path / "o")])
+  with pytest.raises(SystemExit, match="either --policy"):
+    turning.parse_args(["--mpc-only", "--policy", "p.npz", "--out", str(tmp_path / "o")])
