@@ -191,9 +191,10 @@ def run(args) -> dict:
   for protocol in args.protocols:
     runs, labels, res = run_protocol(args, protocol)
     out[protocol] = dict(seconds=args.seconds, runs=summarize(args, protocol, labels, res, rng))
-  return dict(protocols.meta(args, runs, "pushes"), vx=args.vx, types={t: TYPES[t] for t in args.types},
-              directions=args.dirs, grid={t: list(forces(*args.grid_of[t], args.levels)) for t in args.types},
-              first=args.first, gap=args.gap, results=out)
+  res = dict(protocols.meta(args, runs, "pushes"), vx=args.vx, types={t: TYPES[t] for t in args.types},
+             directions=args.dirs, grid={t: list(forces(*args.grid_of[t], args.levels)) for t in args.types},
+             first=args.first, gap=args.gap, results=out)
+  return dict(res, ratios=ratios(res))
 
 
 def ratios(res: dict) -> dict:
@@ -257,7 +258,6 @@ def plot(res: dict, path) -> None:
 def main(argv=None):
   args = parse_args(argv)
   res = run(args)
-  res["ratios"] = ratios(res)
   protocols.write(args.out, "pushes", res, markdown(res), plot)
   return 0
 

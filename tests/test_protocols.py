@@ -95,7 +95,8 @@ def test_ratios_against_the_mpc_alone():
   cell = lambda f: {"topple": {"mean": f}, "censored": 0.0}  # noqa: E731
   res = dict(names=["seed0"], results=dict(
       incremental=dict(runs=dict(zero_residual={"long": {"0": cell(20.0)}}, seed0={"long": {"0": cell(50.0)}})),
-      fresh=dict(runs=dict(zero_residual={"long": {"0": {"survived": None}}}, seed0={"long": {"0": {"survived": 40}}}))))
+      fresh=dict(runs=dict(zero_residual={"long": {"0": {"survived": None}}},
+                           seed0={"long": {"0": {"survived": 40}}}))))
   r = pushes.ratios(res)
   assert r["incremental"]["seed0"]["long"]["0"] == pytest.approx(2.5) and r["fresh"]["seed0"]["long"]["0"] is None
 
@@ -137,3 +138,42 @@ def test_out_is_checked_first_and_one_source_is_needed(tmp_path):
     turning.parse_args(["--out", str(tmp_path / "o")])
   with pytest.raises(SystemExit, match="either --policy"):
     turning.parse_args(["--mpc-only", "--policy", "p.npz", "--out", str(tmp_path / "o")])
+
+
+def _lateral_res(names, fronts):
+  runs = {n: dict(frontier=dict(left=f, right=f), frontier_ci=dict(left=[f - 0.1, f], right=[f - 0.1, f]))
+          for n, f in zip(["zero_residual"] + names, fronts)}
+  return dict(names=names, policies=[f"p{i}.npz" for i in range(len(names))], runs=runs)
+
+
+def test_paper_rows_put_the_mpc_alone_beside_the_seeds():
+  """Three seeds' frontiers 0.8, 0.9, 1.0: mean 0.9, t interval 0.9 +- 4.303 x 0.1 / sqrt(3) (t(0.975, 2) = 4.303)."""
+  from eval import paper
+
+  rows = paper.rows_of("lateral", "high", _lateral_res(["seed0", "seed1", "seed2"], [0.4, 0.8, 0.9, 1.0]), "f.json")
+  left = rows[0]
+  assert left["paper_rl"] == "0.83" and left["mpc"] == dict(value=0.4, ci=[pytest.approx(0.3), 0.4], seeds=None)
+  half = 4.302653 * 0.1 / np.sqrt(3)
+  assert left["rl"]["value"] == pytest.approx(0.9) and left["rl"]["seeds"] == 3
+  assert left["rl"]["ci"] == pytest.approx([0.9 - half, 0.9 + half], abs=1e-5)
+  alone = paper.rows_of("lateral", "high", _lateral_res([], [0.4]), "f.json")[0]
+  assert alone["rl"] is None and "not measured" in paper.markdown(dict(reduced=True, split="report", rows=[alone]))
+
+
+def test_results_renders_a_paper_entry(tmp_path):
+  """A manifest entry of kind "paper" becomes a section with the paper table, and its README cell a headline."""
+  import json
+
+  from eval import paper, results
+
+  rows = paper.rows_of("lateral", "high", _lateral_res([], [0.4]), "lateral_high/lateral.json")
+  (tmp_path / "paper").mkdir()
+  (tmp_path / "paper" / "paper.json").write_text(json.dumps(dict(date="d", card="CPU", reduced=True, split="report",
+                                                                 commands=[], rows=rows)))
+  man = dict(summary=[dict(label="Section V", entry="paper_v")],
+             entries=[dict(name="paper_v", kind="paper", file="paper/paper.json", title="Section V", card="CPU",
+                           date="2026-12-24", commands=["python -m eval.paper --reduced"])])
+  (tmp_path / "manifest.json").write_text(json.dumps(man))
+  doc, table = results.render(results.load_manifest(tmp_path / "manifest.json"), tmp_path)
+  assert "| lateral | lateral frontier, left [m/s] | high | 0.6 | 0.83 | 0.4 [0.3, 0.4] | not measured | – |" in doc
+  assert "MPC+RL measured on 0 of 2 rows (reduced set)" in table

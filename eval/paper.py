@@ -1,0 +1,194 @@
+"""The paper's Section V over the shipped policies: lateral, turning, pushes and slopes, the MPC alone and MPC+RL.
+
+  python -m eval.paper                        # every experiment, both frequencies, report split (GPU: minutes)
+  python -m eval.paper --reduced              # a CPU-sized set (high frequency, few episodes and cases)
+  python -m eval.paper --only lateral,turning --out out/paper
+
+Each experiment (eval.lateral, eval.turning, eval.pushes, eval.slopes) runs once per frequency (high: *_hf, low:
+*_lf) with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope),
+against the MPC alone on the same episodes; where none is shipped it runs the MPC alone of that frequency, and MPC+RL
+reads "not measured". Every experiment writes its own JSON, PNG and table under --out/<experiment>_<high|low>/, and
+paper.json gathers the headline numbers: per experiment and metric the paper's baseline and MPC+RL numbers (as the
+paper states them) beside this MPC alone and this MPC+RL (a CI: over episodes for one policy, the t interval of the
+seeds' values for several), with the seeds, the card and the date. docs/RESULTS.md shows it through a manifest entry
+of kind "paper" (eval.results).
+"""
+
+import argparse
+import datetime
+import json
+import pathlib
+import sys
+
+from eval import lateral, protocols, pushes, slopes, turning
+from mjx_draco.config import make_out
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MODULES = {"lateral": (lateral, "lateral"), "turning": (turning, "turning"), "pushes": (pushes, "push"),
+           "slopes": (slopes, "slope")}
+SUFFIX = {"high": "hf", "low": "lf"}
+REDUCED = {  # a CPU-sized set: few episodes and cases (the turning episodes keep the protocol's 15 s)
+    "lateral": ["--episodes", "2", "--seconds", "4", "--commands", "0.2,0.4,0.6,-0.2,-0.4,-0.6"],
+    "turning": ["--episodes", "1", "--sweep", "1.27,1.9,2.5"],
+    "pushes": ["--episodes", "1", "--types", "short,long", "--directions", "0,90,180,270", "--levels", "4"],
+    "slopes": ["--episodes", "1", "--angles", "0,10,15,20", "--seconds", "6"],
+}
+
+
+def _err(msg):
+  raise SystemExit(f"eval.paper: error: {msg}")
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--policies", default=str(ROOT / "policies"), help="folder of <task>_<hf|lf>.npz (default policies/)")
+  p.add_argument("--out", default=str(ROOT / "docs" / "results" / "paper"), help="default docs/results/paper")
+  p.add_argument("--reduced", action="store_true", help="a CPU-sized set: high frequency, few episodes and cases")
+  p.add_argument("--only", default=",".join(MODULES), help="experiments to run (default %(default)s)")
+  p.add_argument("--modes", default=None, help="high,low (default both; high with --reduced)")
+  p.add_argument("--split", choices=("select", "report"), default="report", help="held-out episodes (default report)")
+  p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
+  args = p.parse_args(argv)
+  make_out(args.out, _err)
+  args.experiments = [x for x in args.only.split(",") if x]
+  if not args.experiments or set(args.experiments) - set(MODULES):
+    _err(f"--only takes names from {','.join(MODULES)}, got '{args.only}'")
+  args.mode_list = [x for x in (args.modes or ("high" if args.reduced else "high,low")).split(",") if x]
+  if not args.mode_list or set(args.mode_list) - set(SUFFIX):
+    _err(f"--modes takes high and/or low, got '{args.modes}'")
+  if not pathlib.Path(args.policies).is_dir():
+    _err(f"--policies {args.policies} is not a folder")
+  if args.bootstrap < 100:
+    _err("--bootstrap must be >= 100")
+  return args
+
+
+def _value(v, ci=None, seeds=None) -> dict | None:
+  if v is None:
+    return None
+  return dict(value=float(v), ci=None if ci is None or ci[0] is None else [float(ci[0]), float(ci[1])], seeds=seeds)
+
+
+def _rl(res, get):
+  """MPC+RL's number: one policy's value and CI, or over seeds the mean and t interval; None without a policy."""
+  names = res["names"]
+  if not names:
+    return None
+  if len(names) == 1:
+    return _value(*get(names[0]), seeds=1)
+  vals = [get(n)[0] for n in names]
+  s = protocols.across_seeds(vals)
+  return _value(s["mean"], s["t_ci"], seeds=len(names))
+
+
+def headlines(exp: str, res: dict) -> list[dict]:
+  """Rows (metric, paper baseline, paper MPC+RL, get(run name) -> (value, ci)) of one experiment's result."""
+  r = res["runs"]
+  if exp == "lateral":
+    return [dict(metric=f"lateral frontier, {side} [m/s]", paper_baseline="0.6", paper_rl="0.83",
+                 get=lambda n, s=side: (r[n]["frontier"][s], r[n]["frontier_ci"][s])) for side in ("left", "right")]
+  if exp == "turning":
+    rate = res["rate"]
+    return [dict(metric=f"turns per {res['seconds']:g} s episode at ±{rate:g} rad/s", paper_baseline="under 1",
+                 paper_rl="2.7 (HF)", get=lambda n: (r[n]["at_rate"]["turns"]["mean"], r[n]["at_rate"]["turns"]["ci"])),
+            dict(metric=f"share of episodes with ≥ {res['target_turns']:g} turns", paper_baseline="–", paper_rl="–",
+                 get=lambda n: (r[n]["at_rate"]["share_target"], None))] + [
+            dict(metric=f"highest yaw rate tracked, {side} [rad/s]", paper_baseline="fell within 0.4 turn",
+                 paper_rl="1.9 (LF)", get=lambda n, s=side: (r[n]["frontier"][s], None)) for side in ("ccw", "cw")]
+  if exp == "pushes":
+    rows = []
+    for protocol, key in (("incremental", "topple"), ("fresh", "survived")):
+      if protocol not in res["results"]:
+        continue
+      runs = res["results"][protocol]["runs"]
+      for t in res["types"]:
+        def get(n, t=t, runs=runs, protocol=protocol, key=key):
+          vals = [c[key]["mean"] if protocol == "incremental" else c[key] for c in runs[n][t].values()]
+          vals = [v for v in vals if v is not None]
+          return (min(vals) if vals else None), None
+        what = "topple force, incremental" if protocol == "incremental" else "force survived, fresh start"
+        rows.append(dict(metric=f"{t} push ({res['types'][t]:g} s): {what}, weakest direction [N]",
+                         paper_baseline="Fig. 5", paper_rl="Fig. 5: larger in every direction", get=get))
+    return rows
+  return [dict(metric=f"steepest slope survived, {w} [deg]", paper_baseline="fails at 11.5", paper_rl="walks 11.5",
+               get=lambda n, w=w: (r[n][w]["steepest_survived"], None)) for w in res["ways"]] + [
+          dict(metric=f"steepest slope tracked (|bias| ≤ {res['tol']:g} m/s), {w} [deg]", paper_baseline="–",
+               paper_rl="tracks 11.5", get=lambda n, w=w: (r[n][w]["steepest_tracked"], None)) for w in res["ways"]]
+
+
+def rows_of(exp: str, mode: str, res: dict, file: str) -> list[dict]:
+  """paper.json's rows of one experiment's result `res` (written to `file`, relative to paper.json)."""
+  rows = []
+  for h in headlines(exp, res):
+    get = h.pop("get")
+    rows.append(dict(h, experiment=exp, mode=mode, file=file, mpc=_value(*get(protocols.ZERO)), rl=_rl(res, get),
+                     policy=res["policies"][0] if res["policies"] else None))
+  return rows
+
+
+def run_one(args, exp: str, mode: str) -> tuple:
+  mod, task = MODULES[exp]
+  pol = pathlib.Path(args.policies) / f"{task}_{SUFFIX[mode]}.npz"
+  sub = pathlib.Path(args.out) / f"{exp}_{mode}"
+  argv = (REDUCED[exp] if args.reduced else []) + ["--split", args.split, "--bootstrap", str(args.bootstrap),
+                                                    "--out", str(sub)]
+  argv += ["--policy", str(pol)] if pol.exists() else ["--mpc-only", "--mode", mode]
+  what = f"policy {pol}" if pol.exists() else f"the MPC alone (no {pol.name})"
+  print(f"eval.paper: {exp} ({mode}): {what}", flush=True)
+  margs = mod.parse_args(argv)
+  res = mod.run(margs)
+  protocols.write(sub, exp, res, mod.markdown(res), mod.plot)
+  return res, f"python -m eval.{exp} " + " ".join(argv), f"{exp}_{mode}/{exp}.json"
+
+
+def main(argv=None):
+  args = parse_args(argv)
+  rows, commands, card = [], [], None
+  for exp in args.experiments:
+    for mode in args.mode_list:
+      res, cmd, file = run_one(args, exp, mode)
+      commands.append(cmd)
+      card = res["card"]
+      rows += rows_of(exp, mode, res, file)
+  out = dict(date=datetime.date.today().isoformat(), card=card, reduced=args.reduced, split=args.split,
+             commands=["python -m eval.paper " + " ".join(sys.argv[1:] if argv is None else argv)] + commands,
+             rows=rows)
+  path = pathlib.Path(args.out) / "paper.json"
+  path.write_text(json.dumps(out, indent=1) + "\n")
+  print(markdown(out))
+  print(f"wrote {path}")
+  return 0
+
+
+def _cell(v) -> str:
+  if v is None:
+    return "not measured"
+  ci = "" if v.get("ci") is None else f" [{v['ci'][0]:.3g}, {v['ci'][1]:.3g}]"
+  return f"{v['value']:.3g}{ci}"
+
+
+def markdown(data: dict) -> str:
+  """paper.json as a table: per experiment, metric and frequency the paper's numbers beside this MPC alone's and
+  this MPC+RL's."""
+  lines = [f"{'Reduced set (CPU-sized), ' if data['reduced'] else ''}{data['split']} split; CIs: over episodes "
+           "(bootstrap) for one policy, the t interval over the seeds for several; frontiers without a CI are grid "
+           "points. Paper: its PyBullet baseline and MPC+RL as its text states them.", "",
+           "| experiment | metric | freq. | paper: baseline | paper: MPC+RL | this MPC alone | this MPC+RL | seeds |",
+           "|---|---|---|---|---|---|---|---|"]
+  for r in data["rows"]:
+    seeds = "–" if r["rl"] is None else str(r["rl"]["seeds"])
+    lines.append(f"| {r['experiment']} | {r['metric']} | {r['mode']} | {r['paper_baseline']} | {r['paper_rl']} | "
+                 f"{_cell(r['mpc'])} | {_cell(r['rl'])} | {seeds} |")
+  return "\n".join(lines) + "\n"
+
+
+def headline(data: dict) -> str:
+  """The README's one-cell summary."""
+  n_rl = sum(r["rl"] is not None for r in data["rows"])
+  exps = ", ".join(dict.fromkeys(r["experiment"] for r in data["rows"]))
+  return (f"{exps}: MPC+RL measured on {n_rl} of {len(data['rows'])} rows"
+          + (" (reduced set)" if data["reduced"] else "") + "; the MPC alone on every row")
+
+
+if __name__ == "__main__":
+  sys.exit(main())
