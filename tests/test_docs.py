@@ -17,7 +17,8 @@ README_LINES = 150
 TOP = ("assets", "docs", "eval", "mjx_draco", "policies", "tests", "tools", "train", ".ci")
 CODE = ("mjx_draco", "train", "eval", "tests")
 # Files the code writes into its --out folders: named in docstrings, not files of the repository.
-OUTPUTS = {"compare.md", "recipes.md", "laws.md", "timing.md", "table.md"}
+OUTPUTS = {"compare.md", "recipes.md", "laws.md", "timing.md", "table.md", "steps.md", "terms.md", "lateral.md",
+           "turning.md", "pushes.md", "slopes.md"}
 EXT = r"(?:py|md|json|jsonl|npz|png|xml|toml|txt)"
 
 
