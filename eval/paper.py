@@ -7,7 +7,7 @@
 Each experiment (eval.lateral, eval.turning, eval.pushes, eval.slopes) runs once per frequency (high: *_hf, low:
 *_lf) with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope),
 against the MPC alone on the same episodes; where none is shipped it runs the MPC alone of that frequency, and MPC+RL
-reads "not measured". Every experiment writes its own JSON, PNG and table under --out/<experiment>_<high|low>/, and
+reads "not measured". Every experiment writes its own JSON and PNG under --out/<experiment>_<high|low>/, and
 paper.json gathers the headline numbers: per experiment and metric the paper's baseline and MPC+RL numbers (as the
 paper states them) beside this MPC alone and this MPC+RL (a CI: over episodes for one policy, the t interval of the
 seeds' values for several), with the seeds, the card and the date. docs/RESULTS.md shows it through a manifest entry
@@ -137,7 +137,7 @@ def run_one(args, exp: str, mode: str) -> tuple:
   print(f"eval.paper: {exp} ({mode}): {what}", flush=True)
   margs = mod.parse_args(argv)
   res = mod.run(margs)
-  protocols.write(sub, exp, res, mod.markdown(res), mod.plot)
+  protocols.write(sub, exp, res, mod.markdown(res), mod.plot, table=False)  # docs/results/ keeps JSON and PNG only
   return res, f"python -m eval.{exp} " + " ".join(argv), f"{exp}_{mode}/{exp}.json"
 
 

@@ -168,13 +168,15 @@ def meta(args, runs: Runs, experiment: str) -> dict:
               command="python -m eval." + experiment + " " + " ".join(sys.argv[1:]))
 
 
-def write(out, stem: str, res: dict, md: str, plot) -> None:
+def write(out, stem: str, res: dict, md: str, plot, table: bool = True) -> None:
+  """<stem>.json, <stem>.png and (with `table`) the markdown table <stem>.md in `out`; prints the table."""
   out = pathlib.Path(out)
   (out / f"{stem}.json").write_text(json.dumps(res, indent=1, default=_plain) + "\n")
-  (out / f"{stem}.md").write_text(md)
+  if table:
+    (out / f"{stem}.md").write_text(md)
   plot(res, out / f"{stem}.png")
   print(md)
-  print(f"wrote {out}/{stem}.json, {stem}.md, {stem}.png")
+  print(f"wrote {out}/{stem}.json{f', {stem}.md' if table else ''}, {stem}.png")
 
 
 def _plain(x):

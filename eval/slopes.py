@@ -56,7 +56,9 @@ def steepest(angles, survival, bias=None, tol: float = TOL) -> float | None:
   a None bias fails); None when the gentlest does not."""
   ok = [s if bias is None else (s if b is not None and abs(b) <= tol else 0.0)
         for s, b in zip(survival, bias if bias is not None else survival)]
-  return compare.frontier(list(angles), ok)["forward"]
+  best = compare.frontier(list(angles), ok)["forward"]
+  flat = dict(zip(angles, ok)).get(0.0)
+  return 0.0 if best is None and flat is not None and flat >= compare.SURVIVAL_OK else best
 
 
 def tilted(env):

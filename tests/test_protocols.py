@@ -109,6 +109,7 @@ def test_steepest_slope_of_a_known_sweep():
   assert slopes.steepest(angles, surv, [0.0, -0.05, -0.15, 0.0, 0.0, None]) == 5
   assert slopes.steepest(angles, [1.0] * 5 + [0.96]) == 25
   assert slopes.steepest(angles, [0.0] + [1.0] * 5) is None
+  assert slopes.steepest(angles, [1.0, 0.5] + [1.0] * 4) == 0  # the flat floor only
 
 
 @pytest.mark.parametrize("mod, argv, msg", [
