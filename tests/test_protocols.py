@@ -178,3 +178,50 @@ def test_results_renders_a_paper_entry(tmp_path):
   doc, table = results.render(results.load_manifest(tmp_path / "manifest.json"), tmp_path)
   assert "| lateral | lateral frontier, left [m/s] | high | 0.6 | 0.83 | 0.4 [0.3, 0.4] | not measured | – |" in doc
   assert "MPC+RL measured on 0 of 2 rows (reduced set)" in table
+
+
+def test_incremental_push_schedule_ramps_the_force_and_stops_after_the_last():
+  """eval.pushes' hooks on stand-in states (no MJX): the first push is scheduled at --first, each later one --gap s
+  after the env clears the previous one (push_t0 back to inf), one step stronger, along the torso heading at that
+  time plus the direction; after the last one, none."""
+  import types
+
+  import jax
+  import jax.numpy as jnp
+  from brax.envs import base
+
+  def state(t, yaw, **info):
+    c, s = np.cos(yaw), np.sin(yaw)
+    xmat = jnp.asarray([[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]], jnp.float32)
+    return base.State(pipeline_state=types.SimpleNamespace(site_xmat=xmat, time=jnp.float32(t)), obs=jnp.zeros(1),
+                      reward=jnp.float32(0), done=jnp.float32(0), metrics={}, info=info)
+
+  prepare, after = pushes._hooks(types.SimpleNamespace(idx=types.SimpleNamespace(torso_site=0)))
+  knob = jnp.asarray([100.0, 50.0, 0.1, np.pi / 2, 2.0, 3, 3.0], jnp.float32)  # f0, df, dur, 90 deg, gap, 3, first
+  s = prepare(state(0.0, 0.0, spec=dict(push=jnp.float32(1.0)), push_t0=jnp.float32(np.inf)), jax.random.PRNGKey(0),
+              knob)
+  assert float(s.info["spec"]["push"]) == 0.0 and float(s.info["push_t0"]) == 3.0
+  assert np.allclose(s.info["push_f"], [0.0, 100.0, 0.0], atol=1e-4) and float(s.info["push_dur"]) == pytest.approx(0.1)
+  going = s.replace(info=dict(s.info, push_go=jnp.float32(3.1)))  # the env armed it
+  s2, rec = after(s, going, knob)
+  assert int(rec["pushes"]) == 1 and float(s2.info["push_t0"]) == 3.0  # in progress: nothing rescheduled
+  cleared = dict(push_t0=jnp.float32(np.inf), push_go=jnp.float32(np.inf), push_f=jnp.zeros(3), push_dur=0.0)
+  s3, rec = after(s2, state(3.2, np.radians(30.0), **dict(s2.info, **cleared)), knob)  # over; heading now 30 deg
+  assert int(rec["pushes"]) == 1 and int(s3.info["n_push"]) == 1 and float(s3.info["push_t0"]) == pytest.approx(5.2)
+  want = 150.0 * np.array([np.cos(np.radians(120.0)), np.sin(np.radians(120.0)), 0.0])
+  assert np.allclose(s3.info["push_f"], want, atol=1e-3)
+  s4, _ = after(s3, state(5.5, 0.0, **dict(s3.info, **cleared)), knob)  # the second is over: the third, 200 N
+  assert np.linalg.norm(s4.info["push_f"]) == pytest.approx(200.0, rel=1e-5)
+  s5, rec = after(s4, state(7.9, 0.0, **dict(s4.info, **cleared)), knob)  # the third is over: the last
+  assert int(s5.info["n_push"]) == 3 and np.isinf(float(s5.info["push_t0"])) and int(rec["pushes"]) == 3
+
+
+@pytest.mark.parametrize("argv, msg", [(["--only", "lateral,dance"], "--only takes names"),
+                                       (["--modes", "medium"], "--modes takes high and/or low"),
+                                       (["--policies", "/nonexistent"], "is not a folder")])
+def test_paper_bad_input_is_a_one_line_error(tmp_path, argv, msg):
+  from eval import paper
+
+  with pytest.raises(SystemExit) as e:
+    paper.parse_args(["--out", str(tmp_path / "o")] + argv)
+  assert msg in str(e.value) and "\n" not in str(e.value)
