@@ -142,8 +142,8 @@ def plot(res: dict, path) -> None:
       y = np.array([np.nan if row[k] is None else row[k] for row in r["rows"]])
       a.plot(x[o], y[o], "o-", ms=3, label=protocols.label(name), **style)
   ax[0].axhline(compare.SURVIVAL_OK, color="grey", ls=":")
-  for a, k in zip(ax[1:], (1, 1)):
-    for s in (-k, k):
+  for a, signs in zip(ax[1:], ((-1, 1), (1,))):  # the tracked band: |bias| and RMS <= tol
+    for s in signs:
       a.axhline(s * res["tol"], color="grey", ls=":")
   for a, lab in zip(ax, ("survival", "bias: measured - command [m/s]", "RMS over footsteps [m/s]")):
     a.set_xlabel("lateral command v_y [m/s]")

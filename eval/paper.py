@@ -106,9 +106,14 @@ def headlines(exp: str, res: dict) -> list[dict]:
           vals = [c[key]["mean"] if protocol == "incremental" else c[key] for c in runs[n][t].values()]
           vals = [v for v in vals if v is not None]
           return (min(vals) if vals else None), None
+        def ratio(n, t=t, protocol=protocol):
+          vals = [] if n == protocols.ZERO else [v for v in res["ratios"][protocol][n][t].values() if v is not None]
+          return (min(vals) if vals else None), None
         what = "topple force, incremental" if protocol == "incremental" else "force survived, fresh start"
         rows.append(dict(metric=f"{t} push ({res['types'][t]:g} s): {what}, weakest direction [N]",
                          paper_baseline="Fig. 5", paper_rl="Fig. 5: larger in every direction", get=get))
+        rows.append(dict(metric=f"{t} push, {protocol}: MPC+RL over the MPC alone, smallest over directions",
+                         paper_baseline="–", paper_rl="> 1 (Fig. 5)", get=ratio))
     return rows
   return [dict(metric=f"steepest slope survived, {w} [deg]", paper_baseline="fails at 11.5", paper_rl="walks 11.5",
                get=lambda n, w=w: (r[n][w]["steepest_survived"], None)) for w in res["ways"]] + [

@@ -225,3 +225,26 @@ def test_paper_bad_input_is_a_one_line_error(tmp_path, argv, msg):
   with pytest.raises(SystemExit) as e:
     paper.parse_args(["--out", str(tmp_path / "o")] + argv)
   assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_paper_rows_of_turning_pushes_and_slopes():
+  """The headline of each experiment from a stand-in result: pushes' weakest direction (MPC alone 20 N at 0 deg,
+  30 at 90; the policy 50 and 45: weakest 45, ratio min(50/20, 45/30) = 1.5)."""
+  from eval import paper
+
+  z = "zero_residual"
+  turn = dict(names=[], policies=[], rate=1.27, seconds=15.0, target_turns=2.7, runs={z: dict(
+      at_rate=dict(turns=dict(mean=0.8, ci=[0.7, 0.9]), share_target=0.0), frontier=dict(ccw=1.9, cw=None))})
+  rows = paper.rows_of("turning", "low", turn, "t.json")
+  assert rows[0]["mpc"]["value"] == 0.8 and rows[2]["mpc"]["value"] == 1.9 and rows[3]["mpc"] is None
+  cell = lambda f: {"topple": {"mean": f}, "censored": 0.0}  # noqa: E731
+  push = dict(names=["seed0"], policies=["p.npz"], types={"long": 1.0}, results=dict(incremental=dict(runs={
+      z: {"long": {"0": cell(20.0), "90": cell(30.0)}}, "seed0": {"long": {"0": cell(50.0), "90": cell(45.0)}}})))
+  push["ratios"] = pushes.ratios(push)
+  rows = paper.rows_of("pushes", "high", push, "p.json")
+  assert rows[0]["mpc"]["value"] == 20.0 and rows[0]["rl"]["value"] == 45.0
+  assert rows[1]["mpc"] is None and rows[1]["rl"]["value"] == pytest.approx(1.5)
+  slope = dict(names=[], policies=[], ways=["uphill"], tol=0.1,
+               runs={z: {"uphill": dict(steepest_survived=15.0, steepest_tracked=12.5)}})
+  rows = paper.rows_of("slopes", "high", slope, "s.json")
+  assert [r["mpc"]["value"] for r in rows] == [15.0, 12.5] and all(r["rl"] is None for r in rows)
