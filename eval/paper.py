@@ -83,7 +83,7 @@ def _rl(res, get):
 
 def headlines(exp: str, res: dict) -> list[dict]:
   """Rows (metric, paper baseline, paper MPC+RL, get(run name) -> (value, ci)) of one experiment's result."""
-  r = res["runs"]
+  r = res.get("runs", {})  # pushes keep theirs per protocol
   if exp == "lateral":
     return [dict(metric=f"lateral frontier, {side} [m/s]", paper_baseline="0.6", paper_rl="0.83",
                  get=lambda n, s=side: (r[n]["frontier"][s], r[n]["frontier_ci"][s])) for side in ("left", "right")]
