@@ -93,6 +93,14 @@ def parse_args(argv=None):
     _err("--episode-length must be >= 0")
   if args.bootstrap < 100:
     _err("--bootstrap must be >= 100")
+  try:  # before anything is built: a bad list costs nothing
+    args.command_values = parse_commands(args.commands) if args.commands else None
+  except ValueError as e:
+    _err(str(e))
+  try:  # checked, not created: the folder is made once there are results to write in it
+    rollout.check_writable("--out", args.out, folder=True)
+  except SystemExit as e:
+    _err(str(e))
   return args
 
 
@@ -322,10 +330,9 @@ def compare(args):
     _err(str(e))
   base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p0.mode,
                                                                prior="mpc", **over)
-  try:
+  values = getattr(args, "command_values", None)  # parse_args' (a namespace made elsewhere: parsed here)
+  if values is None:
     values = parse_commands(args.commands) if args.commands else DEFAULT_COMMANDS.get(task, [0.0])
-  except ValueError as e:
-    _err(str(e))
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = policy_names(pols, paths)
   law = bool(env.cfg.residual_law)  # trained on a scripted law: the law alone runs too
@@ -541,8 +548,8 @@ def plot(res, path, label: str = "MPC+RL"):
 
 def main(argv=None):
   args = parse_args(argv)
-  out = make_out(args.out, _err)  # before the rollouts, so that a bad --out costs nothing
-  res = compare(args)
+  res = compare(args)  # --out was checked by parse_args; made now, so that an error leaves no folder behind
+  out = make_out(args.out, _err)
   save(out, res)
   md = markdown(res)
   (out / "compare.md").write_text(md)

@@ -405,8 +405,23 @@ def check_writable(flag: str, path, folder: bool = False):
     parent = parent.parent
   if not parent.is_dir():
     raise SystemExit(f"cannot write {flag} {path}: {parent} is not a folder")
-  if not os.access(parent, os.W_OK):
+  if not os.access(parent, os.W_OK) or not _can_create_in(parent):
     raise SystemExit(f"cannot write {flag} {path}: {parent} is not writable")
+  if p.is_file() and not os.access(p, os.W_OK):
+    raise SystemExit(f"cannot write {flag} {path}: the file is read-only")
+
+
+def _can_create_in(folder: pathlib.Path) -> bool:
+  """Whether a file can be created in `folder`: a probe file, made and removed at once (os.access says yes to
+  root on folders that refuse every file, e.g. /proc, or on a read-only mount)."""
+  import tempfile
+
+  try:
+    with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-probe-"):
+      pass
+  except OSError:
+    return False
+  return True
 
 
 def check_policy(path, once_per_step: bool):

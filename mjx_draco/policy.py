@@ -156,8 +156,10 @@ def load_policy(path) -> NumpyPolicy:
       arrays = {k: f[k] for k in f.files}
   except FileNotFoundError:
     raise FileNotFoundError(f"policy file not found: {path}")
-  except Exception as e:  # corrupt / not an npz
-    raise ValueError(f"cannot read policy file {path}: {e}")
+  except (IsADirectoryError, PermissionError) as e:
+    raise ValueError(f"cannot read policy file {path}: {e.strerror}") from None
+  except Exception:  # noqa: BLE001  (numpy's own words for bytes that are no archive speak of pickles)
+    raise ValueError(f"cannot read policy file {path}: it is corrupt (not a readable .npz archive)") from None
   if "meta_json" not in arrays:
     raise ValueError(f"{path} is not an mjx_draco policy file (no meta_json)")
   meta = json.loads(str(arrays.pop("meta_json")))

@@ -1,6 +1,8 @@
 """Command-line input checks of eval.rollout and the model loader: clear errors, no compile needed."""
 
 import json
+import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -164,26 +166,89 @@ def test_bench_qp_rejects_bad_arguments(tmp_path):
   assert bench_qp.parse_args(["--batches", "1,8"]).batch_list == [1, 8]
 
 
+UNWRITABLE = "/proc/mjx_draco_no_such/out"  # /proc refuses every new file, to root too (os.access says yes to root)
+
+
 @pytest.mark.parametrize("module, argv, message", [
     ("eval.rollout", ["--policy", "{tmp}/old.npz"], "observation layout mismatch"),
-    ("eval.baseline", ["--out", "{tmp}/file/b"], "cannot write --out"),
-    ("eval.bench", ["--out", "{tmp}/file/b.json"], "cannot write --out"),
+    ("eval.baseline", ["--out", UNWRITABLE], "cannot write --out"),
+    ("eval.bench", ["--out", UNWRITABLE + "/b.json"], "cannot write --out"),
+    ("eval.compare", ["--policy", "{tmp}/junk.npz", "--out", "{tmp}/c"], "junk.npz: it is corrupt"),
     ("eval.bench_qp", ["--iters", "0"], "--iters, --repeats and --unroll must be >= 1"),
     ("eval.recipes", ["{tmp}", "{tmp}/none", "--out", "{tmp}/r"], "has no compare.json"),
 ])
 def test_cli_errors_are_one_line(tmp_path, module, argv, message):
   """The command line itself: exit status 1, the message as the last line of stderr, no traceback."""
-  import os
-  import pathlib
   import subprocess
   import sys
 
   (tmp_path / "file").write_text("")
   _fake_policy(tmp_path / "old.npz", layout=["sigma", "T_r"])
+  (tmp_path / "junk.npz").write_bytes(np.random.default_rng(0).bytes(4096))
+  before = sorted(tmp_path.iterdir())
   r = subprocess.run([sys.executable, "-m", module, *(a.format(tmp=tmp_path) for a in argv)], capture_output=True,
                      text=True, cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(pathlib.Path(__file__).parents[1])))
   assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
   assert message in r.stderr.strip().splitlines()[-1]
+  assert sorted(tmp_path.iterdir()) == before  # nothing left behind
+
+
+@pytest.mark.skipif(not pathlib.Path("/proc").is_dir(), reason="needs /proc (Linux)")
+def test_unwritable_out_is_refused_before_any_work(tmp_path, monkeypatch):
+  """--out in a folder that refuses new files (os.access alone passes it for root): every CLI that writes results
+  exits in one line at its argument check, before building anything, and creates nothing."""
+  from eval import baseline, bench
+  from mjx_draco import env as env_mod
+
+  def no_env(*a, **k):
+    raise AssertionError("the env was built before the arguments were checked")
+
+  monkeypatch.setattr(env_mod, "make", no_env)
+  pol_path = _fake_policy(tmp_path / "p.npz")
+  for call, argv in ((rollout.parse_args, ["--out", UNWRITABLE + "/r.json"]),
+                     (rollout.parse_args, ["--plot", UNWRITABLE + "/r.png"]),
+                     (baseline.main, ["--out", UNWRITABLE]),
+                     (bench.parse_args, ["--out", UNWRITABLE + "/b.json"]),
+                     (compare.main, ["--policy", pol_path, "--out", UNWRITABLE])):
+    with pytest.raises(SystemExit) as e:
+      call(argv)
+    msg = str(e.value)
+    assert "cannot write" in msg and "/proc" in msg and "\n" not in msg, (argv, msg)
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["p.npz"]
+  # an existing read-only result file is refused too (not by root, whom the file system lets write it)
+  ro = tmp_path / "ro.json"
+  ro.write_text("{}")
+  ro.chmod(0o444)
+  if not os.access(ro, os.W_OK):
+    with pytest.raises(SystemExit, match="read-only"):
+      rollout.parse_args(["--out", str(ro)])
+
+
+def test_compare_fails_before_building_and_leaves_no_folder(tmp_path, monkeypatch):
+  """eval.compare: a bad --commands is refused by the argument check (the env is never built), and an error
+  found after it (a missing, corrupt or mismatched policy) leaves no --out folder behind."""
+  from mjx_draco import env as env_mod
+
+  def no_env(*a, **k):
+    raise AssertionError("the env was built")
+
+  monkeypatch.setattr(env_mod, "make", no_env)
+  good = _fake_policy(tmp_path / "p.npz")
+  (tmp_path / "junk.npz").write_bytes(np.random.default_rng(1).bytes(2048))
+  (tmp_path / "trunc.npz").write_bytes(pathlib.Path(good).read_bytes()[:300])  # a zip cut short
+  cases = ((["--policy", good, "--commands", "0.3,fast"], "--commands expects comma-separated numbers"),
+           (["--policy", good, "--commands", "0.3,"], "--commands expects comma-separated numbers"),
+           (["--policy", str(tmp_path / "missing.npz")], "policy file not found"),
+           (["--policy", str(tmp_path / "junk.npz")], "junk.npz: it is corrupt"),
+           (["--policy", str(tmp_path / "trunc.npz")], "trunc.npz: it is corrupt"),
+           (["--policy", f"{good},{_fake_policy(tmp_path / 'low.npz', mode='low')}"], "compare seeds of one recipe"))
+  for argv, msg in cases:
+    with pytest.raises(SystemExit, match=msg) as e:
+      compare.main(argv + ["--out", str(tmp_path / "c" / "deep")])
+    assert "pickle" not in str(e.value) and not (tmp_path / "c").exists(), argv
+  assert compare.parse_args(["--policy", good, "--out", str(tmp_path / "c"), "--commands=-0.3,0.6"]).command_values == [
+      -0.3, 0.6]
+  assert not (tmp_path / "c").exists()
 
 
 def test_command_schedule_is_piecewise_constant():

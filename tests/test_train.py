@@ -321,6 +321,39 @@ def test_checkpoint_of_an_older_env_layout_restores_the_training_state(tmp_path)
   np.testing.assert_array_equal(np.asarray(env["q"]), old_env["q"])
 
 
+def test_damaged_checkpoints_are_reported_in_one_line(tmp_path, capfd):
+  """Every checkpoint damaged: one CheckpointError naming each and why, and nothing else on stderr (orbax's own
+  logging of every file it failed to read is silenced). A damaged newest one above a good one: one line."""
+  ts = dict(w=np.arange(12, dtype=np.float32).reshape(3, 4))
+  key = jax.random.PRNGKey(3)
+  env = dict(q=np.ones((5, 2), np.float32))
+  shape = jax.eval_shape(lambda: jax.tree_util.tree_map(jnp.asarray, env))
+
+  def damage(folder, step):
+    for f in (folder / "checkpoints" / str(step)).rglob("*"):
+      if f.is_file() and f.stat().st_size > 10:
+        f.write_bytes(f.read_bytes()[:10])
+
+  for name in ("all", "newest"):
+    mgr = ppo._manager(tmp_path / name)
+    for e in (1, 2):
+      ppo.save_checkpoint(mgr, e, ts, key, env)
+  damage(tmp_path / "all", 1)
+  damage(tmp_path / "all", 2)
+  damage(tmp_path / "newest", 2)
+  capfd.readouterr()
+  with pytest.raises(ppo.CheckpointError) as e:
+    ppo.restore_checkpoint(ppo._manager(tmp_path / "all"), ts, key, shape)
+  msg = str(e.value)
+  assert "none of the checkpoints [1, 2]" in msg and "1: " in msg and "; 2: " in msg and "\n" not in msg, msg
+  assert capfd.readouterr().err == ""
+  ts2, _, epoch, env2 = ppo.restore_checkpoint(ppo._manager(tmp_path / "newest"), ts, key, shape)
+  err = capfd.readouterr().err.strip().splitlines()
+  assert epoch == 1 and len(err) == 1 and "checkpoint 2 " in err[0] and "taking checkpoint 1" in err[0], err
+  np.testing.assert_array_equal(np.asarray(ts2["w"]), ts["w"])
+  np.testing.assert_array_equal(np.asarray(env2["q"]), env["q"])
+
+
 _RUNS = {}  # the single-seed run of test_train_resume_export, for the population test
 
 

@@ -24,9 +24,29 @@ def _has_checkpoints(folder: pathlib.Path) -> bool:
 def _manager(out: pathlib.Path):
   import orbax.checkpoint as ocp
 
-  return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
-                               options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True),
-                               item_handlers=ocp.StandardCheckpointHandler())  # item_metadata reads the layout
+  with _quiet_orbax():  # it reads every checkpoint's metadata: a damaged one is restore_checkpoint's to report
+    return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
+                                 options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True),
+                                 item_handlers=ocp.StandardCheckpointHandler())  # item_metadata reads the layout
+
+
+class _quiet_orbax:
+  """Silences orbax's logging (absl's logger: an ERROR line, often with a traceback, for every damaged file it
+  reads) while a checkpoint is opened or restored; restore_checkpoint reports each damaged checkpoint in one line."""
+
+  def __enter__(self):
+    import logging
+
+    self._loggers = [logging.getLogger(n) for n in ("absl", "orbax", "tensorstore")]
+    self._was = [lg.disabled for lg in self._loggers]
+    for lg in self._loggers:
+      lg.disabled = True
+    return self
+
+  def __exit__(self, *exc):
+    for lg, was in zip(self._loggers, self._was):
+      lg.disabled = was
+    return False
 
 
 def save_checkpoint(mgr, epoch: int, ts, key, env=None):
@@ -97,24 +117,31 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
     raise CheckpointError("--resume: the checkpoint folder holds no complete checkpoint")
   base = dict(ts=ts_template, key=key_template, epoch=np.int64(0))
   layouts = [dict(base, env=_flat_env(env_template)), base]
+  damaged = []  # (step, why) of the newer checkpoints that did not restore
   for i, step in enumerate(steps):
     why = None
-    for layout in _layouts(mgr, step, layouts):
-      try:
-        tree = mgr.restore(step, args=ocp.args.StandardRestore(_abstract(layout)))
-      except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this layout")
-        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()] or [type(e).__name__]
-        why = why or next((ln for ln in lines if "OUT_OF_RANGE" in ln or "not valid" in ln or "corrupt" in ln.lower()),
-                          lines[-1])
+    with _quiet_orbax():
+      for layout in _layouts(mgr, step, layouts):
+        try:
+          tree = mgr.restore(step, args=ocp.args.StandardRestore(_abstract(layout)))
+        except Exception as e:  # noqa: BLE001  (orbax raises many kinds; each one means "not this layout")
+          lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()] or [type(e).__name__]
+          why = why or next((ln for ln in lines if "OUT_OF_RANGE" in ln or "not valid" in ln
+                             or "corrupt" in ln.lower()), lines[-1])
+          continue
+        break
+      else:
+        damaged.append((step, why[:200]))
         continue
-      for bad in steps[:i]:
-        mgr.delete(bad)
-      env = _unflat_env(tree["env"], env_template) if layout is layouts[0] else None
-      return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), env
-    print(f"train: checkpoint {step} in {mgr.directory} does not restore ({why[:200]}); "
-          f"{'trying the one before' if i + 1 < len(steps) else 'no older one'}", file=sys.stderr, flush=True)
-  raise CheckpointError(f"--resume: none of the checkpoints {sorted(steps)} in {mgr.directory} restores "
-                        "(see the lines above)")
+    for (bad, why), j in zip(damaged, range(len(damaged), 0, -1)):  # the damaged ones are newer: reported, deleted
+      print(f"train: checkpoint {bad} in {mgr.directory} does not restore ({why}); "
+            f"{'trying the one before' if j > 1 else f'taking checkpoint {step}'}", file=sys.stderr, flush=True)
+    for bad in steps[:i]:
+      mgr.delete(bad)
+    env = _unflat_env(tree["env"], env_template) if layout is layouts[0] else None
+    return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), env
+  raise CheckpointError(f"--resume: none of the checkpoints {sorted(steps)} in {mgr.directory} restores: "
+                        + "; ".join(f"{s}: {w}" for s, w in sorted(damaged)))
 
 
 CKPT_SECONDS = 60.0  # default checkpoint cadence in wall time (--ckpt-seconds)
