@@ -190,6 +190,40 @@ def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
   assert np.isfinite(hist[-1]["loss/critic"])  # the critic still learns from the finite rewards
 
 
+def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
+  """SHAC's actor step: a gradient of norm 10 x --grad-clip reaches Adam at exactly the clip norm (Adam's first
+  moment after one step is (1 - beta1) g), one of 0.2 x the clip unchanged, a non-finite one not at all (the
+  actor and its Adam state stay, the update is counted as skipped); grad/norm logs the norm before the clip."""
+  run = _toy_run(tmp_path, "--grad-clip", "0.5")
+  trainer = shac.Trainer(run, _toy_env())
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  h, n_all = trainer.horizon, trainer.n_envs + 2 * trainer.n_probe  # a window's data (its values do not matter)
+  z = jnp.zeros((h, n_all))
+  tr = dict(obs=jnp.ones((h, n_all, 23)), reward=z, done=z, v_next=z, episodes={k: z for k in trainer.metric_keys})
+  loss = jnp.float32(1.0)
+  leaves, tree = jax.tree_util.tree_flatten(ts.policy)
+  keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
+  g = jax.tree_util.tree_unflatten(tree, [jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+  norm = float(jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(g))))
+  b1 = run["apg"]["betas"][0]
+  for factor in (10.0, 0.2):
+    g_f = jax.tree_util.tree_map(lambda x: x * (factor * 0.5 / norm), g)
+    ts2, stats = trainer.learn(ts, loss, g_f, tr, jax.random.PRNGKey(3))
+    mu = ts2.actor_opt[0].mu
+    got = float(jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(mu)))) / (1.0 - b1)
+    assert got == pytest.approx(min(factor, 1.0) * 0.5, rel=1e-5), factor
+    assert float(stats["grad/norm"]) == pytest.approx(factor * 0.5, rel=1e-5) and int(ts2.skipped) == 0
+    if factor < 1.0:  # below the clip: the gradient as it is
+      for a, b in zip(jax.tree_util.tree_leaves(mu), jax.tree_util.tree_leaves(g_f)):
+        np.testing.assert_allclose(np.asarray(a) / (1.0 - b1), np.asarray(b), rtol=1e-5, atol=1e-9)
+  bad = jax.tree_util.tree_map(lambda x: x.at[(0,) * x.ndim].set(jnp.nan), g)
+  ts3, stats = trainer.learn(ts, loss, bad, tr, jax.random.PRNGKey(3))
+  assert int(ts3.skipped) == 1 and float(stats["grad/nonfinite"]) == 1.0
+  for a, b in zip(jax.tree_util.tree_leaves((ts3.policy, ts3.actor_opt)), jax.tree_util.tree_leaves(
+      (ts.policy, ts.actor_opt))):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_gradient_statistics_on_a_toy_env(tmp_path):
   """One program (the window of the largest horizon, the horizon traced) gives, in one run, each batch's plain
   APG gradient of a shorter window: equal to jax.grad of that window itself, batch by batch; a non-finite

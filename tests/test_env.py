@@ -89,6 +89,80 @@ def test_residual_penalties_see_the_law_as_configured():
     assert abs(float(res[0]) - got[0] - law_part) < 1e-6
 
 
+@pytest.fixture(scope="module")
+def reward_env():
+  """A forward env whose every reward term counts (the symmetric-L_x term on, a first-power xy penalty)."""
+  return env_mod.make("forward", w_lx_sym=0.7, p_res_xy=1.0, w_res_xy=2.0, p_res_yaw=1.5)
+
+
+def test_reward_terms_vs_numpy(reward_env):
+  """Every reward term of random measurements (switch or not, the residual used or not) against §6.4 written
+  in NumPy here: the end-of-step kernels only at a switch, the intra-step ones only without, the residual
+  penalties always (times `used`)."""
+  env = reward_env
+  rc, ap = env.rew, env.ap
+  mzh, main, n = ap.mzh, alip.lx_main(ap), 256
+  rng = np.random.default_rng(8)
+  cmd = rng.uniform(-0.5, 0.5, (n, 3)).astype(np.float32)
+  ly_des, lx_off = mzh * cmd[:, 0], -mzh * cmd[:, 1]
+  sigma = rng.choice([-1.0, 1.0], n).astype(np.float32)
+  lx = lx_off - sigma * main + mzh * rng.normal(0, 1.5 * rc.s_lx, n)
+  lx_prev = 2 * lx_off - lx + mzh * rng.normal(0, 2 * rc.s_lx_sym, n)
+  ly = ly_des + mzh * rng.normal(0, 1.5 * rc.s_ly_sw, n)
+  z_c = ap.z_h + rng.normal(0, 0.05, n)
+  alpha = np.stack([rng.normal(0, 0.05, n), rng.normal(0, 0.05, n), z_c, lx, ly, rng.normal(0, 1, n)], -1)
+  yaw_old = rng.uniform(-3, 3, n)
+  yaw_world = yaw_old + rng.normal(0, 1.5 * rc.s_yaw, n) + 2 * np.pi * rng.integers(-1, 2, n)  # wrapped
+  torso = rng.normal(0, 0.1, (n, 3))
+  act = rng.normal(0, 0.05, (n, 3))
+  a_prev = act + rng.normal(0, 1.5 * rc.s_pi * env.dt_plan / np.sqrt(3), (n, 3))
+  res = rng.uniform(-1, 1, (n, 3))
+  used = rng.choice([0.0, 1.0], n)
+  switched = rng.random(n) < 0.5
+  f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+  meas = dict(alpha=f32(alpha), yaw_world=f32(yaw_world), torso=f32(torso), act=f32(act))
+  got = jax.jit(jax.vmap(env.reward_terms))(meas, f32(cmd), f32(sigma), f32(yaw_old), jnp.asarray(switched),
+                                            f32(a_prev), f32(lx_prev), f32(res), f32(used))
+  got = {k: np.asarray(v, np.float64) for k, v in got.items()}
+  assert set(got) == set(tasks.TERMS)
+  ker = lambda w, e, s: w * np.exp(-(e / s) ** 2)  # noqa: E731
+  dyaw = (yaw_world - yaw_old + np.pi) % (2 * np.pi) - np.pi
+  end = dict(alive=np.full(n, rc.alive), lx=ker(rc.w_lx, (lx - (lx_off - sigma * main)) / mzh, rc.s_lx),
+             ly=ker(rc.w_ly, (ly - ly_des) / mzh, rc.s_ly), yaw=ker(rc.w_yaw, dyaw, rc.s_yaw),
+             z_h=-rc.w_zh * np.abs(z_c - ap.z_h), roll_pitch=-rc.w_rp * (torso[:, 0] ** 2 + torso[:, 1] ** 2),
+             lx_sym=ker(rc.w_lx_sym, (lx + lx_prev - 2 * lx_off) / mzh, rc.s_lx_sym))
+  e_lx = np.maximum(0.0, np.abs(lx - lx_off) - main) / mzh
+  sw = dict(lx_sw=rc.w_lx_sw * np.exp(-e_lx / rc.s_lx_sw), ly_sw=ker(rc.w_ly_sw, (ly - ly_des) / mzh, rc.s_ly_sw),
+            smooth=ker(rc.w_pi, np.linalg.norm(act - a_prev, axis=1) / env.dt_plan, rc.s_pi))
+  scale = env.residual_scale
+  step = dict(res_xy=-rc.w_res_xy * np.linalg.norm(res[:, :2] * scale[:2], axis=1) ** rc.p_res_xy * used,
+              res_yaw=-rc.w_res_yaw * np.abs(res[:, 2] * scale[2]) ** rc.p_res_yaw * used)
+  want = {**{k: np.where(switched, v, 0.0) for k, v in end.items()}, **{k: np.where(switched, 0.0, v)
+                                                                         for k, v in sw.items()}, **step}
+  for k in tasks.TERMS:
+    np.testing.assert_allclose(got[k], want[k], rtol=2e-3, atol=1e-6 * max(1e-3, np.abs(want[k]).max()), err_msg=k)
+    live = want[k][want[k] != 0.0]
+    assert live.size > 20 and (k == "alive" or live.std() > 0.05 * np.abs(live).max()), k  # the check has teeth
+  assert e_lx.min() == 0.0 and (e_lx > 0).mean() > 0.2
+
+
+def test_observation_is_the_layout(reward_env):
+  """The observation puts each measurement where obs_layout names it (high mode; low mode drops T_r and the
+  previous action)."""
+  vals = {k: jnp.asarray(v, jnp.float32) for k, v in dict(
+      sigma=-1.0, t_r=0.125, alpha=[1, 2, 3, 4, 5, 6], torso=[7, 8, 9], swing=[10, 11, 12], w=[13, 14, 15],
+      beta=[16, 17, 18], act=[19, 20, 21]).items()}
+  names = {"sigma": -1.0, "T_r": 0.125, "Lx_offset": 16, "Ly_des": 17, "gamma_des": 18, "prev_u_x": 19,
+           "prev_u_y": 20, "prev_yaw": 21}
+  names.update(zip(["x_c", "y_c", "z_c", "L_x", "L_y", "L_z"], range(1, 7)))
+  names.update(zip(["torso_roll", "torso_pitch", "torso_yaw", "swing_roll", "swing_pitch", "swing_yaw", "torso_wx",
+                    "torso_wy", "torso_wz"], range(7, 16)))
+  obs = np.asarray(reward_env.observation(vals))
+  assert [obs[i] for i in range(len(obs))] == [names[k] for k in env_mod.HIGH_OBS]
+  low = env_mod.DracoEnv.observation(type("Low", (), dict(high=False))(), vals)
+  assert np.asarray(low).tolist() == [names[k] for k in env_mod.LOW_OBS]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", tasks.MODES)
 def test_reset_every_task(mode):
@@ -408,6 +482,22 @@ def test_nonfinite_state_terminates(hf_walk):
   assert float(out.reward[1]) != 0.0
 
 
+def _check_obs_shows_the_command(env, states, min_changes: int):
+  """beta in every observation is the command in the same state's info, the step a command changes included
+  (Ly_des = m z_H v_x, Lx_offset = -m z_H v_y, gamma_des = yaw rate T_s); `min_changes` live changes seen. A
+  state that ended its episode is left out: brax's auto-reset gives it the cached first observation."""
+  lay, ap = env.obs_layout, env.ap
+  cols = [lay.index("Lx_offset"), lay.index("Ly_des"), lay.index("gamma_des")]
+  changes = 0
+  for prev, cur in zip(states[:-1], states[1:]):
+    live = np.asarray(cur.done) == 0
+    cmd, before = np.asarray(cur.info["cmd"]), np.asarray(prev.info["cmd"])
+    want = np.stack([-ap.mzh * cmd[:, 1], ap.mzh * cmd[:, 0], ap.t_s * cmd[:, 2]], -1)
+    np.testing.assert_allclose(np.asarray(cur.obs)[:, cols][live], want[live], rtol=1e-5, atol=1e-5)
+    changes += int((live & (np.asarray(prev.done) == 0) & (np.abs(cmd - before).max(-1) > 1e-3)).sum())
+  assert changes >= min_changes, changes
+
+
 def _check_batch(env, states):
   for st in states:
     assert st.obs.shape[-1] == env.observation_size
@@ -425,6 +515,7 @@ def test_hf_push_slope_commands_and_redraw():
   ep = HF_EPISODE
   states = _rollout(env, 2, ep + 4, ep)
   _check_batch(env, states)
+  _check_obs_shows_the_command(env, states, min_changes=4)  # a change every 0.1-0.2 s: about 3 per env and episode
   # each push starts inside a swing, at its drawn phase, and the torso then carries the drawn force
   torso, t_s = env.idx.torso_body, env.ctrl.cfg.t_s
   starts = 0
@@ -462,9 +553,10 @@ def test_hf_push_slope_commands_and_redraw():
 
 @pytest.mark.slow
 def test_lf_steps_are_footsteps():
-  env = env_mod.make("slope", mode="low", push=True, push_gap=(0.0, 0.2))
+  env = env_mod.make("slope", mode="low", push=True, push_gap=(0.0, 0.2), cmd_change=(0.1, 0.2), cmd_onset=(0.0, 0.0))
   states = _rollout(env, 2, 6, 4)
   _check_batch(env, states)
+  _check_obs_shows_the_command(env, states, min_changes=3)  # a new command after every footstep
   assert env.observation_size == 19
   st = states[3]  # after the balance step, every LF step is one footstep
   assert (np.asarray(st.metrics["switch"]) == 1.0).all()

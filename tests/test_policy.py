@@ -91,6 +91,35 @@ def test_numpy_policy_clips_after_normalising(tmp_path):
   raw_clipped = np.clip(far, -60.0, 60.0)  # the wrong order gives other actions
   wrong = np.clip(np.asarray(pol.jax_inference(nets, (norm, policy, value))(jnp.asarray(raw_clipped))), -1, 1)
   assert np.abs(wrong - a_jax).max() > 1e-2
+  # the jnp twin that eval.compare and eval.rollout run (weights as jit arguments, and as constants)
+  np.testing.assert_allclose(np.asarray(jax.jit(pol.jax_apply)(p.jax_params(), jnp.asarray(far))), a_jax, atol=1e-5)
+  np.testing.assert_allclose(np.asarray(p.as_jax()(jnp.asarray(far))), a_jax, atol=1e-5)
+
+
+def test_every_layer_of_the_inference_matters(tmp_path):
+  """NumPy, jnp and brax's inference agree on observations inside and far outside the normaliser's range (up to
+  1e4 standard deviations: the clip at +-60 acts), with random weights in every layer; and each layer changes
+  the action, so an inference that skipped or reordered one would not agree."""
+  nets, (norm, policy, value) = _params(jax.random.PRNGKey(7), random_weights=True)
+  shrink = {"hidden_0": 0.02, "Dense_0": 0.1}  # tanh away from saturation, the clip visible; few actions at +-1
+  policy = jax.tree_util.tree_map_with_path(
+      lambda p, x: x * next((f for k, f in shrink.items() if k in jax.tree_util.keystr(p)
+                             and "kernel" in jax.tree_util.keystr(p)), 1.0), policy)
+  p = pol.load_policy(pol.export_npz(tmp_path / "all.npz", (norm, policy, value), _env_info()))
+  rng = np.random.default_rng(3)
+  scale = 10.0 ** rng.uniform(-1, 4, (256, 1))  # 0.1 to 1e4 standard deviations off the mean
+  obs = (np.asarray(norm.mean) + scale * rng.normal(size=(256, N_OBS)) * np.asarray(norm.std)).astype(np.float32)
+  ref = np.clip(np.asarray(pol.jax_inference(nets, (norm, policy, value))(jnp.asarray(obs))), -1.0, 1.0)
+  assert (np.abs(ref) < 1.0).mean() > 0.3 and np.abs(ref).max() > 0.2  # neither all clipped nor all zero
+  np.testing.assert_allclose(p(obs), ref, atol=2e-5)
+  np.testing.assert_allclose(np.asarray(jax.jit(pol.jax_apply)(p.jax_params(), jnp.asarray(obs))), ref, atol=2e-5)
+  leaves = [k for k in p.jax_params()]
+  assert leaves == ["layers", "head", "mean", "std", "clip"]
+  for name in ("hidden_0", "hidden_1", "Dense_0"):  # zero one layer's bias: the actions move
+    moved = jax.tree_util.tree_map_with_path(
+        lambda q, x: 0.0 * x if name in jax.tree_util.keystr(q) and "bias" in jax.tree_util.keystr(q) else x, policy)
+    other = np.clip(np.asarray(pol.jax_inference(nets, (norm, moved, value))(jnp.asarray(obs))), -1.0, 1.0)
+    assert np.abs(other - ref).max() > 1e-2, name
 
 
 def test_policy_file_errors(tmp_path):

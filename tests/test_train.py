@@ -249,6 +249,53 @@ def test_exploration_noise_and_probes(noise, tmp_path):
     assert not same.any()
 
 
+def _trainer(tmp_path, env, *extra):
+  args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
+                         "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--out", str(tmp_path / "run"),
+                         *extra])
+  return ppo.Trainer(ppo.resolve(args), env=env)
+
+
+def test_footstep_noise_is_redrawn_at_an_episode_reset(tmp_path):
+  """--noise footstep in a toy env whose footsteps never end but whose episodes do (every 4 steps, brax's time
+  limit): the training envs' draw changes right after each reset and only then."""
+  env = _toy_env(lambda t, a: (jnp.stack([t, 1.0]), 0.0 * t, jnp.zeros(())))
+  env.episode_length = 4
+  trainer = _trainer(tmp_path, env, "--noise", "footstep", "--init-noise-std", "0.5")
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  st = trainer.reset_envs(jax.random.PRNGKey(1))
+  step = jax.jit(lambda env, k: trainer._actor_step(ts.normalizer_params, ts.params.policy, env, k))
+  raws, dones = [], []
+  for i in range(10):
+    st, tr = step(st, jax.random.PRNGKey(20 + i))
+    raws.append(np.asarray(tr.extras["policy_extras"]["raw_action"])[:4])
+    dones.append(np.asarray(tr.discount)[:4] == 0.0)
+  same = np.abs(np.diff(np.array(raws), axis=0)).max(axis=(1, 2)) < 1e-7  # step i -> i + 1 kept the draw
+  np.testing.assert_array_equal(np.array(dones)[:, 0], [i % 4 == 3 for i in range(10)])  # steps 4 and 8 end one
+  np.testing.assert_array_equal(same, [i % 4 != 3 for i in range(9)])
+
+
+def test_probe_rewards_and_the_gain_sign(tmp_path):
+  """The probe envs' logged rewards on a toy env where the zero residual earns 1 per step and the deterministic
+  policy (mean action (0.3, -0.2, 0.1)) 1 - 0.14: the epoch's probe/* values are exactly those, and the gain
+  policy - zero is -0.14 (a policy worse than the MPC shows a negative gain)."""
+  env = _toy_env(lambda t, a: (jnp.stack([t, 1.0]), 1.0 - jnp.sum(a ** 2), jnp.zeros(())))
+  trainer = _trainer(tmp_path, env, "--noise", "step", "--epoch-updates", "1", "--timesteps", "48",
+                     "--init-noise-std", "1.0")
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  bias = jnp.array([0.3, -0.2, 0.1])
+  pol = jax.tree_util.tree_map_with_path(
+      lambda p, x: bias if "Dense_0" in jax.tree_util.keystr(p) and "bias" in jax.tree_util.keystr(p) else x,
+      ts.params.policy)
+  ts = ts.replace(params=ts.params.replace(policy=pol))
+  _, _, stats = trainer.epoch(ts, trainer.reset_envs(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+  row = ppo.epoch_metrics(jax.device_get(stats))
+  assert row["probe/zero_reward_per_step"] == pytest.approx(1.0, abs=1e-6)
+  assert row["probe/policy_reward_per_step"] == pytest.approx(0.86, abs=1e-6)
+  assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
+  assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
+
+
 def test_noise_schedule_sets_the_std_of_every_update(tmp_path):
   """--noise-schedule 0.6:0.1 anneals the exploration std linearly in env steps and does not learn it: every
   update acts and takes its loss with the schedule's std at the update's first env step (the loss metrics' mean
