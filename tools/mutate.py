@@ -24,6 +24,7 @@ import json
 import os
 import pathlib
 import random
+import signal
 import subprocess
 import sys
 import time
@@ -304,6 +305,11 @@ def main(argv=None):
   print(f"{len(draw)} of {len(mutants)} mutants (seed {args.seed}), {'fast tier' if args.fast else 'full suite'}, "
         f"timeout {args.timeout:g} s per pytest run", flush=True)
   results = []
+
+  def stop(signum, _frame):  # SIGTERM too ends the run through the finally clauses that restore the files
+    raise KeyboardInterrupt(f"signal {signum}")
+
+  signal.signal(signal.SIGTERM, stop)
   try:
     for i, m in enumerate(draw):
       src = (ROOT / m.file).read_text()
