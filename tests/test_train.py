@@ -209,6 +209,9 @@ def _toy_env(obs_reward_switch):
       obs, reward, switch = obs_reward_switch(t, action)
       return state.replace(pipeline_state=t, obs=obs, reward=reward, metrics={"switch": switch})
 
+    def config_dict(self):  # what train.ppo exports with the policy
+      return dict(env=dict(task="forward", mode="high"), obs_layout=["t", "zero"], residual_scale=[1.0] * 3)
+
   return Env()
 
 
@@ -294,6 +297,23 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
   assert row["probe/policy_reward_per_step"] == pytest.approx(0.86, abs=1e-6)
   assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
   assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
+
+
+def test_resumed_run_compiles_its_epoch_once(tmp_path):
+  """A run resumed from its checkpoint (training state, key and env states restored by orbax) calls the epoch with
+  inputs typed and placed as a fresh run's (orbax's arrays come committed to a device): one compilation in the
+  resumed program, as in the fresh one. (That it continues exactly: test_train_resume_export.)"""
+  def run(out, steps, *extra):
+    argv = ["--envs", "4", "--unroll-length", "4", "--batch-size", "4", "--num-minibatches", "1", "--timesteps",
+            str(steps), "--epoch-updates", "1", "--probe-envs", "2", "--no-progress", "--out",
+            str(out), *extra]
+    return ppo.train(ppo.resolve(ppo.parse_args(argv)), progress=False, env=_Tick())
+
+  trainer, _, _ = run(tmp_path / "r", 32)
+  assert trainer._epoch._cache_size() == 1 and trainer.epoch_traces == 1  # 2 epochs of 16 env steps
+  trainer, _, hist = run(tmp_path / "r", 64, "--resume")
+  assert [h["env_steps"] for h in hist] == [16, 32, 48, 64]
+  assert trainer._epoch._cache_size() == 1 and trainer.epoch_traces == 1, trainer._epoch._cache_size()
 
 
 def test_noise_schedule_sets_the_std_of_every_update(tmp_path):

@@ -139,7 +139,10 @@ def restore_checkpoint(mgr, ts_template, key_template, env_template):
     for bad in steps[:i]:
       mgr.delete(bad)
     env = _unflat_env(tree["env"], env_template) if layout is layouts[0] else None
-    return tree["ts"], jnp.asarray(tree["key"]), int(tree["epoch"]), env
+    # orbax's arrays are committed to a device, a fresh run's are not: jit keys its cache on that, so arrays
+    # taken as they come would compile the epoch once more. Through the host they are placed as a fresh run's.
+    ts, key = jax.tree_util.tree_map(jnp.asarray, jax.device_get((tree["ts"], tree["key"])))
+    return ts, key, int(tree["epoch"]), env
   raise CheckpointError(f"--resume: none of the checkpoints {sorted(steps)} in {mgr.directory} restores: "
                         + "; ".join(f"{s}: {w}" for s, w in sorted(damaged)))
 
