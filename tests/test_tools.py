@@ -16,6 +16,7 @@ import pytest
 from tools import (
   explore_noise,
   learning_curves,
+  mutate,
   residual_laws,
   seg1_stress,
   step_timing,
@@ -27,7 +28,7 @@ from tools import (
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TOOLS = {"train_dist_eval": train_dist_eval, "explore_noise": explore_noise, "seg1_stress": seg1_stress,
          "wbc_pert_stats": wbc_pert_stats, "wbc_push_stats": wbc_push_stats, "residual_laws": residual_laws,
-         "step_timing": step_timing}
+         "step_timing": step_timing, "mutate": mutate}
 
 
 @pytest.mark.parametrize("name", list(TOOLS))
@@ -66,6 +67,8 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("step_timing", ["--commands", "0.3,fast"], "--commands expects comma-separated numbers"),
     ("step_timing", ["--t-r", "0.3"], "--t-r must be in (0, T_s = 0.275) s"),
     ("step_timing", ["--ctrl", "t_extra=-0.01"], "t_extra must be in [0, T_s"),
+    ("mutate", ["--files", "eval/nope.py"], "--files: not a target: eval/nope.py"),
+    ("mutate", ["--n", "0"], "--n must be >= 1"),
 ])
 def test_bad_input_is_one_line(name, argv, message, capsys, monkeypatch):
   monkeypatch.chdir(ROOT)
@@ -277,3 +280,25 @@ def test_masked_episode_holds_the_key_for_a_footstep():
   terms = masked_episode(Fake(), None, lambda obs, k: jnp.stack([k, -2 * k]).astype(jnp.float32), action_stats=True)[3]
   np.testing.assert_array_equal(terms["action/abs"], [28.0, 56.0])  # 0 ... 7 per component, one change of 1 a step
   np.testing.assert_array_equal(terms["action/change"], [7.0, 14.0])
+
+
+def test_mutants_are_small_valid_changes():
+  """tools.mutate: a random sample of its mutants each parses and changes the code on its own lines only, and every
+  target function exists (a renamed one fails the listing)."""
+  import ast
+  import random
+
+  src = {f: (ROOT / f).read_text() for f in mutate.TARGETS}
+  for f, names in mutate.TARGETS.items():
+    assert len(mutate._functions(ast.parse(src[f]), names)) == len(names)
+  assert set(mutate.TARGETS) == set(mutate.TESTS) and all((ROOT / t).exists() for ts in mutate.TESTS.values()
+                                                            for t in ts)
+  ms = mutate.all_mutants(["eval/compare.py", "train/shac.py"])
+  assert len(ms) > 200 and {m.operator for m in ms} == set(mutate.OPERATORS)
+  for m in random.Random(0).sample(ms, 40):
+    new = m.apply(src[m.file])
+    ast.parse(new)  # valid Python
+    assert m.new != m.old and new != src[m.file], m
+    changed = [i for i, (a, b) in enumerate(zip(src[m.file].splitlines(), new.splitlines())) if a != b]
+    assert changed and changed[0] + 1 >= m.start[0] and changed[-1] + 1 <= m.end[0], m
+    assert m.diff(src[m.file]).startswith("-")

@@ -107,9 +107,25 @@ def _segment(node, text):
   return (node.lineno, node.col_offset), (node.end_lineno, node.end_col_offset), text
 
 
+class _Source:
+  """A file's text with `segment(node)`, ast.get_source_segment without splitting the file at every call."""
+
+  def __init__(self, text: str):
+    self.lines = text.splitlines(keepends=True)
+
+  def segment(self, node):
+    if getattr(node, "end_lineno", None) is None:
+      return None
+    first, last = self.lines[node.lineno - 1].encode(), self.lines[node.end_lineno - 1].encode()
+    if node.lineno == node.end_lineno:
+      return first[node.col_offset:node.end_col_offset].decode()
+    mid = "".join(self.lines[node.lineno:node.end_lineno - 1])
+    return first[node.col_offset:].decode() + mid + last[:node.end_col_offset].decode()
+
+
 def _mutations(node, src):
-  """(operator, start, end, old text, new text) of every mutant of one AST node."""
-  seg = ast.get_source_segment(src, node)
+  """(operator, start, end, old text, new text) of every mutant of one AST node (src: its file's _Source)."""
+  seg = src.segment(node)
   if seg is None:
     return
   def repl(new_node, op):
@@ -157,7 +173,7 @@ def _mutations(node, src):
   elif isinstance(node, ast.Slice):
     for bound in (node.lower, node.upper):
       if bound is not None and not isinstance(bound, ast.Constant):  # constants: int_constant's
-        b_seg = ast.get_source_segment(src, bound)
+        b_seg = src.segment(bound)
         for d in ("+ 1", "- 1"):
           yield ("slice_bound", *_segment(bound, b_seg), f"({b_seg} {d})")
   elif isinstance(node, (ast.Attribute, ast.Name)) and isinstance(getattr(node, "ctx", None), ast.Load):
@@ -209,14 +225,14 @@ def all_mutants(files=None) -> list:
     if files and f not in files:
       continue
     src = (ROOT / f).read_text()
-    tree = ast.parse(src)
+    tree, text = ast.parse(src), _Source(src)
     seen = set()
     for fn in _functions(tree, names):
       skip = _skipped(fn)
       for node in ast.walk(fn):
         if id(node) in skip:
           continue
-        for op, start, end, old, new in _mutations(node, src):
+        for op, start, end, old, new in _mutations(node, text):
           key = (start, end, new)
           if key not in seen:
             seen.add(key)
