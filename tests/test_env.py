@@ -294,6 +294,52 @@ def test_terminated_set():
   assert not t(0.69) and t(0.40) and t(1.05) and t(0.69, False)
 
 
+def test_termination_bounds_are_inclusive(reward_env):
+  """The CoM height may reach z_min and z_max exactly; a hair beyond either ends the episode, and so does a
+  non-finite state at any height; the env's own bounds come from its config."""
+  f32 = np.float32
+  fallen = lambda z, fin=True, lo=0.45, hi=1.0: bool(env_mod.fallen(jnp.float32(z), jnp.array(fin), lo, hi))  # noqa
+  assert not fallen(0.45) and not fallen(1.0) and not fallen(0.7)
+  assert fallen(np.nextafter(f32(0.45), f32(0))) and fallen(np.nextafter(f32(1.0), f32(2))) and fallen(0.7, False)
+  assert fallen(0.49, lo=0.5) and not fallen(0.49) and fallen(0.95, hi=0.9)
+  t = lambda z, fin=True: bool(reward_env.terminated(jnp.float32(z), jnp.array(fin)))  # noqa: E731
+  assert (env_mod.Z_MIN, env_mod.Z_MAX) == (0.45, 1.0)
+  assert not t(0.45) and not t(1.0) and t(0.449) and t(1.001) and t(0.7, False)
+
+
+def test_push_force_covers_exactly_its_ticks():
+  """push_xfrc on float32 tick times (accumulated as MJX does): the force acts on the torso (3 force components,
+  no torque) from the tick at `start` through the last one before `start + duration`: exactly duration / dt ticks,
+  none dropped or added by rounding; every other body and the torque stay zero."""
+  dt = 0.00175
+  times = np.cumsum(np.full(400, dt, np.float32), dtype=np.float32)  # tick k at (k + 1) dt, rounded as it sums
+  force = np.array([35.0, -20.0, 5.0], np.float32)
+  xfrc = jnp.ones((6, 6))  # the previous value is not kept
+  for k0, n in ((57, 40), (120, 11), (300, 1)):
+    start, dur = (k0 + 1) * dt, n * dt
+    on = np.array([np.asarray(env_mod.push_xfrc(xfrc, 2, jnp.float32(t), start, dur, jnp.asarray(force)))
+                   for t in times[k0 - 3:k0 + n + 3]])
+    active = np.abs(on).sum(axis=(1, 2)) > 0
+    np.testing.assert_array_equal(active, [3 <= i < 3 + n for i in range(n + 6)])
+    np.testing.assert_array_equal(on[active][:, 2, :3], np.broadcast_to(force, (n, 3)))
+    assert (on[active][:, 2, 3:] == 0).all() and (np.delete(on, 2, axis=1) == 0).all()
+
+
+def test_residual_clips_masks_and_adds_the_law(reward_env):
+  """The residual the controller gets: the action clipped to [-1, 1] on the masked components, the law's part added,
+  clipped again."""
+  env = reward_env
+  obs = jnp.zeros(env.observation_size)
+  acts = np.array([[2.0, -3.0, 0.5], [-1.5, 0.99, -0.2], [0.3, 1.0, -1.0]], np.float32)
+  got = np.array([np.asarray(env.residual(jnp.asarray(a), obs)) for a in acts])
+  np.testing.assert_array_equal(got, np.clip(acts, -1.0, 1.0))
+  mask = jnp.asarray([1.0, 0.0, 1.0])
+  law = jnp.asarray(env_mod.law_params((0.0, 0.02)))  # dx = +2 cm = 0.4 action units
+  got = np.array([np.asarray(env.residual(jnp.asarray(a), obs, law, mask)) for a in acts])
+  want = np.clip(np.clip(acts, -1.0, 1.0) * [1.0, 0.0, 1.0] + [0.4, 0.0, 0.0], -1.0, 1.0)
+  np.testing.assert_allclose(got, want, atol=1e-6)
+
+
 _HF = {}  # the compiled wrapped step and the last batch state of hf_walk
 HF_EPISODE = 60  # the HF tests share one compiled program: 2 envs, this episode length, brax's wrappers
 
