@@ -142,6 +142,17 @@ def test_policy_file_errors(tmp_path):
   np.savez(tmp_path / "other.npz", x=np.zeros(3))
   with pytest.raises(ValueError, match="not an mjx_draco policy"):
     pol.load_policy(tmp_path / "other.npz")
+  with np.load(tmp_path / "p.npz") as f:
+    arrays = {k: f[k] for k in f.files}
+  meta = json.loads(str(arrays["meta_json"]))
+  with_meta = lambda **kw: dict(arrays, meta_json=np.array(json.dumps(dict(meta, **kw))))  # noqa: E731
+  for name, bad in (("norm", dict(arrays, obs_mean=arrays["obs_mean"][:-1])),
+                    ("layout", with_meta(obs_layout=meta["obs_layout"][1:])),
+                    ("format", with_meta(format="mjx_draco.policy/0"))):
+    np.savez(tmp_path / f"{name}.npz", **bad)
+    with pytest.raises(ValueError, match="inconsistent" if name != "format" else "unsupported policy format"):
+      pol.load_policy(tmp_path / f"{name}.npz")
+  assert pol.load_policy(tmp_path / "p.npz").observation_size == N_OBS
 
 
 def test_rollout_policy_mismatch_errors(tmp_path):
