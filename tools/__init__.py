@@ -8,6 +8,7 @@
   tools.learning_curves   learning curves of several recipes (mean and range over seeds) against steps and wall time
   tools.residual_laws     scripted footstep residuals (speed feedback) through eval.compare's held-out evaluation
   tools.step_timing       the MJX robot's step period and the ALIP prediction's lag against the model's T_s
+  tools.mutate            mutation check: random small bugs in the code behind reported numbers, kill rate, survivors
 
 Every tool checks its arguments before it builds a model or compiles anything, so `--help` and a bad input answer
 in a few seconds (the imports); an input error is one line on stderr with exit status 2. Results go to `--out`.
