@@ -81,6 +81,7 @@ class Mutant:
   end: tuple
   old: str
   new: str
+  note: str = ""  # why a survivor is likely an equivalent mutant (no behaviour a test could pin changed)
 
   def apply(self, src: str) -> str:
     lines = src.splitlines(keepends=True)
@@ -219,6 +220,17 @@ def _skipped(fn):
   return skip
 
 
+def _note(node, parent) -> str:
+  """A hint for the survivors' list: a mutant of a PRNG salt or of a float epsilon is likely equivalent."""
+  if isinstance(node, ast.Constant) and isinstance(parent, ast.Call):
+    name = getattr(parent.func, "attr", getattr(parent.func, "id", ""))
+    if name in ("fold_in", "PRNGKey", "key") and node in parent.args[1:] + parent.args[:int(name != "fold_in")]:
+      return "likely equivalent: another salt of a random stream"
+  if isinstance(node, ast.Constant) and type(node.value) is float and 0.0 < abs(node.value) <= 1e-4:
+    return "likely equivalent: a guard epsilon"
+  return ""
+
+
 def all_mutants(files=None) -> list:
   out = []
   for f, names in TARGETS.items():
@@ -229,6 +241,7 @@ def all_mutants(files=None) -> list:
     seen = set()
     for fn in _functions(tree, names):
       skip = _skipped(fn)
+      parent = {id(c): n for n in ast.walk(fn) for c in ast.iter_child_nodes(n)}
       for node in ast.walk(fn):
         if id(node) in skip:
           continue
@@ -236,7 +249,7 @@ def all_mutants(files=None) -> list:
           key = (start, end, new)
           if key not in seen:
             seen.add(key)
-            out.append(Mutant(f, start[0], op, start, end, old, new))
+            out.append(Mutant(f, start[0], op, start, end, old, new, _note(node, parent.get(id(node)))))
   return out
 
 
@@ -329,8 +342,8 @@ def main(argv=None):
   try:
     for i, m in enumerate(draw):
       src = (ROOT / m.file).read_text()
-      res = dict(file=m.file, line=m.line, operator=m.operator, diff=m.diff(src), **check(m, args.fast, args.timeout,
-                                                                                           env))
+      res = dict(file=m.file, line=m.line, operator=m.operator, diff=m.diff(src), note=m.note,
+                 **check(m, args.fast, args.timeout, env))
       results.append(res)
       verdict = res["fast"] if args.fast else f"fast {res['fast']}, full {res['full']}"
       print(f"[{i + 1}/{len(draw)}] {m.file}:{m.line} {m.operator}: {verdict} ({res['wall_s']:.0f} s)", flush=True)
@@ -348,7 +361,8 @@ def main(argv=None):
   survivors = [r for r in results if r[last] == "survived"]
   print(f"\nsurvivors ({'full suite' if last == 'full' else 'fast tier'}): {len(survivors)}")
   for r in survivors:
-    print(f"  {r['file']}:{r['line']} {r['operator']}\n    " + r["diff"].replace("\n", "\n    "))
+    note = f" ({r['note']})" if r["note"] else ""
+    print(f"  {r['file']}:{r['line']} {r['operator']}{note}\n    " + r["diff"].replace("\n", "\n    "))
   if not args.fast:
     late = [r for r in results if r["fast"] == "survived" and r["full"] != "survived"]
     print(f"\nkilled only by the slow tests: {len(late)}")
