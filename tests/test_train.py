@@ -299,7 +299,7 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
   assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
 
 
-def test_resumed_run_compiles_its_epoch_once(tmp_path):
+def test_resumed_run_compiles_its_epoch_once(tmp_path, monkeypatch):
   """A run resumed from its checkpoint (training state, key and env states restored by orbax) calls the epoch with
   inputs typed and placed as a fresh run's (orbax's arrays come committed to a device): one compilation in the
   resumed program, as in the fresh one. (That it continues exactly: test_train_resume_export.)"""
@@ -309,6 +309,9 @@ def test_resumed_run_compiles_its_epoch_once(tmp_path):
             str(out), *extra]
     return ppo.train(ppo.resolve(ppo.parse_args(argv)), progress=False, env=_Tick())
 
+  from train import run_folder
+
+  monkeypatch.setattr(run_folder, "plot_curve", lambda *a, **k: None)  # matplotlib: seconds, and not the point here
   trainer, _, _ = run(tmp_path / "r", 32)
   assert trainer._epoch._cache_size() == 1 and trainer.epoch_traces == 1  # 2 epochs of 16 env steps
   trainer, _, hist = run(tmp_path / "r", 64, "--resume")
