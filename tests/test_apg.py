@@ -217,11 +217,12 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
       for a, b in zip(jax.tree_util.tree_leaves(mu), jax.tree_util.tree_leaves(g_f)):
         np.testing.assert_allclose(np.asarray(a) / (1.0 - b1), np.asarray(b), rtol=1e-5, atol=1e-9)
   bad = jax.tree_util.tree_map(lambda x: x.at[(0,) * x.ndim].set(jnp.nan), g)
-  ts3, stats = trainer.learn(ts, loss, bad, tr, jax.random.PRNGKey(3))
-  assert int(ts3.skipped) == 1 and float(stats["grad/nonfinite"]) == 1.0
-  for a, b in zip(jax.tree_util.tree_leaves((ts3.policy, ts3.actor_opt)), jax.tree_util.tree_leaves(
-      (ts.policy, ts.actor_opt))):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  for loss_k, g_k in ((loss, bad), (jnp.float32(jnp.nan), g)):  # a NaN in the gradient, or in the loss alone
+    ts3, stats = trainer.learn(ts, loss_k, g_k, tr, jax.random.PRNGKey(3))
+    assert int(ts3.skipped) == 1 and float(stats["grad/nonfinite"]) == 1.0
+    for a, b in zip(jax.tree_util.tree_leaves((ts3.policy, ts3.actor_opt)), jax.tree_util.tree_leaves(
+        (ts.policy, ts.actor_opt))):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_gradient_statistics_on_a_toy_env(tmp_path):
