@@ -290,8 +290,11 @@ def _has_checkpoints(out: pathlib.Path) -> bool:
 def _manager(out: pathlib.Path):
   import orbax.checkpoint as ocp
 
-  return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
-                               options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
+  from train.run_folder import _quiet_orbax
+
+  with _quiet_orbax():  # a damaged checkpoint's metadata: restore_checkpoint's one line, not orbax's log
+    return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
+                                 options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
 
 
 def _strong(tree):
