@@ -197,9 +197,13 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   run = _toy_run(tmp_path, "--grad-clip", "0.5")
   trainer = shac.Trainer(run, _toy_env())
   ts = trainer.init_state(jax.random.PRNGKey(0))
-  h, n_all = trainer.horizon, trainer.n_envs + 2 * trainer.n_probe  # a window's data (its values do not matter)
+  n, p = trainer.n_envs, trainer.n_probe
+  h, n_all = trainer.horizon, n + 2 * p  # a window's data: rewards 0.5 (training envs), 1 and 2 (the probes)
   z = jnp.zeros((h, n_all))
-  tr = dict(obs=jnp.ones((h, n_all, 23)), reward=z, done=z, v_next=z, episodes={k: z for k in trainer.metric_keys})
+  reward = jnp.broadcast_to(jnp.asarray(np.repeat([0.5, 1.0, 2.0], [n, p, p]), jnp.float32), (h, n_all))
+  done = z.at[1, 0].set(1.0).at[2, n].set(1.0)  # one episode ends in a training env, one in a probe (not counted)
+  tr = dict(obs=jnp.ones((h, n_all, 23)), reward=reward, done=done, v_next=z,
+            episodes={k: done * 3.0 for k in trainer.metric_keys})
   loss = jnp.float32(1.0)
   leaves, tree = jax.tree_util.tree_flatten(ts.policy)
   keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
@@ -213,6 +217,12 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
     got = float(jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(mu)))) / (1.0 - b1)
     assert got == pytest.approx(min(factor, 1.0) * 0.5, rel=1e-5), factor
     assert float(stats["grad/norm"]) == pytest.approx(factor * 0.5, rel=1e-5) and int(ts2.skipped) == 0
+    assert float(stats["reward_per_step"]) == 0.5 and float(stats["probe/zero_reward_per_step"]) == 1.0
+    assert float(stats["probe/policy_reward_per_step"]) == 2.0 and float(stats["episodes"]) == 1.0
+    assert float(stats["sum_reward"]) == 3.0 and int(ts2.updates) == 1 and ppo.env_steps(ts2) == n * h
+    alpha = run["apg"]["target_alpha"]
+    for t2, t1, v2 in zip(*(jax.tree_util.tree_leaves(x) for x in (ts2.target_value, ts.target_value, ts2.value))):
+      np.testing.assert_allclose(np.asarray(t2), alpha * np.asarray(t1) + (1 - alpha) * np.asarray(v2), atol=1e-6)
     if factor < 1.0:  # below the clip: the gradient as it is
       for a, b in zip(jax.tree_util.tree_leaves(mu), jax.tree_util.tree_leaves(g_f)):
         np.testing.assert_allclose(np.asarray(a) / (1.0 - b1), np.asarray(b), rtol=1e-5, atol=1e-9)

@@ -283,6 +283,7 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
   policy (mean action (0.3, -0.2, 0.1)) 1 - 0.14: the epoch's probe/* values are exactly those, and the gain
   policy - zero is -0.14 (a policy worse than the MPC shows a negative gain)."""
   env = _toy_env(lambda t, a: (jnp.stack([t, 1.0]), 1.0 - jnp.sum(a ** 2), jnp.zeros(())))
+  env.episode_length = 4  # 3 whole episodes per env in the update's 12 steps
   trainer = _trainer(tmp_path, env, "--noise", "step", "--epoch-updates", "1", "--timesteps", "48",
                      "--init-noise-std", "1.0")
   ts = trainer.init_state(jax.random.PRNGKey(0))
@@ -297,6 +298,39 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
   assert row["probe/policy_reward_per_step"] == pytest.approx(0.86, abs=1e-6)
   assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
   assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
+  # the episodes that ended: the 4 training envs' (not the probes'), each of 4 steps
+  assert row["train/episodes"] == 12 and row["train/episode_length"] == 4.0
+  assert row["train/episode_reward"] == pytest.approx(4 * row["train/reward_per_step"], rel=1e-5)
+
+
+def test_epoch_metrics_and_history(tmp_path, capsys):
+  """epoch_metrics: episode sums over the episodes that ended, losses and counts renamed, the gain policy - zero;
+  load_history keeps the rows up to the checkpoint's env steps (and those before a torn line) and rewrites the
+  file; env_steps joins the two 32-bit halves."""
+  stats = {"episodes": 4.0, "sum_reward": 10.0, "length": 80.0, "reward/ly": 2.0, "switch": 12.0,
+           "reward_per_step": 0.25, "loss/total": 1.5, "count/nonfinite": 3.0, "probe/zero_reward_per_step": 0.5,
+           "probe/policy_reward_per_step": 0.75}
+  row = ppo.epoch_metrics(stats)
+  assert row == {"train/reward_per_step": 0.25, "train/episodes": 4.0, "train/loss/total": 1.5,
+                 "train/nonfinite": 3.0, "probe/zero_reward_per_step": 0.5, "probe/policy_reward_per_step": 0.75,
+                 "probe/gain_per_step": 0.25, "train/episode_reward": 2.5, "train/episode_length": 20.0,
+                 "reward/ly": 0.5, "episode/switch": 3.0}
+  none = ppo.epoch_metrics(dict(stats, episodes=0.0))
+  assert "train/episode_reward" not in none and none["train/episodes"] == 0.0
+  import types
+
+  from brax.training import types as brax_types
+
+  count = brax_types.UInt64(hi=np.uint32(1), lo=np.uint32(5))
+  assert ppo.env_steps(types.SimpleNamespace(env_steps=count)) == 2**32 + 5
+  path = tmp_path / "metrics.jsonl"
+  path.write_text("".join(json.dumps(dict(env_steps=s)) + "\n" for s in (64, 128, 192)))
+  assert [r["env_steps"] for r in ppo.load_history(tmp_path, 128)] == [64, 128]
+  assert [json.loads(x)["env_steps"] for x in path.read_text().splitlines()] == [64, 128]
+  path.write_text(path.read_text() + '{"env_st\n' + json.dumps(dict(env_steps=192)) + "\n")
+  assert [r["env_steps"] for r in ppo.load_history(tmp_path, 1000)] == [64, 128]
+  assert "an unreadable line after 2 rows" in capsys.readouterr().err
+  assert ppo.load_history(tmp_path / "none", 10) == []
 
 
 def test_resumed_run_compiles_its_epoch_once(tmp_path, monkeypatch):
