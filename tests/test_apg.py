@@ -220,6 +220,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
     assert float(stats["reward_per_step"]) == 0.5 and float(stats["probe/zero_reward_per_step"]) == 1.0
     assert float(stats["probe/policy_reward_per_step"]) == 2.0 and float(stats["episodes"]) == 1.0
     assert float(stats["sum_reward"]) == 3.0 and int(ts2.updates) == 1 and ppo.env_steps(ts2) == n * h
+    assert float(stats["loss/critic"]) < 0.9 * float(stats["loss/critic_first"])  # the last sweep's: it learned
     alpha = run["apg"]["target_alpha"]
     for t2, t1, v2 in zip(*(jax.tree_util.tree_leaves(x) for x in (ts2.target_value, ts.target_value, ts2.value))):
       np.testing.assert_allclose(np.asarray(t2), alpha * np.asarray(t1) + (1 - alpha) * np.asarray(v2), atol=1e-6)

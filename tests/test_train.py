@@ -279,23 +279,42 @@ def test_footstep_noise_is_redrawn_at_an_episode_reset(tmp_path):
 
 
 def test_probe_rewards_and_the_gain_sign(tmp_path):
-  """The probe envs' logged rewards on a toy env where the zero residual earns 1 per step and the deterministic
-  policy (mean action (0.3, -0.2, 0.1)) 1 - 0.14: the epoch's probe/* values are exactly those, and the gain
-  policy - zero is -0.14 (a policy worse than the MPC shows a negative gain)."""
-  env = _toy_env(lambda t, a: (jnp.stack([t, 1.0]), 1.0 - jnp.sum(a ** 2), jnp.zeros(())))
-  env.episode_length = 4  # 3 whole episodes per env in the update's 12 steps
-  trainer = _trainer(tmp_path, env, "--noise", "step", "--epoch-updates", "1", "--timesteps", "48",
-                     "--init-noise-std", "1.0")
+  """The probe envs' logged rewards on a toy env where the zero residual earns 1 + c per step and the
+  deterministic policy (mean action (0.3, -0.2, 0.1)) 1 + c - 0.14, c an env's own draw: the epoch's probe/*
+  values are exactly those, and the gain policy - zero is -0.14 (a policy worse than the MPC shows a negative
+  gain)."""
+  from brax.envs import base
+
+  class Env(base.Env):  # each env draws a bonus c in [0, 2) at reset; the reward is 1 + c - |a|^2
+    observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 4, ("switch",)
+
+    def reset(self, rng):
+      z = jnp.zeros(())
+      c = 2.0 * jax.random.uniform(rng, ())
+      return base.State(pipeline_state=jnp.stack([z, c]), obs=jnp.stack([z, c]), reward=z, done=z,
+                        metrics={"switch": z}, info={})
+
+    def step(self, state, action):
+      t, c = state.pipeline_state[0] + 1, state.pipeline_state[1]
+      return state.replace(pipeline_state=jnp.stack([t, c]), obs=jnp.stack([t, c]),
+                           reward=1.0 + c - jnp.sum(action ** 2))
+
+  trainer = _trainer(tmp_path, Env(), "--noise", "step", "--epoch-updates", "1", "--timesteps", "48",
+                     "--init-noise-std", "1.0")  # 3 whole episodes of 4 steps per env in the update's 12 steps
   ts = trainer.init_state(jax.random.PRNGKey(0))
   bias = jnp.array([0.3, -0.2, 0.1])
   pol = jax.tree_util.tree_map_with_path(
       lambda p, x: bias if "Dense_0" in jax.tree_util.keystr(p) and "bias" in jax.tree_util.keystr(p) else x,
       ts.params.policy)
   ts = ts.replace(params=ts.params.replace(policy=pol))
-  _, _, stats = trainer.epoch(ts, trainer.reset_envs(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+  envs = trainer.reset_envs(jax.random.PRNGKey(1))
+  c = np.asarray(envs["st"].pipeline_state[:, 1])  # 4 training envs, 2 zero-residual probes, 2 policy probes
+  np.testing.assert_array_equal(c[4:6], c[6:])  # the probe groups run the same episodes
+  assert len(set(c.tolist())) == 6
+  _, _, stats = trainer.epoch(ts, envs, jax.random.PRNGKey(2))
   row = ppo.epoch_metrics(jax.device_get(stats))
-  assert row["probe/zero_reward_per_step"] == pytest.approx(1.0, abs=1e-6)
-  assert row["probe/policy_reward_per_step"] == pytest.approx(0.86, abs=1e-6)
+  assert row["probe/zero_reward_per_step"] == pytest.approx(1.0 + c[4:6].mean(), abs=1e-6)
+  assert row["probe/policy_reward_per_step"] == pytest.approx(0.86 + c[6:].mean(), abs=1e-6)
   assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
   assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
   # the episodes that ended: the 4 training envs' (not the probes'), each of 4 steps
@@ -385,8 +404,8 @@ def test_nonfinite_steps_are_reset_and_counted(tmp_path):
   """An env whose observation turns NaN (every 4th step of this toy env) is ended and restarted within the
   step; the transition carries reward 0 and a finite observation, the update stays finite, and the epoch
   counts every such step (training and probe envs)."""
-  blowup = _toy_env(lambda t, a: (jnp.where(t % 4 == 0, jnp.nan, jnp.stack([t, 1.0])), 1.0 - jnp.sum(a ** 2),
-                                  jnp.zeros(())))
+  blowup = _toy_env(lambda t, a: (jnp.stack([t, jnp.where(t % 4 == 0, jnp.nan, 1.0)]), 1.0 - jnp.sum(a ** 2),
+                                  jnp.zeros(())))  # one entry of the observation NaN: enough
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--out", str(tmp_path / "run")])
   trainer = ppo.Trainer(ppo.resolve(args), env=blowup)
