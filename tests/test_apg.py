@@ -202,7 +202,8 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   z = jnp.zeros((h, n_all))
   reward = jnp.broadcast_to(jnp.asarray(np.repeat([0.5, 1.0, 2.0], [n, p, p]), jnp.float32), (h, n_all))
   done = z.at[1, 0].set(1.0).at[2, n].set(1.0)  # one episode ends in a training env, one in a probe (not counted)
-  tr = dict(obs=jnp.ones((h, n_all, 23)), reward=reward, done=done, v_next=z,
+  obs = jnp.broadcast_to(jnp.asarray(np.repeat([1.0, 5.0], [n, 2 * p]), jnp.float32)[None, :, None], (h, n_all, 23))
+  tr = dict(obs=obs, reward=reward, done=done, v_next=z,
             episodes={k: done * 3.0 for k in trainer.metric_keys})
   loss = jnp.float32(1.0)
   leaves, tree = jax.tree_util.tree_flatten(ts.policy)
@@ -221,6 +222,9 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
     assert float(stats["probe/policy_reward_per_step"]) == 2.0 and float(stats["episodes"]) == 1.0
     assert float(stats["sum_reward"]) == 3.0 and int(ts2.updates) == 1 and ppo.env_steps(ts2) == n * h
     assert float(stats["loss/critic"]) < 0.9 * float(stats["loss/critic_first"])  # the last sweep's: it learned
+    seen = ts2.normalizer  # the training envs' observations only (all 1; the probes' are 5)
+    np.testing.assert_allclose(np.asarray(seen.mean), 1.0, rtol=1e-6)
+    assert int(seen.count) == n * h
     alpha = run["apg"]["target_alpha"]
     for t2, t1, v2 in zip(*(jax.tree_util.tree_leaves(x) for x in (ts2.target_value, ts.target_value, ts2.value))):
       np.testing.assert_allclose(np.asarray(t2), alpha * np.asarray(t1) + (1 - alpha) * np.asarray(v2), atol=1e-6)

@@ -156,7 +156,49 @@ def test_recipes_combine_pairs_the_recipes():
   assert out["overall"]["a"]["frontier"] == dict(forward=None, backward=None)  # 0.75 at 0: below 95 %
   lo, hi = out["overall"]["diff"]["ci"]
   assert lo < 3.5 < hi
+  assert out["seeds"] == dict(a=["s0", "s1"], b=["p"]) and out["law_alone"] == dict(a=False, b=False)
+  assert out["overall"]["mpc"]["episodes_apart"] == 0 and out["bootstrap"] == 500
+  # the MPC's returns differ between the two evaluations in one episode (a diagnostic); b survives everywhere
+  res_c, per_c = _evaluation(["p"], {"zero_residual": [0.0, 0.5, 1.0, 1.0], "p": [1.0] * 4},
+                             {"zero_residual": [1] * 4, "p": [1] * 4})
+  res_c["residual_law"] = [0.0, 0.05]
+  out = recipes.combine(res_a, per_a, res_c, per_c, n_boot=500, names=("a", "c"))
+  assert out["overall"]["mpc"] == dict(mean_return=0.5, max_return_gap=0.5, episodes_apart=1)
+  assert out["overall"]["c"]["frontier"] == dict(forward=0.3, backward=None)
+  assert out["overall"]["a"]["frontier_min_seed"] == dict(forward=None, backward=None)
+  assert out["residual_law"] == dict(a=None, c=[0.0, 0.05])
   other, per_o = _evaluation(["p"], {"zero_residual": zero, "p": zero}, {"zero_residual": [1] * 4, "p": [1] * 4},
                              seed=1)
   with pytest.raises(SystemExit, match="differ in seed"):
     recipes.combine(res_a, per_a, other, per_o)
+  moved, per_m = _evaluation(["p"], {"zero_residual": zero, "p": zero}, {"zero_residual": [1] * 4, "p": [1] * 4},
+                             values=(0.0, 0.6))
+  with pytest.raises(SystemExit, match="ran other commands"):
+    recipes.combine(res_a, per_a, moved, per_m)
+
+
+def test_cross_task_error_allows_only_the_same_command():
+  ok = compare.cross_task_error
+  assert ok("forward-changing", "forward") is None and ok("forward", "forward-changing") is None
+  assert ok("forward", "forward") is None and ok("push", "slope") is None  # vx, with the MPC prior
+  for trained, task in (("forward", "lateral"), ("lateral", "turning"), ("turning", "forward"), ("forward", "no-mpc"),
+                        ("no-mpc", "forward")):
+    assert "task mismatch" in ok(trained, task), (trained, task)
+  assert "unknown task" in ok("forward", "flying")
+
+
+def test_policy_paths_expand_folders_and_lists(tmp_path):
+  for seed in (10, 2, 3):
+    (tmp_path / "pop" / f"seed{seed}").mkdir(parents=True)
+    (tmp_path / "pop" / f"seed{seed}" / "policy.npz").write_bytes(b"")
+  (tmp_path / "one").mkdir()
+  (tmp_path / "one" / "policy.npz").write_bytes(b"")
+  (tmp_path / "empty").mkdir()
+  got = compare.policy_paths([str(tmp_path / "pop"), f"{tmp_path / 'one'},{tmp_path / 'x.npz'},"])
+  assert [str(p.relative_to(tmp_path)) for p in got] == ["pop/seed10/policy.npz", "pop/seed2/policy.npz",
+                                                          "pop/seed3/policy.npz", "one/policy.npz", "x.npz"]
+  with pytest.raises(SystemExit, match="holds no policy.npz"):
+    compare.policy_paths([str(tmp_path / "empty")])
+  assert compare.parse_commands("-0.3,0,0.6") == [-0.3, 0.0, 0.6]
+  with pytest.raises(ValueError, match="--commands expects"):
+    compare.parse_commands("0.3;0.6")

@@ -299,8 +299,10 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
       return state.replace(pipeline_state=jnp.stack([t, c]), obs=jnp.stack([t, c]),
                            reward=1.0 + c - jnp.sum(action ** 2))
 
-  trainer = _trainer(tmp_path, Env(), "--noise", "step", "--epoch-updates", "1", "--timesteps", "48",
-                     "--init-noise-std", "1.0")  # 3 whole episodes of 4 steps per env in the update's 12 steps
+  # 2 updates in the epoch (its stats: sums of the counts, means of the rates), 3 whole episodes of 4 steps per env
+  # in each update's 12 steps; a learning rate so small that the second update acts as the first
+  trainer = _trainer(tmp_path, Env(), "--noise", "step", "--epoch-updates", "2", "--timesteps", "96",
+                     "--init-noise-std", "1.0", "--learning-rate", "1e-9")
   ts = trainer.init_state(jax.random.PRNGKey(0))
   bias = jnp.array([0.3, -0.2, 0.1])
   pol = jax.tree_util.tree_map_with_path(
@@ -318,7 +320,7 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
   assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
   assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
   # the episodes that ended: the 4 training envs' (not the probes'), each of 4 steps
-  assert row["train/episodes"] == 12 and row["train/episode_length"] == 4.0
+  assert row["train/episodes"] == 24 and row["train/episode_length"] == 4.0
   assert row["train/episode_reward"] == pytest.approx(4 * row["train/reward_per_step"], rel=1e-5)
 
 
