@@ -201,7 +201,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   h, n_all = trainer.horizon, n + 2 * p  # a window's data: rewards 0.5 (training envs), 1 and 2 (the probes)
   z = jnp.zeros((h, n_all))
   reward = jnp.broadcast_to(jnp.asarray(np.repeat([0.5, 1.0, 2.0], [n, p, p]), jnp.float32), (h, n_all))
-  done = z.at[1, 0].set(1.0).at[2, n].set(1.0)  # one episode ends in a training env, one in a probe (not counted)
+  done = z.at[1, n - 1].set(1.0).at[2, n].set(1.0)  # an episode ends in the last training env, one in a probe
   obs = jnp.broadcast_to(jnp.asarray(np.repeat([1.0, 5.0], [n, 2 * p]), jnp.float32)[None, :, None], (h, n_all, 23))
   tr = dict(obs=obs, reward=reward, done=done, v_next=z,
             episodes={k: done * 3.0 for k in trainer.metric_keys})

@@ -66,6 +66,11 @@ def test_export_and_numpy_inference(tmp_path):
   n_leaves = len(jax.tree_util.tree_leaves(params[1])) + len(jax.tree_util.tree_leaves(params[2]))
   assert len([n for n in names if n.startswith(("policy/", "value/"))]) == n_leaves
   assert json.loads(str(np.load(path)["meta_json"]))["env_config"]["episode_length"] == 1120
+  from brax.training import types
+
+  big = params[0].replace(count=types.UInt64(hi=jnp.uint32(3), lo=jnp.uint32(7)))  # a count past 2^32
+  with np.load(pol.export_npz(tmp_path / "big.npz", (big, params[1], params[2]), _env_info())) as f:
+    assert float(f["obs_count"]) == 3 * 2.0**32 + 7
   obs = 3.0 * np.random.default_rng(0).normal(size=(500, N_OBS)).astype(np.float32) + np.arange(N_OBS)
   a_jax = np.clip(np.asarray(pol.jax_inference(nets, params)(jnp.asarray(obs))), -1.0, 1.0)
   a_np = p(obs)

@@ -475,6 +475,7 @@ def test_damaged_checkpoints_are_reported_in_one_line(tmp_path, capfd):
   ts2, _, epoch, env2 = ppo.restore_checkpoint(ppo._manager(tmp_path / "newest"), ts, key, shape)
   err = capfd.readouterr().err.strip().splitlines()
   assert epoch == 1 and len(err) == 1 and "checkpoint 2 " in err[0] and "taking checkpoint 1" in err[0], err
+  assert ppo._manager(tmp_path / "newest").all_steps() == [1]  # the damaged one is deleted: the run rewrites it
   np.testing.assert_array_equal(np.asarray(ts2["w"]), ts["w"])
   np.testing.assert_array_equal(np.asarray(env2["q"]), env["q"])
 
