@@ -217,6 +217,9 @@ def _toy_env(obs_reward_switch):
       obs, reward, switch = obs_reward_switch(t, action)
       return state.replace(pipeline_state=t, obs=obs, reward=reward, metrics={"switch": switch})
 
+    def config_dict(self):  # what train.ppo exports with the policy
+      return dict(env=dict(task="forward", mode="high"), obs_layout=["t", "zero"], residual_scale=[1.0] * 3)
+
   return Env()
 
 
@@ -257,6 +260,128 @@ def test_exploration_noise_and_probes(noise, tmp_path):
     assert not same.any()
 
 
+def _trainer(tmp_path, env, *extra):
+  args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
+                         "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--out", str(tmp_path / "run"),
+                         *extra])
+  return ppo.Trainer(ppo.resolve(args), env=env)
+
+
+def test_footstep_noise_is_redrawn_at_an_episode_reset(tmp_path):
+  """--noise footstep in a toy env whose footsteps never end but whose episodes do (every 4 steps, brax's time
+  limit): the training envs' draw changes right after each reset and only then."""
+  env = _toy_env(lambda t, a: (jnp.stack([t, 1.0]), 0.0 * t, jnp.zeros(())))
+  env.episode_length = 4
+  trainer = _trainer(tmp_path, env, "--noise", "footstep", "--init-noise-std", "0.5")
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  st = trainer.reset_envs(jax.random.PRNGKey(1))
+  step = jax.jit(lambda env, k: trainer._actor_step(ts.normalizer_params, ts.params.policy, env, k))
+  raws, dones = [], []
+  for i in range(10):
+    st, tr = step(st, jax.random.PRNGKey(20 + i))
+    raws.append(np.asarray(tr.extras["policy_extras"]["raw_action"])[:4])
+    dones.append(np.asarray(tr.discount)[:4] == 0.0)
+  same = np.abs(np.diff(np.array(raws), axis=0)).max(axis=(1, 2)) < 1e-7  # step i -> i + 1 kept the draw
+  np.testing.assert_array_equal(np.array(dones)[:, 0], [i % 4 == 3 for i in range(10)])  # steps 4 and 8 end one
+  np.testing.assert_array_equal(same, [i % 4 != 3 for i in range(9)])
+
+
+def test_probe_rewards_and_the_gain_sign(tmp_path):
+  """The probe envs' logged rewards on a toy env where the zero residual earns 1 + c per step and the
+  deterministic policy (mean action (0.3, -0.2, 0.1)) 1 + c - 0.14, c an env's own draw: the epoch's probe/*
+  values are exactly those, and the gain policy - zero is -0.14 (a policy worse than the MPC shows a negative
+  gain)."""
+  from brax.envs import base
+
+  class Env(base.Env):  # each env draws a bonus c in [0, 2) at reset; the reward is 1 + c - |a|^2
+    observation_size, action_size, backend, episode_length, metric_names = 2, 3, "none", 4, ("switch",)
+
+    def reset(self, rng):
+      z = jnp.zeros(())
+      c = 2.0 * jax.random.uniform(rng, ())
+      return base.State(pipeline_state=jnp.stack([z, c]), obs=jnp.stack([z, c]), reward=z, done=z,
+                        metrics={"switch": z}, info={})
+
+    def step(self, state, action):
+      t, c = state.pipeline_state[0] + 1, state.pipeline_state[1]
+      return state.replace(pipeline_state=jnp.stack([t, c]), obs=jnp.stack([t, c]),
+                           reward=1.0 + c - jnp.sum(action ** 2))
+
+  # 2 updates in the epoch (its stats: sums of the counts, means of the rates), 3 whole episodes of 4 steps per env
+  # in each update's 12 steps; a learning rate so small that the second update acts as the first
+  trainer = _trainer(tmp_path, Env(), "--noise", "step", "--epoch-updates", "2", "--timesteps", "96",
+                     "--init-noise-std", "1.0", "--learning-rate", "1e-9")
+  ts = trainer.init_state(jax.random.PRNGKey(0))
+  bias = jnp.array([0.3, -0.2, 0.1])
+  pol = jax.tree_util.tree_map_with_path(
+      lambda p, x: bias if "Dense_0" in jax.tree_util.keystr(p) and "bias" in jax.tree_util.keystr(p) else x,
+      ts.params.policy)
+  ts = ts.replace(params=ts.params.replace(policy=pol))
+  envs = trainer.reset_envs(jax.random.PRNGKey(1))
+  c = np.asarray(envs["st"].pipeline_state[:, 1])  # 4 training envs, 2 zero-residual probes, 2 policy probes
+  np.testing.assert_array_equal(c[4:6], c[6:])  # the probe groups run the same episodes
+  assert len(set(c.tolist())) == 6
+  _, _, stats = trainer.epoch(ts, envs, jax.random.PRNGKey(2))
+  row = ppo.epoch_metrics(jax.device_get(stats))
+  assert row["probe/zero_reward_per_step"] == pytest.approx(1.0 + c[4:6].mean(), abs=1e-6)
+  assert row["probe/policy_reward_per_step"] == pytest.approx(0.86 + c[6:].mean(), abs=1e-6)
+  assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
+  assert row["train/reward_per_step"] < -1.0  # the exploring envs: noise of std 1 costs about 3 per step
+  # the episodes that ended: the 4 training envs' (not the probes'), each of 4 steps
+  assert row["train/episodes"] == 24 and row["train/episode_length"] == 4.0
+  assert row["train/episode_reward"] == pytest.approx(4 * row["train/reward_per_step"], rel=1e-5)
+
+
+def test_epoch_metrics_and_history(tmp_path, capsys):
+  """epoch_metrics: episode sums over the episodes that ended, losses and counts renamed, the gain policy - zero;
+  load_history keeps the rows up to the checkpoint's env steps (and those before a torn line) and rewrites the
+  file; env_steps joins the two 32-bit halves."""
+  stats = {"episodes": 4.0, "sum_reward": 10.0, "length": 80.0, "reward/ly": 2.0, "switch": 12.0,
+           "reward_per_step": 0.25, "loss/total": 1.5, "count/nonfinite": 3.0, "probe/zero_reward_per_step": 0.5,
+           "probe/policy_reward_per_step": 0.75}
+  row = ppo.epoch_metrics(stats)
+  assert row == {"train/reward_per_step": 0.25, "train/episodes": 4.0, "train/loss/total": 1.5,
+                 "train/nonfinite": 3.0, "probe/zero_reward_per_step": 0.5, "probe/policy_reward_per_step": 0.75,
+                 "probe/gain_per_step": 0.25, "train/episode_reward": 2.5, "train/episode_length": 20.0,
+                 "reward/ly": 0.5, "episode/switch": 3.0}
+  none = ppo.epoch_metrics(dict(stats, episodes=0.0))
+  assert "train/episode_reward" not in none and none["train/episodes"] == 0.0
+  import types
+
+  from brax.training import types as brax_types
+
+  count = brax_types.UInt64(hi=np.uint32(1), lo=np.uint32(5))
+  assert ppo.env_steps(types.SimpleNamespace(env_steps=count)) == 2**32 + 5
+  path = tmp_path / "metrics.jsonl"
+  path.write_text("".join(json.dumps(dict(env_steps=s)) + "\n" for s in (64, 128, 192)))
+  assert [r["env_steps"] for r in ppo.load_history(tmp_path, 128)] == [64, 128]
+  assert [json.loads(x)["env_steps"] for x in path.read_text().splitlines()] == [64, 128]
+  path.write_text(path.read_text() + '{"env_st\n' + json.dumps(dict(env_steps=192)) + "\n")
+  assert [r["env_steps"] for r in ppo.load_history(tmp_path, 1000)] == [64, 128]
+  assert "an unreadable line after 2 rows" in capsys.readouterr().err
+  assert ppo.load_history(tmp_path / "none", 10) == []
+
+
+def test_resumed_run_compiles_its_epoch_once(tmp_path, monkeypatch):
+  """A run resumed from its checkpoint (training state, key and env states restored by orbax) calls the epoch with
+  inputs typed and placed as a fresh run's (orbax's arrays come committed to a device): one compilation in the
+  resumed program, as in the fresh one. (That it continues exactly: test_train_resume_export.)"""
+  def run(out, steps, *extra):
+    argv = ["--envs", "4", "--unroll-length", "4", "--batch-size", "4", "--num-minibatches", "1", "--timesteps",
+            str(steps), "--epoch-updates", "1", "--probe-envs", "2", "--no-progress", "--out",
+            str(out), *extra]
+    return ppo.train(ppo.resolve(ppo.parse_args(argv)), progress=False, env=_Tick())
+
+  from train import run_folder
+
+  monkeypatch.setattr(run_folder, "plot_curve", lambda *a, **k: None)  # matplotlib: seconds, and not the point here
+  trainer, _, _ = run(tmp_path / "r", 32)
+  assert trainer._epoch._cache_size() == 1 and trainer.epoch_traces == 1  # 2 epochs of 16 env steps
+  trainer, _, hist = run(tmp_path / "r", 64, "--resume")
+  assert [h["env_steps"] for h in hist] == [16, 32, 48, 64]
+  assert trainer._epoch._cache_size() == 1 and trainer.epoch_traces == 1, trainer._epoch._cache_size()
+
+
 def test_noise_schedule_sets_the_std_of_every_update(tmp_path):
   """--noise-schedule 0.6:0.1 anneals the exploration std linearly in env steps and does not learn it: every
   update acts and takes its loss with the schedule's std at the update's first env step (the loss metrics' mean
@@ -289,8 +414,8 @@ def test_nonfinite_steps_are_reset_and_counted(tmp_path):
   """An env whose observation turns NaN (every 4th step of this toy env) is ended and restarted within the
   step; the transition carries reward 0 and a finite observation, the update stays finite, and the epoch
   counts every such step (training and probe envs)."""
-  blowup = _toy_env(lambda t, a: (jnp.where(t % 4 == 0, jnp.nan, jnp.stack([t, 1.0])), 1.0 - jnp.sum(a ** 2),
-                                  jnp.zeros(())))
+  blowup = _toy_env(lambda t, a: (jnp.stack([t, jnp.where(t % 4 == 0, jnp.nan, 1.0)]), 1.0 - jnp.sum(a ** 2),
+                                  jnp.zeros(())))  # one entry of the observation NaN: enough
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--out", str(tmp_path / "run")])
   trainer = ppo.Trainer(ppo.resolve(args), env=blowup)
@@ -327,6 +452,40 @@ def test_checkpoint_of_an_older_env_layout_restores_the_training_state(tmp_path)
   _, _, _, env = ppo.restore_checkpoint(ppo._manager(tmp_path / "same"), tmpl, key, shape)
   np.testing.assert_array_equal(np.asarray(env["mask"]), 1.0)
   np.testing.assert_array_equal(np.asarray(env["q"]), old_env["q"])
+
+
+def test_damaged_checkpoints_are_reported_in_one_line(tmp_path, capfd):
+  """Every checkpoint damaged: one CheckpointError naming each and why, and nothing else on stderr (orbax's own
+  logging of every file it failed to read is silenced). A damaged newest one above a good one: one line."""
+  ts = dict(w=np.arange(12, dtype=np.float32).reshape(3, 4))
+  key = jax.random.PRNGKey(3)
+  env = dict(q=np.ones((5, 2), np.float32))
+  shape = jax.eval_shape(lambda: jax.tree_util.tree_map(jnp.asarray, env))
+
+  def damage(folder, step):
+    for f in (folder / "checkpoints" / str(step)).rglob("*"):
+      if f.is_file() and f.stat().st_size > 10:
+        f.write_bytes(f.read_bytes()[:10])
+
+  for name in ("all", "newest"):
+    mgr = ppo._manager(tmp_path / name)
+    for e in (1, 2):
+      ppo.save_checkpoint(mgr, e, ts, key, env)
+  damage(tmp_path / "all", 1)
+  damage(tmp_path / "all", 2)
+  damage(tmp_path / "newest", 2)
+  capfd.readouterr()
+  with pytest.raises(ppo.CheckpointError) as e:
+    ppo.restore_checkpoint(ppo._manager(tmp_path / "all"), ts, key, shape)
+  msg = str(e.value)
+  assert "none of the checkpoints [1, 2]" in msg and "1: " in msg and "; 2: " in msg and "\n" not in msg, msg
+  assert capfd.readouterr().err == ""
+  ts2, _, epoch, env2 = ppo.restore_checkpoint(ppo._manager(tmp_path / "newest"), ts, key, shape)
+  err = capfd.readouterr().err.strip().splitlines()
+  assert epoch == 1 and len(err) == 1 and "checkpoint 2 " in err[0] and "taking checkpoint 1" in err[0], err
+  assert ppo._manager(tmp_path / "newest").all_steps() == [1]  # the damaged one is deleted: the run rewrites it
+  np.testing.assert_array_equal(np.asarray(ts2["w"]), ts["w"])
+  np.testing.assert_array_equal(np.asarray(env2["q"]), env["q"])
 
 
 _RUNS = {}  # the single-seed run of test_train_resume_export, for the population test
