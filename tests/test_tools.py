@@ -67,7 +67,7 @@ def test_help_describes_and_gives_an_example(name, capsys):
     ("step_timing", ["--commands", "0.3,fast"], "--commands expects comma-separated numbers"),
     ("step_timing", ["--t-r", "0.3"], "--t-r must be in (0, T_s = 0.275) s"),
     ("step_timing", ["--ctrl", "t_extra=-0.01"], "t_extra must be in [0, T_s"),
-    ("mutate", ["--files", "eval/nope.py"], "--files: not a target: eval/nope.py"),
+    ("mutate", ["--files", "eval/rollout.py"], "--files: not a target: eval/rollout.py"),
     ("mutate", ["--n", "0"], "--n must be >= 1"),
 ])
 def test_bad_input_is_one_line(name, argv, message, capsys, monkeypatch):
