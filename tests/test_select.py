@@ -46,7 +46,7 @@ def test_stratified_bootstrap_keeps_every_command():
     seeds = r.integers(0, 4, 4)
     mine.append(np.mean([np.concatenate([d[s, c * 4:(c + 1) * 4][r.integers(0, 4, 4)] for c in range(3)])
                          for s in seeds]))
-  np.testing.assert_allclose([lo, hi], np.percentile(mine, [2.5, 97.5]), atol=0.06)
+  np.testing.assert_allclose([lo, hi], np.percentile(mine, [2.5, 97.5]), atol=0.03)  # measured 0.013, 0.018; 90 %: 0.06
 
 
 def _rec(ly_at_switches, steps=40, every=5, t_on=0.0, fall_at=None, mzh=2.0, lx=None):
