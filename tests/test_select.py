@@ -27,6 +27,8 @@ def test_t_interval_over_seed_means_matches_scipy_and_reaches_past_the_seeds():
   _, b_lo, b_hi = compare.pooled_ci(three, 2000, np.random.default_rng(0))
   assert 1.0 <= b_lo and b_hi <= 3.0
   assert np.isnan(compare.seed_t_ci(three[:1])[1])
+  assert compare.bootstrap_ci([3.0], 100, np.random.default_rng(0)) == (3.0, 3.0, 3.0)  # one episode: no spread
+  assert all(np.isnan(compare.bootstrap_ci([], 100, np.random.default_rng(0))))
 
 
 def test_stratified_bootstrap_keeps_every_command():

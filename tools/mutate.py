@@ -35,8 +35,12 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 # file -> the functions (Class.method for methods) whose code is mutated
 TARGETS = {
-    "eval/compare.py": ("bootstrap_ci", "pooled_ci", "frontier", "episode_metrics", "_summary", "parse_commands",
-                        "policy_paths", "cross_task_error", "policy_names", "_name"),
+    "eval/compare.py": ("bootstrap_ci", "pooled_ci", "seed_t_ci", "frontier", "episode_metrics", "tracking_rms",
+                        "_summary", "parse_commands", "policy_paths", "cross_task_error", "policy_names", "_name"),
+    "eval/select.py": ("best_index", "members", "snapshots", "steps_of", "apply"),
+    "eval/steps.py": ("step_response", "summarize"),
+    "eval/terms.py": ("variants", "summarize"),
+    "eval/efficiency.py": ("wall_at", "curve"),
     "eval/recipes.py": ("recipe_ci", "combine"),
     "mjx_draco/policy.py": ("NumpyPolicy.__init__", "NumpyPolicy.__call__", "NumpyPolicy.jax_params",
                             "NumpyPolicy.check_env", "jax_apply", "load_policy", "export_npz", "_flat"),
@@ -51,7 +55,11 @@ TARGETS = {
 }
 # file -> the test files that cover it
 TESTS = {
-    "eval/compare.py": ("tests/test_stats.py", "tests/test_cli.py", "tests/test_train.py"),
+    "eval/compare.py": ("tests/test_stats.py", "tests/test_select.py", "tests/test_cli.py", "tests/test_train.py"),
+    "eval/select.py": ("tests/test_select.py",),
+    "eval/steps.py": ("tests/test_steps.py",),
+    "eval/terms.py": ("tests/test_select.py",),
+    "eval/efficiency.py": ("tests/test_select.py",),
     "eval/recipes.py": ("tests/test_stats.py", "tests/test_train.py"),
     "mjx_draco/policy.py": ("tests/test_policy.py", "tests/test_cli.py"),
     "mjx_draco/env.py": ("tests/test_env.py",),
