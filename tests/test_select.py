@@ -79,6 +79,8 @@ def test_tracking_rms_sees_oscillation_that_the_bias_does_not():
   rec, draws = _rec([-0.2, -0.4] * 4, t_on=-0.5)  # lateral: -L_x pairs average to 0.3 m/s, commanded 0.3: RMS 0
   assert compare.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
   assert np.isnan(compare.tracking_rms(rec, draws, cmds, 2, 2.0)[0])
+  rec, draws = _rec([-0.2, -0.4] * 3 + [-9.0, 0.0], t_on=-0.5, fall_at=35)  # 7 switches alive: the odd one is left out
+  assert compare.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
   rec, draws = _rec([0.5] * 8, t_on=3.5)  # no switch left in the window: no value
   assert np.isnan(compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0])
 

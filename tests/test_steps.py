@@ -46,3 +46,13 @@ def test_overshoot_unsettled_and_fallen_steps():
                         2)
   row = res["a"]["steps"][0]
   assert row["rise"] == pytest.approx(0.25) and row["rise_reached"] == 0.5 and row["settle_reached"] == 0.5
+
+
+def test_a_footstep_on_a_step_boundary_belongs_to_the_segment_before():
+  """A switch exactly at a command step's time is the previous command's last sample, not the new one's first."""
+  t = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+  v = np.array([0.0, 0.5, 0.5, 0.3, 0.0, 0.0])
+  seg1, seg2 = steps.step_response(t, v, np.ones(6, bool), [0.0, 0.5, 0.0], 1.0)
+  assert seg1["rise"] == pytest.approx(0.5)  # the 0.5 at t = 1.0 is before the step
+  assert np.isnan(seg1["settle"])  # its last sample (t = 2.0, 0.3) is out of the band
+  assert seg2["rise"] == pytest.approx(0.5) and seg2["settle"] == pytest.approx(0.5)
