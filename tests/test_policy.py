@@ -66,6 +66,8 @@ def test_export_and_numpy_inference(tmp_path):
   n_leaves = len(jax.tree_util.tree_leaves(params[1])) + len(jax.tree_util.tree_leaves(params[2]))
   assert len([n for n in names if n.startswith(("policy/", "value/"))]) == n_leaves
   assert json.loads(str(np.load(path)["meta_json"]))["env_config"]["episode_length"] == 1120
+  extra = dict(env_steps=3145728, run="runs/x/seed3", recipe="paper")  # what train.ppo records beside the weights
+  assert pol.load_policy(pol.export_npz(tmp_path / "e.npz", params, _env_info(), extra=extra)).meta["extra"] == extra
   from brax.training import types
 
   big = params[0].replace(count=types.UInt64(hi=jnp.uint32(3), lo=jnp.uint32(7)))  # a count past 2^32
