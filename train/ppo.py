@@ -555,11 +555,14 @@ def main(argv=None):
   except CheckpointError as e:
     _err(str(e))
   if run.get("select") and run.get("snapshot_every"):  # eval.select in its own process: train/ imports no eval/
+    import os  # pylint: disable=import-outside-toplevel
     import subprocess  # pylint: disable=import-outside-toplevel
 
     cmd = [sys.executable, "-m", "eval.select", "--run", run["out"], "--episode-length", str(run["episode_length"])]
     print(f"rating the snapshots on the select split: {' '.join(cmd[1:])}", flush=True)
-    if subprocess.run(cmd, check=False).returncode:
+    # this process keeps its device memory pool: the child takes what it needs rather than a preallocated share
+    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+    if subprocess.run(cmd, check=False, env=env).returncode:
       _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {run['out']}")
   return 0
 
