@@ -561,8 +561,8 @@ def main(argv=None):
     cmd = [sys.executable, "-m", "eval.select", "--run", run["out"], "--episode-length", str(run["episode_length"])]
     print(f"rating the snapshots on the select split: {' '.join(cmd[1:])}", flush=True)
     # this process keeps its device memory pool: the child takes what it needs rather than a preallocated share
-    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-    if subprocess.run(cmd, check=False, env=env).returncode:
+    child_env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+    if subprocess.run(cmd, check=False, env=child_env).returncode:
       _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {run['out']}")
   return 0
 
