@@ -609,7 +609,10 @@ def seeds_table(res) -> str:
   tracking RMS (end-of-step speed against the command)."""
   names, u = res["names"], res["unit"]
   f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
-  worst = lambda r, k, fn: fn([r[n][k] for n in names if r[n].get(k) is not None] or [None])  # noqa: E731
+
+  def worst(r, k, fn):  # over the seeds that have the value (None: none has)
+    vals = [r[n][k] for n in names if r[n].get(k) is not None]
+    return fn(vals) if vals else None
   lines = [f"{len(names)} seeds against the MPC alone: the pooled difference [bootstrap 95 % CI] and [95 % t interval "
            f"over the {len(names)} seed means], that as a share of the MPC's return, and the worst seed's survival, "
            f"|tracking bias| and tracking RMS [{u}] (the end-of-step speed at each footstep against the command).", "",
@@ -617,12 +620,12 @@ def seeds_table(res) -> str:
            "return | survival (worst seed) | bias, abs (worst seed) | RMS (worst seed) |", "|---" * 10 + "|"]
   for r in res["rows"]:
     z, d = r[ZERO], r["seeds"]["diff_vs_zero"]
-    b = worst(r, "tracking_bias", lambda v: None if v[0] is None else max(abs(x) for x in v))
+    b = worst(r, "tracking_bias", lambda v: max(abs(x) for x in v))
     zb = "–" if z.get("tracking_bias") is None else f"{z['tracking_bias']:+.3f}"
     lines.append(f"| {r['command']:+.2f} | {z['mean_return']:.1f} | {z['survival']:.2f} | {zb}, "
                  f"{f(z.get('tracking_rms'))} | {fmt_ci(d)} | [{d['t_ci'][0]:+.1f}, {d['t_ci'][1]:+.1f}] | "
                  f"{100 * d['mean'] / z['mean_return']:+.1f} % | {worst(r, 'survival', min):.2f} | {f(b)} | "
-                 f"{f(worst(r, 'tracking_rms', lambda v: None if v[0] is None else max(v)))} |")
+                 f"{f(worst(r, 'tracking_rms', max))} |")
   o = res["overall"]["seeds"]["diff_vs_zero"]
   if "t_ci" in o:
     lines += ["", f"All commands, seeds pooled: {fmt_ci(o)} (episodes resampled within each command), t interval over "

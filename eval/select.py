@@ -26,9 +26,9 @@ import numpy as np
 
 from eval import compare
 from mjx_draco.config import glue_negative_lists
+from train.run_folder import SNAPSHOTS  # the folder train.ppo writes them to
 
 COMMANDS = (-0.9, -0.6, -0.3, 0.0, 0.3, 0.5, 0.7, 0.9)
-SNAPSHOTS = "snapshots"
 
 
 def _err(msg):
