@@ -86,8 +86,6 @@ def run(args) -> dict:
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
 
-  from mjx_draco import policy as pol  # pylint: disable=import-outside-toplevel
-
   paths = compare.policy_paths(args.policy)
   pols = compare._load(paths)
   p0 = pols[0]
@@ -101,40 +99,26 @@ def run(args) -> dict:
     _err("eval.steps compares residual policies with the MPC alone; an RL-only policy has no zero residual")
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = compare.policy_names(pols, paths)
-  lay = env.obs_layout
-  i_ly = lay.index("L_y")
-  levels = jnp.asarray(prof)
-  L = len(prof)
+  levels, L = jnp.asarray(prof), len(prof)
 
-  def one(params, key, which):
-    st = env.reset(key)
-    cmd0 = jnp.zeros(3).at[0].set(levels[0])
-    st = compare._hold(env, st, cmd0, jnp.float32(0.0))
-    mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
+  def from_start(st, key, knob):  # the profile's first command from t = 0: no onset delay
+    return st.replace(info=dict(st.info, spec=dict(st.info["spec"], onset=jnp.zeros(2, jnp.float32))))
 
-    def body(carry, _):
-      st, alive = carry
-      k = jnp.floor(st.pipeline_state.time / hold).astype(jnp.int32)  # changes passed
-      nxt = jnp.minimum(k + 1, L - 1)
-      c = jnp.zeros(3).at[0].set(levels[nxt])
-      spec = dict(st.info["spec"], lo=c, hi=c)
-      cmd_t = jnp.where(k + 1 < L, (k + 1).astype(jnp.float32) * hold, jnp.inf)
-      st = st.replace(info=dict(st.info, spec=spec, cmd_t=cmd_t))
-      a = jnp.where(which >= 0, pol.jax_apply(mine, st.obs), 0.0)
-      new = env.step(st, a)
-      alive_new = alive & (new.done == 0)
-      rec = dict(r=jnp.where(alive, new.reward, 0.0), alive=alive_new, switch=new.metrics["switch"] > 0,
-                 ly=new.obs[i_ly], t=new.pipeline_state.time, cmd=new.info["cmd"][0])
-      return (new, alive_new), rec
+  def schedule(prev, nxt, knob):  # the env's own command change brings the next level at its time
+    k = jnp.floor(nxt.pipeline_state.time / hold).astype(jnp.int32)  # changes passed
+    c = jnp.zeros(3).at[0].set(levels[jnp.minimum(k + 1, L - 1)])
+    cmd_t = jnp.where(k + 1 < L, (k + 1).astype(jnp.float32) * hold, jnp.inf)
+    return nxt.replace(info=dict(nxt.info, spec=dict(nxt.info["spec"], lo=c, hi=c), cmd_t=cmd_t)), {}
 
-    _, rec = jax.lax.scan(body, (st, jnp.array(True)), None, length=env.episode_length)
-    return rec
-
-  runner = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+  runner = compare.make_runner(env, env.episode_length, False, prepare=from_start, after=schedule)
   keys = jax.random.split(jax.random.PRNGKey(compare.SPLITS[args.split] + 1), args.episodes)
   js = [-1] + list(range(len(names)))
+  B = len(js) * args.episodes
   which = np.repeat(np.asarray(js, np.int32), args.episodes)
-  rec = jax.device_get(runner(params, jnp.tile(keys, (len(js), 1)), jnp.asarray(which)))
+  cmds = np.zeros((B, 3), np.float32)
+  cmds[:, 0] = prof[0]
+  rec, _ = jax.device_get(runner(params, jnp.tile(keys, (len(js), 1)), jnp.asarray(cmds), jnp.asarray(which),
+                                 jnp.zeros((B, 1), jnp.float32)))
   mzh = float(env.ap.mzh)
   runs = {}
   for q, j in enumerate(js):
