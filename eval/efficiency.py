@@ -63,7 +63,8 @@ def curve(select: dict, metrics: list) -> dict:
   mpc = select["zero_residual"]["mean_return"]
   reach = next((r for r in rows if r["mean_return"] >= mpc), None)
   return dict(seeds=k, mpc_return=mpc, points=rows, reach_env_steps=reach and reach["env_steps"],
-              reach_wall_s=reach and reach["wall_s"])
+              reach_wall_s=reach and reach["wall_s"], commands=list(select.get("commands", [])),
+              episodes_per_command=select.get("episodes_per_command"))
 
 
 def load(run: pathlib.Path) -> tuple[dict, list]:
@@ -85,23 +86,49 @@ def plot(res: dict, path: pathlib.Path) -> None:
   import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
 
   fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-  for name, c in res["curves"].items():
-    pts = c["points"]
-    y = np.array([p["mean_return"] for p in pts])
-    lo, hi = np.array([p["ci"][0] for p in pts]), np.array([p["ci"][1] for p in pts])
+  for name, c in res["curves"].items():  # each run against its MPC alone on the same episodes
+    pts, mpc = c["points"], c["mpc_return"]
+    y = np.array([p["mean_return"] for p in pts]) - mpc
+    lo, hi = np.array([p["ci"][0] for p in pts]) - mpc, np.array([p["ci"][1] for p in pts]) - mpc
     for ax, x in zip(axes, (np.array([p["env_steps"] for p in pts]) / 1e6, np.array([p["wall_s"] for p in pts]))):
       line, = ax.plot(x, y, marker="o", ms=3, label=f"{name} ({c['seeds']} seeds)")
       if np.isfinite(lo).all():
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
-  mpc = np.mean([c["mpc_return"] for c in res["curves"].values()])
   for ax, xl in zip(axes, ("env steps per policy [M]", "wall time [s], compilation included")):
-    ax.axhline(mpc, color="k", lw=0.8, ls="--", label="MPC alone")
+    ax.axhline(0.0, color="k", lw=0.8, ls="--", label="MPC alone")
     ax.set_xlabel(xl)
-  axes[0].set_ylabel("held-out return (select split)")
+  axes[0].set_ylabel("held-out return over the MPC alone")
   axes[0].legend(fontsize=7)
   fig.tight_layout()
   fig.savefig(path, dpi=120)
   plt.close(fig)
+
+
+def markdown(res: dict) -> str:
+  """A table of the curves: per run its seeds, the episodes it was rated on, its last point against the MPC alone
+  on those episodes, and the env steps and wall time at which the seeds' mean first reaches the MPC alone."""
+  lines = ["| run | seeds | rated on (commands x episodes) | MPC alone | last point | return there [95 % t interval] "
+           "| over the MPC alone | reaches the MPC alone |", "|---|---:|---|---:|---:|---:|---:|---|"]
+  for name, c in res["curves"].items():
+    last, mpc = c["points"][-1], c["mpc_return"]
+    rated = f"{len(c.get('commands', []))} x {c.get('episodes_per_command')}"
+    reach = ("not within the run" if c["reach_env_steps"] is None else
+             f"{c['reach_env_steps'] / 1e6:.2f} M env steps, {c['reach_wall_s']:.0f} s")
+    lines.append(f"| {name} | {c['seeds']} | {rated} | {mpc:.1f} | {last['env_steps'] / 1e6:.2f} M | "
+                 f"{last['mean_return']:.1f} [{last['ci'][0]:.1f}, {last['ci'][1]:.1f}] | "
+                 f"{last['mean_return'] - mpc:+.1f} | {reach} |")
+  return "\n".join(lines) + "\n"
+
+
+def headline(res: dict) -> str:
+  """The README's cell: each run's last point over the MPC alone and where it first reaches it."""
+  parts = []
+  for name, c in res["curves"].items():
+    last = c["points"][-1]
+    reach = ("never" if c["reach_env_steps"] is None else f"at {c['reach_env_steps'] / 1e6:.2f} M")
+    parts.append(f"{name} {last['mean_return'] - c['mpc_return']:+.1f} at {last['env_steps'] / 1e6:.2f} M "
+                 f"(reaches the MPC alone {reach})")
+  return "; ".join(parts)
 
 
 def main(argv=None):

@@ -175,5 +175,11 @@ def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing
   np.testing.assert_allclose(c["points"][1]["ci"], [ref.low, ref.high])
   assert (c["reach_env_steps"], c["reach_wall_s"]) == (200, pytest.approx(40.0))
   assert np.isnan(efficiency.wall_at(metrics, 10_000))
+  res = dict(curves={"a": c})
+  row = efficiency.markdown(res).splitlines()[2]  # last point 10.5 at 200 steps, 0.5 over the MPC alone's 10.0
+  assert "| +0.5 | 0.00 M env steps, 40 s |" in row and "10.5 [" in row
+  assert efficiency.headline(res) == "a +0.5 at 0.00 M (reaches the MPC alone at 0.00 M)"
   select_json["zero_residual"]["mean_return"] = 50.0
-  assert efficiency.curve(select_json, metrics)["reach_env_steps"] is None
+  c2 = efficiency.curve(select_json, metrics)
+  assert c2["reach_env_steps"] is None
+  assert efficiency.headline(dict(curves={"b": c2})) == "b -39.5 at 0.00 M (reaches the MPC alone never)"
