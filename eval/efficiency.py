@@ -125,9 +125,9 @@ def headline(res: dict) -> str:
   parts = []
   for name, c in res["curves"].items():
     last = c["points"][-1]
-    reach = ("never" if c["reach_env_steps"] is None else f"at {c['reach_env_steps'] / 1e6:.2f} M")
-    parts.append(f"{name} {last['mean_return'] - c['mpc_return']:+.1f} at {last['env_steps'] / 1e6:.2f} M "
-                 f"(reaches the MPC alone {reach})")
+    reach = ("does not reach the MPC alone" if c["reach_env_steps"] is None else
+             f"reaches the MPC alone at {c['reach_env_steps'] / 1e6:.2f} M")
+    parts.append(f"{name} {last['mean_return'] - c['mpc_return']:+.1f} at {last['env_steps'] / 1e6:.2f} M ({reach})")
   return "; ".join(parts)
 
 

@@ -151,6 +151,27 @@ def test_bench_rejects_bad_arguments(tmp_path):
       bench.parse_args(argv)
 
 
+def test_budget_rejects_bad_arguments_and_projects_a_run(tmp_path):
+  """eval.bench.budget: one-line errors; the projected wall time of P policies x S env steps is the first epoch, the
+  remaining whole epochs at the median epoch, and one checkpoint per snapshot (numbers worked by hand)."""
+  from eval.bench import budget
+
+  (tmp_path / "file").write_text("")
+  for argv, msg in ((["--pops", "1,a"], "--pops expects"), (["--pops", "0,3"], "must be >= 1"),
+                    (["--envs", "0"], "--envs must be >= 1"), (["--ticks", "7"], "multiple of 5"),
+                    (["--steps", "0"], "--steps must be > 0"), (["--out", str(tmp_path / "file" / "b.json")],
+                                                                 "cannot write --out")):
+    with pytest.raises(SystemExit, match=msg):
+      budget.parse_args(argv)
+  assert budget.parse_args(["--pops", "5,1,3,3"]).pop_list == [1, 3, 5]
+  # 16e6 / 131072 = 122.07 -> 123 epochs: 100 s + 122 x 2 s = 344 s of epochs, 12 x 1.5 s = 18 s of checkpoints
+  pr = budget.projection(100.0, 2.0, 131072, 16e6, 5, 12, 1.5)
+  assert (pr["epochs"], pr["steps_per_policy"]) == (123, 123 * 131072)
+  assert pr["epochs_s"] == pytest.approx(344.0) and pr["total_s"] == pytest.approx(362.0)
+  assert pr["env_steps_per_s"] == pytest.approx(5 * 123 * 131072 / 362.0)
+  assert budget.projection(100.0, 2.0, 131072, 1000, 1, 12, None)["total_s"] == pytest.approx(100.0)
+
+
 def test_bench_qp_rejects_bad_arguments(tmp_path):
   from eval import bench_qp
 

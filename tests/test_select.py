@@ -182,4 +182,4 @@ def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing
   select_json["zero_residual"]["mean_return"] = 50.0
   c2 = efficiency.curve(select_json, metrics)
   assert c2["reach_env_steps"] is None
-  assert efficiency.headline(dict(curves={"b": c2})) == "b -39.5 at 0.00 M (reaches the MPC alone never)"
+  assert efficiency.headline(dict(curves={"b": c2})) == "b -39.5 at 0.00 M (does not reach the MPC alone)"
