@@ -11,7 +11,7 @@ Measured, at --envs envs per policy:
               probe envs, one update per compiled epoch), built by train.ppo itself; per population the first
               epoch (compilation and one epoch: the main command's start-up cost), the median epoch and the env
               steps/s of the whole program (every policy);
-  probes      the largest population again without probe envs: the probes' share of an update;
+  probes      the smallest population again without probe envs: the probes' share of an update;
   checkpoint  the largest population's per-policy checkpoints (train.run_folder.save_checkpoint, as train.ppo
               writes them) with and without the env states, median seconds for all policies.
 From these, per population, the projected wall time of P policies x --steps env steps each in one program
@@ -191,10 +191,10 @@ def main(argv=None):
     res["results"]["checkpoint"] = ck
     print(f" {ck['without_env_s']:.2f} s ({ck['with_env_s']:.2f} s with env states) for {pop} policies", flush=True)
     del trainer, ts, env_state, last
-    print(f"  ppo without probes, {pop} policies ...", end="", flush=True)
-    nop, _, _ = measure_update(_ppo_run(n, pop, tmp / "noprobe", probe=False), args.repeats)
-    with_p = res["ppo"][str(pop)]
-    nop["probe_share"] = 1.0 - nop["median_s"] / with_p["median_s"]
+    small = args.pop_list[0]  # the cheapest program to compile once more
+    print(f"  ppo without probes, {small} polic{'y' if small == 1 else 'ies'} ...", end="", flush=True)
+    nop, _, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", probe=False), args.repeats)
+    nop["probe_share"] = 1.0 - nop["median_s"] / res["ppo"][str(small)]["median_s"]
     res["results"]["ppo_no_probes"] = nop
     print(f"; median {nop['median_s']:.2f} s: the probes take {100 * nop['probe_share']:.1f} % of an update",
           flush=True)
