@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train import apg, ppo, shac
+from train import apg, gradients, run_folder, shac
 
 
 def test_td_lambda_matches_reference():
@@ -88,7 +88,7 @@ def test_training_loop_on_a_toy_env(tmp_path):
   env = _toy_env()
   run = _toy_run(tmp_path)
   trainer, ts, hist = apg.train(run, progress=False, env=env)
-  assert len(hist) == 4 and ppo.env_steps(ts) == 640
+  assert len(hist) == 4 and run_folder.env_steps(ts) == 640
   first, last = hist[0], hist[-1]
   assert last["train/reward_per_step"] > first["train/reward_per_step"] + 0.1  # it reaches for the target
   assert last["probe/gain_per_step"] > 0.1  # the policy beats the zero action on the same episodes
@@ -104,7 +104,7 @@ def test_training_loop_on_a_toy_env(tmp_path):
   # resume: the full state continues (Adam, normaliser, envs, key)
   run2 = apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--timesteps", "800"]))
   _, ts2, hist2 = apg.train(run2, progress=False, env=env)
-  assert ppo.env_steps(ts2) == 800 and len(hist2) == 5 and int(ts2.updates) == 25
+  assert run_folder.env_steps(ts2) == 800 and len(hist2) == 5 and int(ts2.updates) == 25
   rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
   assert [r["epoch"] for r in rows] == [1, 2, 3, 4, 5]
 
@@ -132,7 +132,7 @@ def test_seeds_share_one_compiled_window_and_resume(tmp_path):
   assert np.abs(a(obs) - b(obs)).max() > 1e-3  # and the seeds differ
   again = apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--timesteps", "480"]))
   _, states2, hists2 = apg.train_seeds(again, progress=False, env=env)
-  assert [ppo.env_steps(t) for t in states2] == [480, 480] and [len(h) for h in hists2] == [3, 3]
+  assert [run_folder.env_steps(t) for t in states2] == [480, 480] and [len(h) for h in hists2] == [3, 3]
   apg.train(apg.resolve(apg.parse_args(["--resume", "--out", str(out / "seed3"), "--timesteps", "640"])),
             progress=False, env=env)
   with pytest.raises(SystemExit, match=r"different env steps \(640, 480\)"):
@@ -158,7 +158,7 @@ def test_a_signal_stops_the_seeds_after_the_epoch_checkpointed(tmp_path, capsys)
   env = _toy_env()
   run = _toy_run(tmp_path, "--seeds", "0,1", "--timesteps", "640", "--no-ckpt-envs")
   calls = []
-  update = shac.Trainer.update
+  update = shac.SHACLearner.update
 
   def spy(self, *a):
     calls.append(1)
@@ -166,17 +166,17 @@ def test_a_signal_stops_the_seeds_after_the_epoch_checkpointed(tmp_path, capsys)
       os.kill(os.getpid(), signal.SIGTERM)
     return update(self, *a)
 
-  shac.Trainer.update = spy
+  shac.SHACLearner.update = spy
   try:
     _, states, hists = apg.train_seeds(run, progress=False, env=env)
   finally:
-    shac.Trainer.update = update
-  assert [ppo.env_steps(t) for t in states] == [320, 320] and [len(h) for h in hists] == [2, 2]
+    shac.SHACLearner.update = update
+  assert [run_folder.env_steps(t) for t in states] == [320, 320] and [len(h) for h in hists] == [2, 2]
   assert "stopped by signal SIGTERM at 320 env steps" in capsys.readouterr().out
   again = apg.resolve(apg.parse_args(["--resume", "--out", str(tmp_path / "run")]))
   _, states2, hists2 = apg.train_seeds(again, progress=False, env=env)
-  assert [ppo.env_steps(t) for t in states2] == [640, 640] and [len(h) for h in hists2] == [4, 4]
-  assert capsys.readouterr().out.count(ppo.NEW_EPISODES) == 2  # one line per seed
+  assert [run_folder.env_steps(t) for t in states2] == [640, 640] and [len(h) for h in hists2] == [4, 4]
+  assert capsys.readouterr().out.count(run_folder.NEW_EPISODES) == 2  # one line per seed
 
 
 def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
@@ -184,7 +184,7 @@ def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
   run = _toy_run(tmp_path, "--timesteps", "320")
   _, ts, hist = apg.train(run, progress=False, env=env)
   assert all(r["grad/nonfinite_share"] == 1.0 for r in hist) and int(ts.skipped) == int(ts.updates) == 10
-  init = shac.Trainer(run, env).init_state(jax.random.split(jax.random.PRNGKey(run["seed"]))[0])
+  init = shac.SHACLearner(run, env).init_state(jax.random.split(jax.random.PRNGKey(run["seed"]))[0])
   for a, b in zip(jax.tree_util.tree_leaves(ts.policy), jax.tree_util.tree_leaves(init.policy)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the actor never moved
   assert np.isfinite(hist[-1]["loss/critic"])  # the critic still learns from the finite rewards
@@ -195,7 +195,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   moment after one step is (1 - beta1) g), one of 0.2 x the clip unchanged, a non-finite one not at all (the
   actor and its Adam state stay, the update is counted as skipped); grad/norm logs the norm before the clip."""
   run = _toy_run(tmp_path, "--grad-clip", "0.5")
-  trainer = shac.Trainer(run, _toy_env())
+  trainer = shac.SHACLearner(run, _toy_env())
   ts = trainer.init_state(jax.random.PRNGKey(0))
   n, p = trainer.n_envs, trainer.n_probe
   h, n_all = trainer.horizon, n + 2 * p  # a window's data: rewards 0.5 (training envs), 1 and 2 (the probes)
@@ -220,7 +220,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
     assert float(stats["grad/norm"]) == pytest.approx(factor * 0.5, rel=1e-5) and int(ts2.skipped) == 0
     assert float(stats["reward_per_step"]) == 0.5 and float(stats["probe/zero_reward_per_step"]) == 1.0
     assert float(stats["probe/policy_reward_per_step"]) == 2.0 and float(stats["episodes"]) == 1.0
-    assert float(stats["sum_reward"]) == 3.0 and int(ts2.updates) == 1 and ppo.env_steps(ts2) == n * h
+    assert float(stats["sum_reward"]) == 3.0 and int(ts2.updates) == 1 and run_folder.env_steps(ts2) == n * h
     assert float(stats["loss/critic"]) < 0.9 * float(stats["loss/critic_first"])  # the last sweep's: it learned
     seen = ts2.normalizer  # the training envs' observations only (all 1; the probes' are 5)
     np.testing.assert_allclose(np.asarray(seen.mean), 1.0, rtol=1e-6)
@@ -248,7 +248,7 @@ def test_gradient_statistics_on_a_toy_env(tmp_path):
   from jax.flatten_util import ravel_pytree
 
   run = _toy_run(tmp_path, "--probe-envs", "0")
-  trainer = shac.Trainer(run, _toy_env())
+  trainer = shac.SHACLearner(run, _toy_env())
   ts = trainer.init_state(jax.random.PRNGKey(0))
   head = jax.tree_util.tree_map_with_path(lambda p, x: x + 0.1 * jnp.ones_like(x) if "Dense_0" in str(p) else x,
                                           ts.policy)
@@ -264,12 +264,12 @@ def test_gradient_statistics_on_a_toy_env(tmp_path):
     np.testing.assert_allclose(loss, trainer.window(ts.policy, ts.normalizer, ts.target_value, st, h, critic=False)[0],
                                rtol=1e-6)
   assert not np.allclose(g[0], g[1])
-  nan_trainer = shac.Trainer(run, _toy_env(nan_from_step=3))
+  nan_trainer = shac.SHACLearner(run, _toy_env(nan_from_step=3))
   g3 = nan_trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(3))[1]
   np.testing.assert_allclose(g3, trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(3))[1], rtol=1e-6)
   assert not np.isfinite(nan_trainer.batch_grads(ts, st, group, 4, 5, jnp.int32(4))[1]).all()
-  rows = shac.grad_stats(trainer, ts, jax.random.PRNGKey(2), [2, 4], 4, tmp_path / "gs")
-  shac.grad_stats(trainer, ts, jax.random.PRNGKey(2), [3], 4, tmp_path / "gs")  # a second call adds its horizon
+  rows = gradients.grad_stats(trainer, ts, jax.random.PRNGKey(2), [2, 4], 4, tmp_path / "gs")
+  gradients.grad_stats(trainer, ts, jax.random.PRNGKey(2), [3], 4, tmp_path / "gs")  # a second call adds its horizon
   doc = json.loads((tmp_path / "gs" / "grad_stats.json").read_text())
   assert [r["horizon"] for r in doc["rows"]] == [2, 3, 4] and (tmp_path / "gs" / "grad_stats.png").exists()
   assert [r["program_horizon"] for r in doc["rows"]] == [4, 3, 4]
@@ -323,12 +323,12 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   run = apg.resolve(apg.parse_args(["--envs", "2", "--horizon", "4", "--probe-envs", "0", "--init", f"ppo:{SHIPPED}",
                                     "--out", str(tmp_path / "ft")]))
   assert run["residual_law"] == law and run["components"] == comps and run["ctrl"] == ctrl
-  trainer = shac.Trainer(run, apg.make_env(run))
+  trainer = shac.SHACLearner(run, apg.make_env(run))
   assert trainer.env.ctrl.cfg.t_extra_speed == tuple(ctrl["t_extra_speed"])
   # the env it fine-tunes in applies the policy's law and masks the components it does not act on
   assert tuple(trainer.env.cfg.residual_law) == tuple(law)
   np.testing.assert_array_equal(trainer.env.action_mask, [1.0, 0.0, 0.0])
-  norm, policy, _ = apg.init_params(trainer, str(SHIPPED), jax.random.PRNGKey(0))
+  norm, policy, _ = shac.init_params(trainer, str(SHIPPED), jax.random.PRNGKey(0))
   obs = np.random.default_rng(0).normal(size=(5, trainer.env.observation_size)).astype(np.float32)
   np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), p(obs), atol=1e-5)
   zero = apg.resolve(apg.parse_args(["--recipe", "tuned", "--out", str(tmp_path / "z")]))
@@ -368,7 +368,7 @@ def draco_run(tmp_path_factory):
   if "run" not in _CACHE:
     out = tmp_path_factory.mktemp("apg") / "run"
     run = apg.resolve(apg.parse_args(DRACO_ARGV + ["--out", str(out)]))
-    trainer = shac.Trainer(run, apg.make_env(run))
+    trainer = shac.SHACLearner(run, apg.make_env(run))
     init = trainer.init_state(jax.random.split(jax.random.PRNGKey(run["seed"]))[0])
     _, ts, hist = apg.train(run, progress=False, trainer=trainer)
     _CACHE["run"] = dict(run=run, out=out, trainer=trainer, init=init, ts=ts, hist=hist)
@@ -380,7 +380,7 @@ def test_draco_run_trains_exports_and_reloads(draco_run):
   from mjx_draco import policy as pol
 
   trainer, ts, hist, out = draco_run["trainer"], draco_run["ts"], draco_run["hist"], draco_run["out"]
-  assert len(hist) == 2 and ppo.env_steps(ts) == 24 and int(ts.updates) == 4
+  assert len(hist) == 2 and run_folder.env_steps(ts) == 24 and int(ts.updates) == 4
   for r in hist:
     assert np.isfinite(r["grad/norm"]) and np.isfinite(r["loss/actor"]) and np.isfinite(r["loss/critic"])
   assert hist[-1]["grad/norm"] > 0  # out of the initial balance the residual acts: a gradient
@@ -398,7 +398,7 @@ def _walking_envs(draco_run):
   """The run's training state and env states from its newest checkpoint (the envs are walking by then)."""
   trainer = draco_run["trainer"]
   key = jax.random.PRNGKey(0)
-  ts, _, _, env = ppo.restore_checkpoint(apg._manager(draco_run["out"]), draco_run["init"], key,
+  ts, _, _, env = run_folder.restore_checkpoint(run_folder.manager(draco_run["out"]), draco_run["init"], key,
                                          jax.eval_shape(trainer.reset_envs, key))
   return apg._from_host((ts, env))
 
@@ -440,7 +440,7 @@ def test_draco_run_resumes(draco_run):
   out = draco_run["out"]
   run2 = apg.resolve(apg.parse_args(["--resume", "--out", str(out), "--timesteps", "36"]))
   _, ts, hist = apg.train(run2, progress=False, trainer=draco_run["trainer"])
-  assert ppo.env_steps(ts) == 36 and len(hist) == 3 and int(ts.updates) == 6
+  assert run_folder.env_steps(ts) == 36 and len(hist) == 3 and int(ts.updates) == 6
   assert draco_run["trainer"].grad_traces == 1
 
 
@@ -450,7 +450,7 @@ def test_init_params_reproduce_the_ppo_policy(draco_run):
   from mjx_draco import policy as pol
 
   trainer = draco_run["trainer"]
-  norm, policy, value = apg.init_params(trainer, str(PPO_POLICY), jax.random.PRNGKey(0))
+  norm, policy, value = shac.init_params(trainer, str(PPO_POLICY), jax.random.PRNGKey(0))
   obs = np.asarray(trainer.reset_envs(jax.random.PRNGKey(5)).obs) * np.float32(1.1)
   np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), pol.load_policy(PPO_POLICY)(obs),
                              atol=1e-5)

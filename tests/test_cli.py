@@ -334,7 +334,7 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
 
   from mjx_draco import env as env_mod
   from mjx_draco import policy as pol
-  from train import ppo
+  from train import envs, ppo
 
   argv = ["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "r"), "--ctrl", "wbc_cfg.rho_segments=1",
           "--mjx-iterations", "1", "--mjx-ls-iterations", "3", "--components", "x,yaw", "--recipe", "tuned"]
@@ -343,7 +343,7 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   recipe = {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}  # the tuned recipe's, before --ctrl's
   assert run["ctrl"] == {**recipe, "wbc_cfg": {"rho_segments": 1}}
   assert (run["solver_iterations"], run["solver_ls_iterations"]) == (1, 3)
-  env = env_mod.make("forward", **ppo.env_overrides(json.loads(json.dumps(run))))
+  env = env_mod.make("forward", **envs.env_overrides(json.loads(json.dumps(run))))
   assert env.ctrl.cfg.wbc_cfg.rho_segments == 1 and env.ctrl.wbc.cfg.rho_segments == 1
   assert (env.m.opt.iterations, env.m.opt.ls_iterations, env.mx.opt.iterations) == (1, 3, 1)
   info = env.config_dict()

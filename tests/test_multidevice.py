@@ -158,7 +158,7 @@ def _child_train(out: str) -> dict:
 
   from mjx_draco import env as env_mod
   from mjx_draco import policy as pol
-  from train import ppo
+  from train import ppo, run_folder
 
   env_mod.make = lambda *a, **k: PointEnv()  # noqa: E731  (the same swap for the resumed run below)
   t0 = time.time()
@@ -166,7 +166,7 @@ def _child_train(out: str) -> dict:
   trainer, ts, _ = ppo.train(ppo.resolve(ppo.parse_args(TINY + ["--out", out, "--timesteps", "128"])), progress=False)
   t_train = time.time() - t0
   r = dict(devices=trainer.n_devices, config_devices=json.loads((out_p / "config.json").read_text())["run"]["devices"],
-           env_steps_after_train=ppo.env_steps(ts), norm_count_after_train=_count(ts.normalizer_params.count))
+           env_steps_after_train=run_folder.env_steps(ts), norm_count_after_train=_count(ts.normalizer_params.count))
 
   # one more update on the replicated state (the same compiled epoch)
   rep, st, stats = trainer.epoch(trainer.replicate(ts), trainer.reset_envs(jax.random.PRNGKey(7)),
@@ -179,13 +179,14 @@ def _child_train(out: str) -> dict:
            replicas_equal=all(np.array_equal(x[0], x[1]) for x in leaves),
            obs_shape=list(obs.shape), envs_differ=not np.allclose(obs[0], obs[1]),
            params_moved=not np.allclose(kernel(host), kernel(ts)), epoch_traces=trainer.epoch_traces,
-           env_steps_after_epoch=ppo.env_steps(host), norm_count_after_epoch=_count(host.normalizer_params.count),
+           env_steps_after_epoch=run_folder.env_steps(host),
+           norm_count_after_epoch=_count(host.normalizer_params.count),
            stats_scalar=all(np.shape(v) == () for v in stats.values()),
            stats_finite=all(np.isfinite(np.asarray(v)).all() for v in stats.values()))
 
   # checkpoint and export: device 0's copy
   template = trainer.init_state(jax.random.PRNGKey(0))
-  ck, _, epoch, _ = ppo.restore_checkpoint(ppo._manager(out_p), template, jax.random.PRNGKey(0),
+  ck, _, epoch, _ = run_folder.restore_checkpoint(run_folder.manager(out_p), template, jax.random.PRNGKey(0),
                                            jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   r.update(ckpt_epoch=epoch, ckpt_equals_host=all(
       np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(ck), jax.tree_util.tree_leaves(ts))))
@@ -199,7 +200,7 @@ def _child_train(out: str) -> dict:
   # resume with the same (default: all) device count
   assert ppo.main(["--resume", "--out", out, "--timesteps", "192", "--no-progress"]) == 0
   rows = [json.loads(x) for x in (out_p / "metrics.jsonl").read_text().splitlines()]
-  ck2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out_p), template, jax.random.PRNGKey(0),
+  ck2, _, epoch2, _ = run_folder.restore_checkpoint(run_folder.manager(out_p), template, jax.random.PRNGKey(0),
                                            jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   r.update(resume_steps=[x["env_steps"] for x in rows], resume_epoch=epoch2,
            resume_adam_count=int(ck2.optimizer_state[1][0].count),

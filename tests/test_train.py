@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from train import config as tconfig
-from train import ppo
+from train import envs as train_envs
+from train import ppo, run_folder, runner
+from train.trainer import PPOLearner
 
 
 def _cli_error(*argv, tmp_path):
@@ -58,13 +60,14 @@ def test_arguments_are_validated(tmp_path):
 def test_checkpoint_cadence():
   """--ckpt-every N counts epochs; the default (0) checkpoints by the clock, --ckpt-seconds after the last one.
   A run dict from before --ckpt-seconds (ckpt_every 1) keeps checkpointing every epoch."""
-  due = ppo.checkpoint_due
+  due = run_folder.checkpoint_due
   assert [due(dict(ckpt_every=3), e, 0.0) for e in range(1, 7)] == [False, False, True, False, False, True]
   by_clock = dict(ckpt_every=0, ckpt_seconds=60.0)
   assert not due(by_clock, 5, 59.9) and due(by_clock, 1, 60.0)
-  assert due(dict(ckpt_every=0), 1, ppo.CKPT_SECONDS) and not due(dict(ckpt_every=0), 1, ppo.CKPT_SECONDS - 1)
+  secs = run_folder.CKPT_SECONDS
+  assert due(dict(ckpt_every=0), 1, secs) and not due(dict(ckpt_every=0), 1, secs - 1)
   assert all(due(dict(ckpt_every=1), e, 0.0) for e in range(1, 4)) and due({}, 7, 0.0)
-  assert ppo.parse_args([]).ckpt_every == 0 and ppo.parse_args([]).ckpt_seconds == ppo.CKPT_SECONDS
+  assert ppo.parse_args([]).ckpt_every == 0 and ppo.parse_args([]).ckpt_seconds == run_folder.CKPT_SECONDS
 
 
 def test_compare_arguments_are_validated(tmp_path):
@@ -86,14 +89,14 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
 
   run = ppo.resolve(ppo.parse_args(["--reward", "s_pi=0.1", "--reward", "w_res_xy=0.5", "--out", str(tmp_path / "r")]))
   assert run["reward"] == {"s_pi": 0.1, "w_res_xy": 0.5}
-  env = env_mod.make(run["task"], mode=run["mode"], **ppo.env_overrides(run))
+  env = env_mod.make(run["task"], mode=run["mode"], **train_envs.env_overrides(run))
   assert (env.rew.s_pi, env.rew.w_res_xy, env.rew.w_pi) == (0.1, 0.5, env_mod.make("forward").rew.w_pi)
   assert env.config_dict()["reward"]["s_pi"] == 0.1
   assert "s_pi" not in env_mod.dynamics_overrides(env.config_dict())
   # --residual-law (a list that may start with a negative gain) reaches the training env and the exported config
   run = ppo.resolve(ppo.parse_args(["--residual-law", "-0.02,0,0.05,0.45", "--out", str(tmp_path / "l")]))
   assert run["residual_law"] == [-0.02, 0.0, 0.05, 0.45]
-  env = env_mod.make(run["task"], mode=run["mode"], **ppo.env_overrides(run))
+  env = env_mod.make(run["task"], mode=run["mode"], **train_envs.env_overrides(run))
   np.testing.assert_array_equal(env.law, np.float32([-0.02, 0.0, 0.05, 0.45]))
   assert env_mod.dynamics_overrides(env.config_dict())["residual_law"] == (-0.02, 0.0, 0.05, 0.45)
   # The named recipes. 'paper' (the default): the authors' MPC unchanged, all three components, no law, std 0.5 and
@@ -103,14 +106,14 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   assert fwd["residual_law"] == [] and fwd["components"] == ["x", "y", "yaw"]
   assert fwd["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
   assert fwd["ppo"]["init_noise_std"] == 0.5 and fwd["recipe"]["name"] == "paper"
-  env = env_mod.make(fwd["task"], mode=fwd["mode"], **ppo.env_overrides(fwd))
+  env = env_mod.make(fwd["task"], mode=fwd["mode"], **train_envs.env_overrides(fwd))
   assert env.ctrl.cfg.t_extra_speed == (0.0, 0.0) and env.ctrl.mpc.cfg.u_x_max == 0.25
   assert list(env.action_mask) == [1.0, 1.0, 1.0]
   tuned = ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--out", str(tmp_path / "tu")]))
   assert tuned["residual_law"] == [] and tuned["components"] == ["x"] and tuned["recipe"]["name"] == "tuned"
   assert tuned["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}
   assert tuned["ppo"]["init_noise_std"] == 0.1
-  env = env_mod.make(tuned["task"], mode=tuned["mode"], **ppo.env_overrides(tuned))
+  env = env_mod.make(tuned["task"], mode=tuned["mode"], **train_envs.env_overrides(tuned))
   assert env.cfg.action_components == ("x",) and list(env.action_mask) == [1.0, 0.0, 0.0]
   assert env.ctrl.cfg.t_extra_speed == (0.08, 0.4) and env.ctrl.cfg.mpc_cfg.u_x_max == 0.3
   assert env.ctrl.mpc.cfg.u_x_max == 0.3  # the MPC the controller built, not only its config
@@ -127,11 +130,11 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   assert not (tmp_path / "bad").exists()
   lat = ppo.resolve(ppo.parse_args(["--task", "lateral", "--out", str(tmp_path / "lat")]))
   assert lat["residual_law"] == [] and lat["components"] == ["x", "y", "yaw"] and lat["ctrl"] == {}
-  over = env_mod.dynamics_overrides(env_mod.make("forward", **ppo.env_overrides(fwd)).config_dict())
+  over = env_mod.dynamics_overrides(env_mod.make("forward", **train_envs.env_overrides(fwd)).config_dict())
   assert "residual_law" not in over and "action_components" not in over
   # --cmd-tilt reaches the training env's draw (its spec), not the evaluation's dynamics; a negative one is refused
   tilt = ppo.resolve(ppo.parse_args(["--cmd-tilt", "2", "--out", str(tmp_path / "t")]))
-  env = env_mod.make(tilt["task"], mode=tilt["mode"], **ppo.env_overrides(tilt))
+  env = env_mod.make(tilt["task"], mode=tilt["mode"], **train_envs.env_overrides(tilt))
   assert float(env.spec()["tilt"]) == 2.0 and float(env_mod.make("forward").spec()["tilt"]) == 0.0
   assert "cmd_tilt" not in env_mod.dynamics_overrides(env.config_dict())
   with pytest.raises(SystemExit):
@@ -179,7 +182,7 @@ def test_stagger_spreads_first_episodes():
   length, n = 10, 64
   env = wrappers.wrap(_Counter(), episode_length=length, action_repeat=1)
   keys = jax.random.split(jax.random.PRNGKey(3), n)
-  reset = jax.jit(lambda k: ppo.stagger_reset(env.reset, k, episode_length=length))
+  reset = jax.jit(lambda k: train_envs.stagger_reset(env.reset, k, episode_length=length))
   st = reset(keys)
   draw = np.asarray(st.info["steps"]).astype(int)
   np.testing.assert_array_equal(draw, np.asarray(reset(keys).info["steps"]).astype(int))
@@ -235,7 +238,7 @@ def test_exploration_noise_and_probes(noise, tmp_path):
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--noise", noise,
                          "--init-noise-std", "0.5", "--out", str(tmp_path / "run")])
-  trainer = ppo.Trainer(ppo.resolve(args), env=_Tick())
+  trainer = PPOLearner(ppo.resolve(args), env=_Tick())
   ts = trainer.init_state(jax.random.PRNGKey(0))
   bias = jnp.array([0.3, -0.2, 0.1])  # a non-zero mean action
   pol = jax.tree_util.tree_map_with_path(
@@ -264,7 +267,7 @@ def _trainer(tmp_path, env, *extra):
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--out", str(tmp_path / "run"),
                          *extra])
-  return ppo.Trainer(ppo.resolve(args), env=env)
+  return PPOLearner(ppo.resolve(args), env=env)
 
 
 def test_footstep_noise_is_redrawn_at_an_episode_reset(tmp_path):
@@ -322,7 +325,7 @@ def test_probe_rewards_and_the_gain_sign(tmp_path):
   np.testing.assert_array_equal(c[4:6], c[6:])  # the probe groups run the same episodes
   assert len(set(c.tolist())) == 6
   _, _, stats = trainer.epoch(ts, envs, jax.random.PRNGKey(2))
-  row = ppo.epoch_metrics(jax.device_get(stats))
+  row = runner.epoch_metrics(jax.device_get(stats))
   assert row["probe/zero_reward_per_step"] == pytest.approx(1.0 + c[4:6].mean(), abs=1e-6)
   assert row["probe/policy_reward_per_step"] == pytest.approx(0.86 + c[6:].mean(), abs=1e-6)
   assert row["probe/gain_per_step"] == pytest.approx(-0.14, abs=1e-6)
@@ -339,27 +342,27 @@ def test_epoch_metrics_and_history(tmp_path, capsys):
   stats = {"episodes": 4.0, "sum_reward": 10.0, "length": 80.0, "reward/ly": 2.0, "switch": 12.0,
            "reward_per_step": 0.25, "loss/total": 1.5, "count/nonfinite": 3.0, "probe/zero_reward_per_step": 0.5,
            "probe/policy_reward_per_step": 0.75}
-  row = ppo.epoch_metrics(stats)
+  row = runner.epoch_metrics(stats)
   assert row == {"train/reward_per_step": 0.25, "train/episodes": 4.0, "train/loss/total": 1.5,
                  "train/nonfinite": 3.0, "probe/zero_reward_per_step": 0.5, "probe/policy_reward_per_step": 0.75,
                  "probe/gain_per_step": 0.25, "train/episode_reward": 2.5, "train/episode_length": 20.0,
                  "reward/ly": 0.5, "episode/switch": 3.0}
-  none = ppo.epoch_metrics(dict(stats, episodes=0.0))
+  none = runner.epoch_metrics(dict(stats, episodes=0.0))
   assert "train/episode_reward" not in none and none["train/episodes"] == 0.0
   import types
 
   from brax.training import types as brax_types
 
   count = brax_types.UInt64(hi=np.uint32(1), lo=np.uint32(5))
-  assert ppo.env_steps(types.SimpleNamespace(env_steps=count)) == 2**32 + 5
+  assert run_folder.env_steps(types.SimpleNamespace(env_steps=count)) == 2**32 + 5
   path = tmp_path / "metrics.jsonl"
   path.write_text("".join(json.dumps(dict(env_steps=s)) + "\n" for s in (64, 128, 192)))
-  assert [r["env_steps"] for r in ppo.load_history(tmp_path, 128)] == [64, 128]
+  assert [r["env_steps"] for r in run_folder.load_history(tmp_path, 128)] == [64, 128]
   assert [json.loads(x)["env_steps"] for x in path.read_text().splitlines()] == [64, 128]
   path.write_text(path.read_text() + '{"env_st\n' + json.dumps(dict(env_steps=192)) + "\n")
-  assert [r["env_steps"] for r in ppo.load_history(tmp_path, 1000)] == [64, 128]
+  assert [r["env_steps"] for r in run_folder.load_history(tmp_path, 1000)] == [64, 128]
   assert "an unreadable line after 2 rows" in capsys.readouterr().err
-  assert ppo.load_history(tmp_path / "none", 10) == []
+  assert run_folder.load_history(tmp_path / "none", 10) == []
 
 
 def test_resumed_run_compiles_its_epoch_once(tmp_path, monkeypatch):
@@ -391,7 +394,7 @@ def test_noise_schedule_sets_the_std_of_every_update(tmp_path):
                            "--timesteps", "192", "--epoch-updates", "1", "--probe-envs", "0", "--no-stagger",
                            "--noise", "step", "--init-noise-std", "0.6", "--learning-rate", "0.05",
                            "--out", str(tmp_path / "run")] + extra)
-    trainer = ppo.Trainer(ppo.resolve(args), env=_Tick())  # reward -|a|^2: the gradient pushes the std down
+    trainer = PPOLearner(ppo.resolve(args), env=_Tick())  # reward -|a|^2: the gradient pushes the std down
     ts, st = trainer.init_state(jax.random.PRNGKey(0)), trainer.reset_envs(jax.random.PRNGKey(1))
     stds = []
     for i in range(4):  # 4 updates of 48 env steps
@@ -418,7 +421,7 @@ def test_nonfinite_steps_are_reset_and_counted(tmp_path):
                                   jnp.zeros(())))  # one entry of the observation NaN: enough
   args = ppo.parse_args(["--envs", "4", "--unroll-length", "12", "--batch-size", "4", "--num-minibatches", "1",
                          "--timesteps", "96", "--probe-envs", "2", "--no-stagger", "--out", str(tmp_path / "run")])
-  trainer = ppo.Trainer(ppo.resolve(args), env=blowup)
+  trainer = PPOLearner(ppo.resolve(args), env=blowup)
   ts = trainer.init_state(jax.random.PRNGKey(0))
   st = trainer.reset_envs(jax.random.PRNGKey(1))
   step = jax.jit(lambda env, k: trainer._actor_step(ts.normalizer_params, ts.params.policy, env, k))
@@ -429,7 +432,7 @@ def test_nonfinite_steps_are_reset_and_counted(tmp_path):
   ts2, _, stats = trainer.epoch(ts, trainer.reset_envs(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
   assert float(stats["count/nonfinite"]) == 3 * (4 + 2 * 2)  # steps 4, 8, 12 of every env
   assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(ts2.params))
-  assert ppo.epoch_metrics(stats)["train/nonfinite"] == 24.0
+  assert runner.epoch_metrics(stats)["train/nonfinite"] == 24.0
 
 
 def test_checkpoint_of_an_older_env_layout_restores_the_training_state(tmp_path):
@@ -441,15 +444,15 @@ def test_checkpoint_of_an_older_env_layout_restores_the_training_state(tmp_path)
   key = jax.random.PRNGKey(3)
   old_env = dict(q=rng.normal(size=(5, 2)).astype(np.float32), t=np.arange(5, dtype=np.float32))
   new_env = dict(old_env, mask=np.ones((5, 3), np.float32))  # the leaf added since
-  ppo.save_checkpoint(ppo._manager(tmp_path / "old"), 4, ts, key, old_env)
-  ppo.save_checkpoint(ppo._manager(tmp_path / "same"), 4, ts, key, new_env)
+  run_folder.save_checkpoint(run_folder.manager(tmp_path / "old"), 4, ts, key, old_env)
+  run_folder.save_checkpoint(run_folder.manager(tmp_path / "same"), 4, ts, key, new_env)
   tmpl = jax.tree_util.tree_map(np.zeros_like, ts)
   shape = jax.eval_shape(lambda: jax.tree_util.tree_map(jnp.asarray, new_env))
-  ts2, key2, epoch, env = ppo.restore_checkpoint(ppo._manager(tmp_path / "old"), tmpl, key, shape)
+  ts2, key2, epoch, env = run_folder.restore_checkpoint(run_folder.manager(tmp_path / "old"), tmpl, key, shape)
   assert epoch == 4 and env is None and int(ts2["n"]) == 7
   np.testing.assert_array_equal(np.asarray(ts2["w"]), ts["w"])
   np.testing.assert_array_equal(np.asarray(key2), np.asarray(key))
-  _, _, _, env = ppo.restore_checkpoint(ppo._manager(tmp_path / "same"), tmpl, key, shape)
+  _, _, _, env = run_folder.restore_checkpoint(run_folder.manager(tmp_path / "same"), tmpl, key, shape)
   np.testing.assert_array_equal(np.asarray(env["mask"]), 1.0)
   np.testing.assert_array_equal(np.asarray(env["q"]), old_env["q"])
 
@@ -468,22 +471,22 @@ def test_damaged_checkpoints_are_reported_in_one_line(tmp_path, capfd):
         f.write_bytes(f.read_bytes()[:10])
 
   for name in ("all", "newest"):
-    mgr = ppo._manager(tmp_path / name)
+    mgr = run_folder.manager(tmp_path / name)
     for e in (1, 2):
-      ppo.save_checkpoint(mgr, e, ts, key, env)
+      run_folder.save_checkpoint(mgr, e, ts, key, env)
   damage(tmp_path / "all", 1)
   damage(tmp_path / "all", 2)
   damage(tmp_path / "newest", 2)
   capfd.readouterr()
-  with pytest.raises(ppo.CheckpointError) as e:
-    ppo.restore_checkpoint(ppo._manager(tmp_path / "all"), ts, key, shape)
+  with pytest.raises(run_folder.CheckpointError) as e:
+    run_folder.restore_checkpoint(run_folder.manager(tmp_path / "all"), ts, key, shape)
   msg = str(e.value)
   assert "none of the checkpoints [1, 2]" in msg and "1: " in msg and "; 2: " in msg and "\n" not in msg, msg
   assert capfd.readouterr().err == ""
-  ts2, _, epoch, env2 = ppo.restore_checkpoint(ppo._manager(tmp_path / "newest"), ts, key, shape)
+  ts2, _, epoch, env2 = run_folder.restore_checkpoint(run_folder.manager(tmp_path / "newest"), ts, key, shape)
   err = capfd.readouterr().err.strip().splitlines()
   assert epoch == 1 and len(err) == 1 and "checkpoint 2 " in err[0] and "taking checkpoint 1" in err[0], err
-  assert ppo._manager(tmp_path / "newest").all_steps() == [1]  # the damaged one is deleted: the run rewrites it
+  assert run_folder.manager(tmp_path / "newest").all_steps() == [1]  # the damaged one is deleted: the run rewrites it
   np.testing.assert_array_equal(np.asarray(ts2["w"]), ts["w"])
   np.testing.assert_array_equal(np.asarray(env2["q"]), env["q"])
 
@@ -511,15 +514,15 @@ def test_train_resume_export(tmp_path):
   # The checkpoint holds the full training state: restore it into a fresh trainer and compare.
   run = json.loads((out / "config.json").read_text())["run"]
   assert run["stagger"]  # kept for --resume
-  trainer = ppo.Trainer(run)
+  trainer = PPOLearner(run)
   template = trainer.init_state(jax.random.PRNGKey(0))
-  ts, key, epoch, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0),
+  ts, key, epoch, _ = run_folder.restore_checkpoint(run_folder.manager(out), template, jax.random.PRNGKey(0),
                                            jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
-  assert epoch == 2 and ppo.env_steps(ts) == 128
+  assert epoch == 2 and run_folder.env_steps(ts) == 128
   adam = ts.optimizer_state[1][0]
   assert int(adam.count) == 2 * run["ppo"]["num_updates_per_batch"] * run["ppo"]["num_minibatches"]
   assert float(jnp.abs(adam.mu.policy["params"]["Dense_0"]["kernel"]).max()) > 0
-  assert ppo.env_steps(template) == 0
+  assert run_folder.env_steps(template) == 0
 
   # NumPy inference of the exported policy == brax's JAX policy of the checkpointed params.
   from mjx_draco import policy as pol
@@ -536,7 +539,7 @@ def test_train_resume_export(tmp_path):
   assert ppo.main(["--resume", "--out", str(out), "--timesteps", "384", "--no-progress", "--time-limit", "1e-3"]) == 0
   rows = [json.loads(r) for r in (out / "metrics.jsonl").read_text().splitlines()]
   assert [r["env_steps"] for r in rows] == [64, 128, 192] and rows[-1]["epoch"] == 3
-  ts2, _, epoch2, _ = ppo.restore_checkpoint(ppo._manager(out), template, jax.random.PRNGKey(0),
+  ts2, _, epoch2, _ = run_folder.restore_checkpoint(run_folder.manager(out), template, jax.random.PRNGKey(0),
                                            jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
   assert epoch2 == 3 and int(ts2.optimizer_state[1][0].count) == 3 * 10 * run["ppo"]["num_minibatches"]
   with pytest.raises(SystemExit, match="already holds a run"):
@@ -583,9 +586,9 @@ def test_train_resume_export(tmp_path):
   rows = [json.loads(x) for x in (copy / "metrics.jsonl").read_text().splitlines()]
   steps = [x["env_steps"] for x in rows]
   assert steps[:4] == [64, 128, 192, 256] and steps == list(range(64, 64 * len(steps) + 1, 64)) and steps[-1] < 64000
-  ts3, _, epoch3, _ = ppo.restore_checkpoint(ppo._manager(copy), template, jax.random.PRNGKey(0),
+  ts3, _, epoch3, _ = run_folder.restore_checkpoint(run_folder.manager(copy), template, jax.random.PRNGKey(0),
                                            jax.eval_shape(trainer.reset_envs, jax.random.PRNGKey(0)))
-  assert ppo.env_steps(ts3) == steps[-1] and epoch3 == len(steps)  # the last epoch logged is the one saved
+  assert run_folder.env_steps(ts3) == steps[-1] and epoch3 == len(steps)  # the last epoch logged is the one saved
   assert json.loads((copy / "config.json").read_text())["run"]["out"] == str(copy)
   assert digest(out) == before
 

@@ -47,11 +47,13 @@ TARGETS = {
     "mjx_draco/env.py": ("fallen", "push_xfrc", "component_mask", "law_params", "law_action", "DracoEnv.observation",
                          "DracoEnv.reward_terms", "DracoEnv.terminated", "DracoEnv.residual",
                          "DracoEnv.penalized_residual"),  # measure and step: slow tests only (MJX compiles)
-    "train/trainer.py": ("Trainer._reset_all", "Trainer._update", "Trainer._actor_step", "Trainer._epoch_fn",
-                         "epoch_metrics", "stagger_reset", "NonFiniteGuard.step", "_strip_weak_type"),
+    "train/trainer.py": ("PPOLearner._reset_all", "PPOLearner._update", "PPOLearner._actor_step",
+                         "PPOLearner._epoch_fn", "NonFiniteGuard.step", "_strip_weak_type"),
+    "train/runner.py": ("epoch_metrics",),
+    "train/envs.py": ("stagger_reset",),
     "train/run_folder.py": ("restore_checkpoint", "_flat_env", "_unflat_env", "checkpoint_due", "env_steps",
                             "load_history"),
-    "train/shac.py": ("td_lambda", "Trainer._learn"),
+    "train/shac.py": ("td_lambda", "SHACLearner._learn"),
 }
 # file -> the test files that cover it
 TESTS = {
@@ -64,6 +66,8 @@ TESTS = {
     "mjx_draco/policy.py": ("tests/test_policy.py", "tests/test_cli.py"),
     "mjx_draco/env.py": ("tests/test_env.py",),
     "train/trainer.py": ("tests/test_train.py",),
+    "train/runner.py": ("tests/test_train.py",),
+    "train/envs.py": ("tests/test_train.py",),
     "train/run_folder.py": ("tests/test_train.py",),
     "train/shac.py": ("tests/test_apg.py",),
 }

@@ -8,13 +8,13 @@
   python -m train.apg                        # CPU only: a small complete demo run (says so)
 
 The algorithm is SHAC (train/shac.py): windows of --horizon high-frequency steps, the actor loss minus the
-window's discounted rewards plus gamma^H V(s_H), its gradient through the differentiable env
-(`env.make(..., differentiable=True)`: one MJX Newton iteration, each control step rematerialised), a
-critic fitted to TD-lambda targets, gradient clipping by global norm, non-finite gradients skipped and
-counted. The run folder is train.ppo's: config.json, metrics.jsonl (with the gradient health: actor
-gradient norm before clipping, the share of skipped non-finite gradients, critic loss), learning_curve.png,
-gradients.png, tb/ (TensorBoard), checkpoints/ (orbax, the full training state, env states and key: --resume
-continues exactly), policy.npz (the format train.ppo exports: `mjx_draco.policy.load_policy`, `eval.compare
+window's discounted rewards plus gamma^H V(s_H), its gradient through the differentiable env (`env.make(...,
+differentiable=True)`: one MJX Newton iteration, each control step rematerialised), a critic fitted to TD-lambda
+targets, gradient clipping by global norm, non-finite gradients skipped and counted. The run folder is laid out
+as PPO's (train.run_folder; the loop is train.runner's): config.json, metrics.jsonl (with the gradient health:
+actor gradient norm before clipping, the share of skipped non-finite gradients, critic loss),
+learning_curve.png, gradients.png, tb/ (TensorBoard), checkpoints/ (orbax, the full training state, env states
+and key: --resume continues exactly), policy.npz (PPO's format: `mjx_draco.policy.load_policy`, `eval.compare
 --policy` read it unchanged). The policy records the env it was trained in, the differentiable one, so
 eval.compare evaluates it with one MJX Newton iteration too.
 
@@ -40,10 +40,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_draco.config import make_out
+from train import arguments, envs, gradients, runner, shac
 from train import config as tconfig
-from train import ppo
-from train.run_folder import _save_fig
-from train.trainer import member, member_runs, stack
+from train import run_folder as rf
 
 CPU_DEMO = dict(envs=4, timesteps=1024, horizon=8)
 DEFAULTS = dict(horizon=32, learning_rate=1e-3, critic_learning_rate=5e-4, grad_clip=1.0, discounting=0.99,
@@ -61,7 +60,7 @@ def parse_args(argv=None):
   p.add_argument("--envs", type=int, default=None, help="parallel envs (default 1024; 4 on a CPU-only machine)")
   p.add_argument("--task", default="forward")
   p.add_argument("--recipe", default=tconfig.DEFAULT_RECIPE, choices=tuple(tconfig.RECIPES),
-                 help="train.ppo's named recipe whose controller and action components the run takes (an --init "
+                 help="PPO's named recipe whose controller and action components the run takes (an --init "
                       "policy's own win over it; default %(default)s)")
   p.add_argument("--mode", default="high", help="high (114 Hz, one MPC call) or low (one footstep)")
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
@@ -79,7 +78,7 @@ def parse_args(argv=None):
                       "the gain over the MPC; default 64; 0 on a CPU-only machine)")
   p.add_argument("--out", default=None, help="run folder (default runs/apg-<task>-<mode>-<time>)")
   p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-  p.add_argument("--init", default="zero", help="zero (the MPC alone) or ppo:PATH (fine-tune a train.ppo policy.npz)")
+  p.add_argument("--init", default="zero", help="zero (the MPC alone) or ppo:PATH (fine-tune a PPO policy.npz)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps per episode (0: 1120 high / 35 low)")
   p.add_argument("--learning-rate", type=float, default=d["learning_rate"], help="actor Adam step")
   p.add_argument("--critic-learning-rate", type=float, default=d["critic_learning_rate"])
@@ -92,18 +91,18 @@ def parse_args(argv=None):
                  help="target critic <- alpha target + (1 - alpha) critic after each update")
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per epoch (0: about 1/50 of the run)")
   p.add_argument("--stagger", action=argparse.BooleanOptionalAction, default=True,
-                 help="spread the envs' episode phases (train.ppo's --stagger)")
+                 help="spread the envs' episode phases (PPO's --stagger)")
   p.add_argument("--ctrl", action="append", default=[], metavar="NAME=VALUE",
-                 help="ControllerConfig override (train.ppo's --ctrl; with --init ppo: the policy's by default)")
+                 help="ControllerConfig override (PPO's --ctrl; with --init ppo: the policy's by default)")
   p.add_argument("--residual-law", default=None, metavar="K,B[,A[,V]]|none",
-                 help="the scripted forward-footstep law under the policy (train.ppo's --residual-law). Default: "
-                      "with --init ppo: the policy's, else the task's recipe (train.ppo's default), so APG and PPO "
+                 help="the scripted forward-footstep law under the policy (PPO's --residual-law). Default: "
+                      "with --init ppo: the policy's, else the task's recipe (PPO's default), so APG and PPO "
                       "train the same action space")
   p.add_argument("--components", default=None, metavar="x,y,yaw",
-                 help="the residual components the policy acts on (train.ppo's --components; default as "
+                 help="the residual components the policy acts on (PPO's --components; default as "
                       "--residual-law's)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's)")
-  ppo.add_checkpoint_args(p)
+  rf.add_checkpoint_args(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after the epoch that would otherwise end past SECONDS of wall time, checkpointed")
@@ -133,7 +132,7 @@ def resolve(args):
 
   out = pathlib.Path(args.out) if args.out else None
   if args.resume:
-    if out is None or not (out / "config.json").exists() or not (_has_checkpoints(out) or _members(out)):
+    if out is None or not (out / "config.json").exists() or not (rf.has_checkpoints(out) or _members(out)):
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {out}/config.json, or seed*/ "
            "folders of --seeds)")
     run = json.loads((out / "config.json").read_text())["run"]
@@ -184,7 +183,7 @@ def resolve(args):
   if args.init != "zero":
     if not args.init.startswith("ppo:"):
       _err(f"--init must be 'zero' or 'ppo:PATH', got '{args.init}'")
-    p = _load_init(args.init[4:])
+    p = shac.load_init(args.init[4:], _err)
     hidden, value_hidden = p["hidden"], p["value_hidden"]
     if (p["task"], p["mode"]) != (args.task, args.mode):
       _err(f"--init {args.init}: a policy of task {p['task']} / mode {p['mode']}, not {args.task} / {args.mode}")
@@ -194,16 +193,16 @@ def resolve(args):
   why = tconfig.recipe_error(args.recipe, args.task)
   if why:
     _err(why)
-  law, comps = ppo.action_space(args.task, args.residual_law, args.components, _err, default=action,
-                                recipe=args.recipe)
+  law, comps = arguments.action_space(args.task, args.residual_law, args.components, _err, default=action,
+                                      recipe=args.recipe)
   if ctrl is None:  # before the folder is made: a bad value leaves nothing behind
-    ctrl = ppo.controller_overrides(args.task, args.ctrl, _err, recipe=args.recipe)
+    ctrl = arguments.controller_overrides(args.task, args.ctrl, _err, recipe=args.recipe)
   if out is None:
     out = pathlib.Path("runs") / f"apg-{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-  seeds = ppo.parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]
+  seeds = arguments.parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]
   if len(seeds) > 1 and grad_stats is not None:
     _err("--seeds trains policies; --grad-stats measures one initial policy (give --seed)")
-  if grad_stats is None and (_has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds)):
+  if grad_stats is None and (rf.has_checkpoints(out) or any(rf.has_checkpoints(out / f"seed{k}") for k in seeds)):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
   make_out(out, _err)
   apg = dict(DEFAULTS, num_envs=envs, horizon=horizon, learning_rate=args.learning_rate,
@@ -230,79 +229,12 @@ def _members(out: pathlib.Path) -> list:
   return [out / pathlib.Path(m).name for m in members]
 
 
-def _load_init(path: str) -> dict:
-  """A train.ppo policy.npz as (architecture, task, mode, controller, arrays) for --init ppo:PATH."""
-  from mjx_draco import env as env_mod
-  from mjx_draco import policy as pol
-
-  try:
-    p = pol.load_policy(path)
-    with np.load(path, allow_pickle=False) as f:
-      arrays = {k: f[k] for k in f.files if k != "meta_json"}
-  except (FileNotFoundError, ValueError) as e:
-    _err(f"--init ppo:{path}: {e}")
-  n_value = len([k for k in arrays if k.startswith("value/params/hidden_") and k.endswith("/kernel")])
-  value_hidden = [int(arrays[f"value/params/hidden_{i}/kernel"].shape[1]) for i in range(n_value - 1)]
-  env = p.env_config.get("env", {})  # the action space it acts in (exports before the law: none, all three)
-  law = env.get("residual_law") or []
-  action = dict(residual_law=",".join(repr(float(x)) for x in law) if law else "none",  # exact: parsed again
-                components=",".join(env.get("action_components", env_mod.COMPONENTS)))
-  return dict(hidden=[int(w.shape[1]) for w, _ in p.layers], value_hidden=value_hidden, task=p.task, mode=p.mode,
-              ctrl=env_mod.policy_ctrl(p.env_config), action=action, policy=p, arrays=arrays)
-
-
-def init_params(trainer, path: str, key):
-  """(normalizer, policy, value) from a train.ppo policy.npz, laid out as the trainer's networks: same keys as
-  export_npz wrote them; the normaliser's running sums are rebuilt from its mean, std and count."""
-  from brax.training import types
-
-  p = _load_init(path)
-  p["policy"].check_env(trainer.env.obs_layout, task=trainer.env.task.name, mode=trainer.env.cfg.mode)
-  arrays = p["arrays"]
-  k_pol, k_val = jax.random.split(key)
-
-  def fill(tree, prefix):
-    def leaf(path, x):
-      name = prefix + "/".join(str(getattr(q, "key", getattr(q, "idx", q))) for q in path)
-      if name not in arrays or arrays[name].shape != x.shape:
-        _err(f"--init: {path} has no {name} of shape {x.shape} (not a train.ppo policy of this architecture)")
-      return jnp.asarray(arrays[name], x.dtype)
-    return jax.tree_util.tree_map_with_path(leaf, tree)
-
-  policy = fill(trainer.nets.policy_network.init(k_pol), "policy/")
-  value = fill(trainer.nets.value_network.init(k_val), "value/")
-  norm = trainer.rs.init_state(jax.ShapeDtypeStruct((trainer.env.observation_size,), jnp.float32))
-  count = int(arrays["obs_count"])
-  std = jnp.asarray(arrays["obs_std"])
-  norm = norm.replace(mean=jnp.asarray(arrays["obs_mean"]), std=std, summed_variance=jnp.square(std) * count,
-                      count=types.UInt64(hi=jnp.uint32(count >> 32), lo=jnp.uint32(count & 0xFFFFFFFF)))
-  return norm, policy, value
-
-
 def make_env(run: dict):
-  from mjx_draco import env as env_mod
-
-  try:
-    return env_mod.make(run["task"], mode=run["mode"], differentiable=True, **ppo.env_overrides(run))
-  except (ValueError, NotImplementedError) as e:
-    _err(str(e))
+  """The run's differentiable env (one MJX Newton iteration, each control step rematerialised)."""
+  return envs.make_env(run, _err, differentiable=True)
 
 
 # ----------------------------------------------------------------------------- training
-
-
-def _has_checkpoints(out: pathlib.Path) -> bool:
-  return (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir())
-
-
-def _manager(out: pathlib.Path):
-  import orbax.checkpoint as ocp
-
-  from train.run_folder import _quiet_orbax
-
-  with _quiet_orbax():  # a damaged checkpoint's metadata: restore_checkpoint's one line, not orbax's log
-    return ocp.CheckpointManager(str((out / "checkpoints").resolve()),
-                                 options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
 
 
 def _strong(tree):
@@ -320,11 +252,12 @@ SUMS = ("episodes", "sum_reward", "length")
 
 
 def epoch_row(stats: list, trainer) -> dict:
-  """The epoch's metrics from the updates' stats (host values): train.ppo's episode metrics plus gradient health."""
+  """The epoch's metrics from the updates' stats (host values): the episode metrics (train.runner.epoch_metrics,
+  as PPO's) plus gradient health."""
   s = {k: np.asarray([x[k] for x in stats]) for k in stats[0]}
   ep = {k: float(np.sum(v)) for k, v in s.items() if k in SUMS or k in trainer.metric_keys}
   ep.update({k: float(np.mean(v)) for k, v in s.items() if k == "reward_per_step" or k.startswith("probe/")})
-  row = ppo.epoch_metrics(ep)
+  row = runner.epoch_metrics(ep)
   g = s["grad/norm"][np.isfinite(s["grad/norm"])]
   row.update({"grad/norm": float(np.mean(g)) if g.size else float("nan"),
               "grad/norm_max": float(np.max(g)) if g.size else float("nan"),
@@ -334,237 +267,177 @@ def epoch_row(stats: list, trainer) -> dict:
   return row
 
 
-def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
-  """policy.npz (mjx_draco.policy's exporter), config.json, learning_curve.png (train.ppo's) and gradients.png."""
-  from mjx_draco import policy as pol
+class APG(runner.Algorithm):
+  """train.apg's algorithm for train.runner: the SHAC updates of a train.shac.SHACLearner (one run, or the
+  seeds of --seeds vmapped in one program when learner.population), run on the host epoch_updates at a time;
+  each member keeps its own folder, metrics, TensorBoard, checkpoints and outputs."""
 
-  info = trainer.env.config_dict()
-  steps = ppo.env_steps(ts)
-  pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["apg"]["clip_obs"],
-                 extra=dict(env_steps=steps, run=run["out"], algo="apg"))
-  ppo.write_config(out, run=run, env=info, env_steps=steps, skipped_updates=int(ts.skipped), updates=int(ts.updates),
-                   compile=trainer.compile_info)
-  ppo.plot_curve(history, out / "learning_curve.png")
-  plot_gradients(history, out / "gradients.png")
+  cli = "train.apg"
 
+  def __init__(self, learner, members: list, population: str | None = None, run: dict | None = None):
+    self.learner, self.members = learner, members
+    self.run = members[0]
+    self.population, self.top = population, run  # a --seeds run's own folder and run
+    self.stacked = learner.population > 0
+    self._split = jax.vmap(jax.random.split) if self.stacked else jax.random.split
+    n_updates = -(-self.run["timesteps"] // learner.steps_per_update)
+    self.epoch_updates = self.run["epoch_updates"] or max(1, -(-n_updates // 50))
 
-def plot_gradients(history: list, path: pathlib.Path):
-  """Actor gradient norm (before clipping), share of non-finite gradients and critic loss per epoch."""
-  if not history:
-    return
-  import matplotlib
+  def _start(self, m: dict, mgr):
+    """One member's starting point (training state, key, epoch, env states), fresh or from its newest checkpoint."""
+    lrn, out = self.learner, pathlib.Path(m["out"])
+    k_init, key = jax.random.split(jax.random.PRNGKey(m["seed"]))
+    init = None if m.get("resume") or m["init"] == "zero" else shac.init_params(lrn, m["init"][4:], k_init, _err)
+    ts = lrn.init_state(k_init, init)
+    epoch0, env_state = 0, None
+    if m.get("resume"):
+      env_shape = jax.eval_shape(lrn.reset_envs, key)
+      ts, key, epoch0, env_state = rf.restore_checkpoint(mgr, ts, key, env_shape)
+      ts, key, env_state = _from_host((ts, key, env_state))
+      print(f"resumed {out} at {rf.env_steps(ts)} env steps (epoch {epoch0})"
+            f"{rf.NEW_EPISODES if env_state is None else ''}", flush=True)
+    if env_state is None:
+      key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
+      env_state = lrn.reset_envs(k_env)
+    return ts, key, epoch0, _strong(jax.tree_util.tree_map(jnp.asarray, env_state))
 
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
+  def start(self, mgrs):
+    starts = [self._start(m, mgr) for m, mgr in zip(self.members, mgrs)]
+    steps0 = [rf.env_steps(s[0]) for s in starts]
+    if len(set(steps0)) > 1:
+      _err(f"the seeds are at different env steps ({', '.join(map(str, steps0))}) and train in one program; resume "
+           f"each alone with --out {pathlib.Path(self.members[0]['out']).parent}/seed<S>")
+    ts, key, env_state = ((rf.stack([s[i] for s in starts]) for i in (0, 1, 3)) if self.stacked else
+                          (starts[0][0], starts[0][1], starts[0][3]))
+    return runner.State(ts=ts, host=ts, env=env_state, key=key), starts[0][2]
 
-  x = [r["env_steps"] for r in history]
-  fig, ax = plt.subplots(1, 3, figsize=(14, 3.6))
-  for a, (k, label) in zip(ax, (("grad/norm", "actor gradient norm (mean; before clipping)"),
-                                ("grad/nonfinite_share", "share of non-finite gradients (skipped)"),
-                                ("loss/critic", "critic loss (TD-lambda, last pass)"))):
-    a.plot(x, [r.get(k, np.nan) for r in history], "o-", ms=2)
-    if k == "grad/norm":
-      a.plot(x, [r.get("grad/norm_max", np.nan) for r in history], ".", ms=3, label="max")
-      a.legend(fontsize=8)
-    a.set_title(label, fontsize=9)
-    a.set_xlabel("env steps")
-    a.grid(alpha=0.3)
-    if k != "grad/nonfinite_share" and any(r.get(k, 0) > 0 for r in history):
-      a.set_yscale("log")
-  _save_fig(fig, plt, path)
+  def header(self, state) -> str:
+    run, lrn, c = self.run, self.learner, self.run["apg"]
+    law = run.get("residual_law")
+    prior = f" (on the scripted law {','.join(f'{x:g}' for x in law)})" if law else ""
+    if run.get("components") and len(run["components"]) < 3:
+      prior += f" (acting on {','.join(run['components'])} only)"
+    seeds = ",".join(str(m["seed"]) for m in self.members)
+    who = f"seeds {seeds} vmapped in one program, each " if self.stacked else ""
+    return (f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) {who}with {c['num_envs']} envs"
+            f"{f' + {2 * lrn.n_probe} probe envs' if lrn.n_probe else ''}, horizon {c['horizon']} "
+            f"({lrn.steps_per_update} env steps/update), {self.epoch_updates} updates/epoch, init {run['init']}; "
+            f"target {run['timesteps']} env steps -> {', '.join(m['out'] for m in self.members)}")
 
-
-def _start(m: dict, trainer):
-  """One member's starting point: (training state, key, epoch, env states, checkpoint manager, history), fresh
-  or from its newest checkpoint."""
-  out = pathlib.Path(m["out"])
-  k_init, key = jax.random.split(jax.random.PRNGKey(m["seed"]))
-  init = None if m.get("resume") or m["init"] == "zero" else init_params(trainer, m["init"][4:], k_init)
-  ts = trainer.init_state(k_init, init)
-  mgr = _manager(out)
-  epoch0, env_state = 0, None
-  if m.get("resume"):
-    env_shape = jax.eval_shape(trainer.reset_envs, key)
-    ts, key, epoch0, env_state = ppo.restore_checkpoint(mgr, ts, key, env_shape)
-    ts, key, env_state = _from_host((ts, key, env_state))
-    print(f"resumed {out} at {ppo.env_steps(ts)} env steps (epoch {epoch0})"
-          f"{ppo.NEW_EPISODES if env_state is None else ''}", flush=True)
-  if env_state is None:
-    key, k_env = jax.random.split(jax.random.fold_in(key, epoch0))
-    env_state = trainer.reset_envs(k_env)
-  env_state = _strong(jax.tree_util.tree_map(jnp.asarray, env_state))
-  return ts, key, epoch0, env_state, mgr, ppo.load_history(out, ppo.env_steps(ts))
-
-
-def _loop(trainer, members: list, progress: bool, time_limit, clock_after_compile: bool, on_epoch=None):
-  """Train the members (one run, or the seeds of --seeds vmapped in one program when trainer.population) to
-  their timesteps; each member keeps its own folder, metrics, TensorBoard, checkpoints and outputs. Returns
-  ([training state], [history])."""
-  from tensorboardX import SummaryWriter
-
-  t_start = time.time()
-  pop = trainer.population > 0
-
-  def part(tree, i):  # member i's slice of a stacked pytree (the tree itself for one run)
-    return member(tree, i) if pop else tree
-
-  starts = [_start(m, trainer) for m in members]
-  steps0 = [ppo.env_steps(s[0]) for s in starts]
-  if len(set(steps0)) > 1:
-    _err(f"the seeds are at different env steps ({', '.join(map(str, steps0))}) and train in one program; resume "
-         f"each alone with --out {pathlib.Path(members[0]['out']).parent}/seed<S>")
-  outs = [pathlib.Path(m["out"]) for m in members]
-  mgrs, histories = [s[4] for s in starts], [s[5] for s in starts]
-  epoch0 = starts[0][2]
-  ts, key, env_state = ((stack([s[i] for s in starts]) for i in (0, 1, 3)) if pop else
-                        (starts[0][0], starts[0][1], starts[0][3]))
-  run = members[0]
-  n_updates = -(-run["timesteps"] // trainer.steps_per_update)
-  epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
-  tbs = [SummaryWriter(str(o / "tb")) for o in outs]
-  c = run["apg"]
-  prior = f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})" if run.get("residual_law") else ""
-  if run.get("components") and len(run["components"]) < 3:
-    prior += f" (acting on {','.join(run['components'])} only)"
-  who = f"seeds {','.join(str(m['seed']) for m in members)} vmapped in one program, each " if pop else ""
-  print(f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) {who}with {c['num_envs']} envs"
-        f"{f' + {2 * trainer.n_probe} probe envs' if trainer.n_probe else ''}, horizon {c['horizon']} "
-        f"({trainer.steps_per_update} env steps/update), {epoch_updates} updates/epoch, init {run['init']}; "
-        f"target {run['timesteps']} env steps -> {', '.join(map(str, outs))}", flush=True)
-  bar = None
-  if progress:
-    from tqdm import tqdm
-
-    bar = tqdm(total=run["timesteps"], initial=min(steps0[0], run["timesteps"]), unit="step", unit_scale=True,
-               dynamic_ncols=True)
-  if steps0[0] < run["timesteps"]:
-    reused = bool(trainer.compile_info)
-    info = trainer.compile(_strong(ts), env_state)
+  def prepare(self, state):
+    """The window's trace and compilation, ahead of the first update (times and memory printed)."""
+    reused = bool(self.learner.compile_info)
+    info = self.learner.compile(_strong(state.ts), state.env)
     mem = (f"; memory {info['temp_mib']:.0f} MiB temporaries, {info['per_env_mib']:.2f} MiB per env"
            if "per_env_mib" in info else "")
-    print(f"window (forward + reverse through {c['horizon']} steps{f', {len(members)} policies' if pop else ''}) "
+    pols = f", {len(self.members)} policies" if self.stacked else ""
+    print(f"window (forward + reverse through {self.run['apg']['horizon']} steps{pols}) "
           f"{'reused: ' if reused else ''}traced in {info['trace_s']:.0f} s, compiled in {info['compile_s']:.0f} s"
           f"{mem}", flush=True)
-  if clock_after_compile:
-    t_start = time.time()
-  split = jax.vmap(jax.random.split) if pop else jax.random.split
-  epoch, stop, t_saved, n = epoch0, "", time.time(), steps0[0]
-  signals = ppo._StopRequest()  # SIGTERM / SIGINT: stop after the epoch in flight, checkpointed
-  while n < run["timesteps"] and not stop:
-    t0 = time.time()
-    stats = []
-    for _ in range(epoch_updates):
-      ks = split(key)
-      key, k = (ks[:, 0], ks[:, 1]) if pop else (ks[0], ks[1])
-      ts, env_state, s = trainer.update(_strong(ts), env_state, k)
+
+  def epoch(self, state):
+    ts, env_state, key, stats = state.ts, state.env, state.key, []
+    for _ in range(self.epoch_updates):
+      ks = self._split(key)
+      key, k = (ks[:, 0], ks[:, 1]) if self.stacked else (ks[0], ks[1])
+      ts, env_state, s = self.learner.update(_strong(ts), env_state, k)
       stats.append(s)
-    stats = jax.device_get(stats)
-    dt = time.time() - t0
-    epoch += 1
+    return runner.State(ts=ts, host=ts, env=env_state, key=key), jax.device_get(stats)
+
+  def rows(self, stats, state, epoch: int, dt: float) -> list:
     peak = (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
-    msgs = []
-    for i, (m, out, tb) in enumerate(zip(members, outs, tbs)):
-      ts_i = part(ts, i)
-      n = ppo.env_steps(ts_i)
-      row = epoch_row([part(s, i) for s in stats], trainer)
-      row.update(env_steps=n, epoch=epoch, sps=epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
+    rows = []
+    for i in range(len(self.members)):
+      row = epoch_row([self.part(s, i) for s in stats], self.learner)
+      row.update(env_steps=rf.env_steps(self.part(state.host, i)), epoch=epoch,
+                 sps=self.epoch_updates * self.learner.steps_per_update / dt, wall_s=dt)
       if peak is not None:
         row["device_peak_mib"] = peak / 2**20
-      histories[i].append(row)
-      with open(out / "metrics.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
-      for k_, v in row.items():
-        if k_ not in ("env_steps", "epoch"):
-          tb.add_scalar(k_, v, n)
-      tb.flush()
+      rows.append(row)
+    return rows
+
+  def progress(self, rows: list, bar: bool) -> str:
+    msgs = []
+    for m, row in zip(self.members, rows):
       msg = (f"{row['sps']:.0f} steps/s, r/step {row['train/reward_per_step']:.4f}, |g| {row['grad/norm']:.3g}, "
              f"non-finite {row['grad/nonfinite_share']:.2f}, critic {row['loss/critic']:.3g}")
       if "probe/gain_per_step" in row:
         msg += f", gain/step {row['probe/gain_per_step']:+.4f}"
-      msgs.append(f"seed {m['seed']}: {msg}" if pop else msg)
-    if bar is not None:
-      bar.update(min(n, run["timesteps"]) - bar.n)
-      bar.set_postfix_str(" | ".join(msgs))
-    else:
-      print(f"epoch {epoch}: {n} steps, " + "; ".join(msgs), flush=True)
-    if time_limit is not None and time.time() - t_start + dt > time_limit:
-      stop = f"--time-limit {time_limit:g} s"
-    stop = signals.reason or stop
-    if ppo.checkpoint_due(run, epoch, time.time() - t_saved) or n >= run["timesteps"] or stop:
-      host_env = jax.device_get(env_state) if run.get("ckpt_envs", True) else None
-      for i, (m, out, mgr) in enumerate(zip(members, outs, mgrs)):
-        ts_i = part(ts, i)
-        ppo.save_checkpoint(mgr, epoch, ts_i, part(key, i), env=part(host_env, i))
-        write_outputs(out, m, trainer, ts_i, histories[i])
-      if on_epoch is not None:
-        on_epoch(histories)
-      t_saved = time.time()
-  signals.restore()
-  if bar is not None:
-    bar.close()
-  states = [part(ts, i) for i in range(len(members))]
-  if epoch == epoch0:  # nothing left to do (resumed a finished run)
-    for m, out, ts_i, h in zip(members, outs, states, histories):
-      write_outputs(out, m, trainer, ts_i, h)
-  for tb in tbs:
-    tb.close()
-  where = str(outs[0].parent) if pop else str(outs[0])
-  if stop:
-    print(f"stopped by {stop} at {n} env steps; continue with: python -m train.apg --resume --out {where}",
-          flush=True)
-  skipped = ", ".join(f"{int(t.skipped)}" for t in states)
-  print(f"done: {n} env steps{' per policy' if pop else ''} in {time.time() - t_start:.0f} s ({skipped} of "
-        f"{int(states[0].updates)} updates skipped for non-finite gradients); wrote "
-        f"{where}{'/seed<S>' if pop else ''}/policy.npz, config.json, learning_curve.png, gradients.png, "
-        f"metrics.jsonl, checkpoints/", flush=True)
-  return states, histories
+      msgs.append(f"seed {m['seed']}: {msg}" if self.stacked else msg)
+    return (" | " if bar else "; ").join(msgs)
+
+  def write_outputs(self, i: int, ts, history: list):
+    """policy.npz (mjx_draco.policy's exporter), config.json, learning_curve.png (as PPO's) and gradients.png."""
+    from mjx_draco import policy as pol
+
+    run, lrn, out = self.members[i], self.learner, pathlib.Path(self.members[i]["out"])
+    info = lrn.env.config_dict()
+    steps = rf.env_steps(ts)
+    pol.export_npz(out / "policy.npz", lrn.params(ts), info, clip_obs=run["apg"]["clip_obs"],
+                   extra=dict(env_steps=steps, run=run["out"], algo="apg"))
+    rf.write_config(out, run=run, env=info, env_steps=steps, skipped_updates=int(ts.skipped),
+                    updates=int(ts.updates), compile=lrn.compile_info)
+    rf.plot_curve(history, out / "learning_curve.png")
+    gradients.plot_gradients(history, out / "gradients.png")
+
+  def saved(self, state, histories: list):
+    if self.population is not None:
+      rf.write_population(pathlib.Path(self.population), self.top, self.members, histories)
+
+  def where(self) -> str:
+    out = pathlib.Path(self.members[0]["out"])
+    return str(out.parent) if self.stacked else str(out)
+
+  def stopped(self, reason: str, steps: int) -> str:
+    return f"stopped by {reason} at {steps} env steps; continue with: python -m train.apg --resume --out {self.where()}"
+
+  def done(self, state, steps: int, seconds: float) -> str:
+    states = [self.part(state.host, i) for i in range(len(self.members))]
+    skipped = ", ".join(f"{int(t.skipped)}" for t in states)
+    return (f"done: {steps} env steps{' per policy' if self.stacked else ''} in {seconds:.0f} s ({skipped} of "
+            f"{int(states[0].updates)} updates skipped for non-finite gradients); wrote "
+            f"{self.where()}{'/seed<S>' if self.stacked else ''}/policy.npz, config.json, learning_curve.png, "
+            f"gradients.png, metrics.jsonl, checkpoints/")
 
 
 def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
           clock_after_compile: bool = False):
-  """Run (or resume) an APG training; returns (trainer, training state, history). A trainer built for the
-  same settings may be passed in (its compiled window is reused). time_limit counts from the call, or with
-  clock_after_compile from the end of the window's compilation."""
-  from train import shac
-
-  trainer = trainer or shac.Trainer(run, env or make_env(run))
-  states, histories = _loop(trainer, [run], progress, time_limit, clock_after_compile)
-  return trainer, states[0], histories[0]
+  """Run (or resume) an APG training (train.runner's loop); returns (learner, training state, history). A learner
+  built for the same settings may be passed in as `trainer` (its compiled window is reused). time_limit counts
+  from the call, or with clock_after_compile from the end of the window's compilation."""
+  trainer = trainer or shac.SHACLearner(run, env or make_env(run))
+  state, histories = runner.train(APG(trainer, [run]), progress, time_limit, None, clock_after_compile)
+  return trainer, state.host, histories[0]
 
 
 def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
-  """--seeds: every seed's run (train.trainer.member_runs: <out>/seed<S>) vmapped in one program, so the window
-  is traced and compiled once and the seeds share the device (as train.ppo's --seeds); each seed's folder is
+  """--seeds: every seed's run (train.run_folder.member_runs: <out>/seed<S>) vmapped in one program, so the window
+  is traced and compiled once and the seeds share the device (as PPO's --seeds); each seed's folder is
   its own run (resumable alone); <out>/config.json names them (for --resume) and <out>/learning_curves.png
-  shows their spread. time_limit counts from the end of the compilation. Returns (trainer, [training state
+  shows their spread. time_limit counts from the end of the compilation. Returns (learner, [training state
   per seed], [history per seed])."""
-  from train import shac
-
   out = pathlib.Path(run["out"])
-  members = member_runs(dict(run, resume=False))
+  members = rf.member_runs(dict(run, resume=False))
   for m in members:
     pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
-  members = [dict(m, resume=bool(run.get("resume")) and _has_checkpoints(pathlib.Path(m["out"]))) for m in members]
-  trainer = shac.Trainer(members[0], env or make_env(run), population=len(members))
-  ppo.write_population(out, run, members, [])
-  states, histories = _loop(trainer, members, progress, time_limit, True,
-                            on_epoch=lambda hs: ppo.write_population(out, run, members, hs))
+  members = [dict(m, resume=bool(run.get("resume")) and rf.has_checkpoints(pathlib.Path(m["out"]))) for m in members]
+  trainer = shac.SHACLearner(members[0], env or make_env(run), population=len(members))
+  rf.write_population(out, run, members, [])
+  algo = APG(trainer, members, population=str(out), run=run)
+  state, histories = runner.train(algo, progress, time_limit, clock_after_compile=True)
   print(f"done: {len(members)} seeds; wrote {out}/seed<S>/ and {out}/learning_curves.png", flush=True)
-  return trainer, states, histories
+  return trainer, [algo.part(state.host, i) for i in range(len(members))], histories
 
 
 def main(argv=None):
   args = parse_args(argv)
-  if args.time_limit is not None and not args.time_limit > 0:
-    _err(f"--time-limit must be > 0 seconds, got {args.time_limit:g}")
+  arguments.check_time_limit(args.time_limit, _err)
   run = resolve(args)
   if run.get("grad_stats"):
-    from train import shac
-
-    trainer = shac.Trainer(dict(run, probe_envs=0), make_env(run))
+    trainer = shac.SHACLearner(dict(run, probe_envs=0), make_env(run))
     k_init, key = jax.random.split(jax.random.PRNGKey(run["seed"]))
-    init = None if run["init"] == "zero" else init_params(trainer, run["init"][4:], k_init)
-    shac.grad_stats(trainer, trainer.init_state(k_init, init), key, run["grad_stats"], run["grad_batches"],
+    init = None if run["init"] == "zero" else shac.init_params(trainer, run["init"][4:], k_init, _err)
+    gradients.grad_stats(trainer, trainer.init_state(k_init, init), key, run["grad_stats"], run["grad_batches"],
                     pathlib.Path(run["out"]))
     return 0
   if run.get("demo"):

@@ -6,17 +6,16 @@
   python -m train.ppo                       # CPU only: a small complete demo run (says so)
 
 The loop is brax's PPO (`ppo_losses.compute_ppo_loss`, an unroll like `acting.generate_unroll`, running
-observation statistics, `envs.training.wrap`; the compiled learner is train.trainer.Trainer), driven here
-instead of through `ppo.train` so that
-the FULL training state (params, Adam state, normaliser, env-step count, rng) is checkpointed with
-orbax and a resumed run continues where it stopped (brax's own checkpoints keep inference params
-only). One jitted epoch = several updates; nothing syncs with the host inside it. After each epoch:
-the progress bar (env steps/s, reward per step, episode length and reward of the episodes that
-ended), TensorBoard scalars (every reward term as `reward/<term>`, episode sums), a line of
-`metrics.jsonl`; at each checkpoint and at the end: `checkpoints/`, `policy.npz`, `config.json`
-and `learning_curve.png` in the run folder. A checkpoint also holds the env states and the loop key, so a
-resumed run continues exactly as the uninterrupted one would (checkpoints without env states, from older
-runs, resume with new episodes); a damaged newest checkpoint is skipped for the one before.
+observation statistics, `envs.training.wrap`; the compiled learner is train.trainer.PPOLearner), driven by
+train.runner's loop (shared with train.apg) instead of through `ppo.train` so that the FULL training state
+(params, Adam state, normaliser, env-step count, rng) is checkpointed with orbax and a resumed run continues
+where it stopped (brax's own checkpoints keep inference params only). One jitted epoch = several updates;
+nothing syncs with the host inside it. After each epoch: the progress bar (env steps/s, reward per step, episode
+length and reward of the episodes that ended), TensorBoard scalars (every reward term as `reward/<term>`,
+episode sums), a line of `metrics.jsonl`; at each checkpoint and at the end: `checkpoints/`, `policy.npz`,
+`config.json` and `learning_curve.png` in the run folder. A checkpoint also holds the env states and the loop
+key, so a resumed run continues exactly as the uninterrupted one would (checkpoints without env states, from
+older runs, resume with new episodes); a damaged newest checkpoint is skipped for the one before.
 
 Several local devices (`--devices N`, default all of them) train data-parallel the way brax's
 `ppo.train` does: each device steps envs / N envs, the epoch is `jax.pmap`ed over the axis `i`,
@@ -41,30 +40,18 @@ import numpy as np
 
 from mjx_draco.config import make_out
 from train import config as tconfig
-from train.run_folder import (  # noqa: F401  (also train.ppo's API: tests and train.apg use them from here)
-  CKPT_SECONDS,
-  NEW_EPISODES,
-  CheckpointError,
-  _abstract,
-  _flat_env,
-  _has_checkpoints,
-  _manager,
-  _unflat_env,
-  add_checkpoint_args,
-  checkpoint_due,
-  env_steps,
-  load_history,
-  plot_curve,
-  plot_population,
-  restore_checkpoint,
-  save_checkpoint,
-  write_config,
-  write_outputs,
-  write_population,
-  write_snapshot,
+from train import run_folder as rf
+from train import runner
+from train.arguments import (
+  action_space,
+  adapt_batch,
+  check_devices,
+  check_time_limit,
+  controller_overrides,
+  parse_seeds,
 )
-from train.trainer import AXIS, Trainer, env_overrides, epoch_metrics, member_runs, stagger_reset  # noqa: F401
-from train.trainer import stack as stack_trees
+from train.envs import make_env
+from train.trainer import PPOLearner
 
 CPU_DEMO = dict(envs=16, timesteps=16384)
 SNAPSHOTS = 12
@@ -72,43 +59,6 @@ SNAPSHOTS = 12
 
 def _err(msg):
   raise SystemExit(f"train.ppo: error: {msg}")
-
-
-def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None, recipe: str = tconfig.DEFAULT_RECIPE):
-  """(residual law as a list (empty: none), action components) from --residual-law / --components, each
-  falling back to `default` (a {'residual_law', 'components'} of texts, e.g. an --init policy's) or else the
-  recipe's for the task (train.config.task_recipe). `err(msg)` reports a bad value (train.ppo's and train.apg's
-  _err)."""
-  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
-
-  fallback = default if default is not None else tconfig.task_recipe(task, recipe)
-  law_text = law_arg if law_arg is not None else fallback["residual_law"]
-  law = []
-  if law_text is not None and law_text.strip().lower() != "none":
-    try:
-      law = env_mod.parse_law(law_text)
-    except ValueError as e:
-      err(f"--residual-law: {e}")
-  comps = list(env_mod.COMPONENTS)
-  comp_text = comp_arg if comp_arg is not None else fallback["components"]
-  if comp_text is not None:
-    comps = [c.strip() for c in comp_text.split(",")]
-    try:
-      env_mod.component_mask(comps)
-    except ValueError as e:
-      err(f"--components: {e}")
-  return law, comps
-
-
-def controller_overrides(task: str, items, err, recipe: str = tconfig.DEFAULT_RECIPE) -> dict:
-  """ControllerConfig overrides of a run: the recipe's for the task (train.config.task_recipe) and then --ctrl's
-  `items`, which win on a name both set. `err(msg)` reports a bad value."""
-  from mjx_draco import controller  # pylint: disable=import-outside-toplevel  (MJX: not for --help)
-
-  try:
-    return controller.parse_overrides([*tconfig.task_recipe(task, recipe)["ctrl"], *items])
-  except ValueError as e:
-    err(str(e))
 
 
 def parse_args(argv=None):
@@ -185,7 +135,7 @@ def parse_args(argv=None):
                       "twice as often as evenly (0: evenly, the task's own draw). The evaluation keeps its commands")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
-  add_checkpoint_args(p)
+  rf.add_checkpoint_args(p)
   p.add_argument("--snapshots", type=int, default=SNAPSHOTS, metavar="N",
                  help=f"export the policy N times, evenly over --timesteps, to snapshots/policy_<env steps>.npz "
                       f"(default {SNAPSHOTS}; 0: none), the candidates eval.select rates on held-out episodes")
@@ -214,7 +164,7 @@ def resolve(args):
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
     run = json.loads(cfg_path.read_text())["run"]
     run["out"] = str(out)  # the folder given now, wherever the run was made
-    if not all(_has_checkpoints(pathlib.Path(m["out"])) for m in member_runs(run)):
+    if not all(rf.has_checkpoints(pathlib.Path(m["out"])) for m in rf.member_runs(run)):
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
     if args.timesteps is not None:
       if args.timesteps <= 0:
@@ -227,7 +177,7 @@ def resolve(args):
       _err(f"--resume: {out} trained on {run['devices']} devices, this host has {jax.local_device_count()}; "
            f"pass --devices N to continue on N of them")
     c = run["ppo"]
-    check_devices(run["devices"], c["num_envs"], c["batch_size"], c["num_minibatches"])
+    check_devices(run["devices"], c["num_envs"], _err, c["batch_size"], c["num_minibatches"])
     run["resume"] = True
     return run
   cpu = jax.default_backend() == "cpu"
@@ -264,11 +214,11 @@ def resolve(args):
     _err(str(e))
   if (args.batch_size is None) != (args.num_minibatches is None):
     _err("give both --batch-size and --num-minibatches, or neither (then they adapt to --envs)")
-  seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed]
+  seeds = parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]
   if len(seeds) > 1 and args.devices is not None and args.devices > 1:
     _err("--seeds trains its policies on one device (vmapped); drop --devices or pass --devices 1")
   n_dev = 1 if len(seeds) > 1 else (args.devices if args.devices is not None else jax.local_device_count())
-  check_devices(n_dev, envs)
+  check_devices(n_dev, envs, _err)
   probe = args.probe_envs if args.probe_envs is not None else (4 if cpu else 64)
   if probe < 0:
     _err(f"--probe-envs must be >= 0, got {probe}")
@@ -279,7 +229,7 @@ def resolve(args):
     msg = tconfig.batch_error(envs, bs, nmb)
     if msg:
       _err(msg)
-    check_devices(n_dev, envs, bs, nmb)
+    check_devices(n_dev, envs, _err, bs, nmb)
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
   from mjx_draco import config  # pylint: disable=import-outside-toplevel
@@ -294,7 +244,7 @@ def resolve(args):
     _err(str(e))
   if out is None:
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-  if _has_checkpoints(out) or any(_has_checkpoints(out / f"seed{k}") for k in seeds):
+  if rf.has_checkpoints(out) or any(rf.has_checkpoints(out / f"seed{k}") for k in seeds):
     _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
   make_out(out, _err)
   ppo = tconfig.ppo_config().to_dict()
@@ -314,245 +264,154 @@ def resolve(args):
               select=bool(args.select if args.select is not None else not cpu))
 
 
-def parse_seeds(text: str, err=_err) -> list:
-  """--seeds' integers; `err(msg)` reports a bad value (train.ppo's and train.apg's _err)."""
-  try:
-    seeds = [int(v) for v in text.split(",") if v.strip()]
-  except ValueError:
-    err(f"--seeds expects comma-separated integers, got '{text}'")
-  if not seeds or len(set(seeds)) != len(seeds):
-    err(f"--seeds needs distinct integers, got '{text}'")
-  return seeds
-
-
-def check_devices(n_dev: int, envs: int, batch_size: int | None = None, num_minibatches: int | None = None):
-  """One-line errors for a device count this host or the batch settings cannot split evenly."""
-  msg = tconfig.device_error(n_dev, jax.local_device_count(), envs, batch_size, num_minibatches, jax.default_backend())
-  if msg:
-    _err(msg)
-
-
-def adapt_batch(envs: int, unroll_length: int, timesteps: int, n_dev: int = 1) -> tuple[int, int]:
-  """tconfig.adapt_batch for envs split over n_dev devices: the global choice where its minibatch splits
-  evenly over the devices, else the per-device choice (same global sample targets) times n_dev."""
-  bs, nmb = tconfig.adapt_batch(envs, unroll_length, timesteps)
-  if bs % n_dev:
-    bs, nmb = tconfig.adapt_batch(envs // n_dev, unroll_length, max(1, timesteps // n_dev),
-                                  max(1, tconfig.SAMPLES_PER_UPDATE // n_dev),
-                                  max(1, tconfig.MINIBATCH_SAMPLES // n_dev))
-    bs *= n_dev
-  return bs, nmb
-
-
 # ----------------------------------------------------------------------------- main
 
 
-def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
-  """Run (or resume) a training of one policy, or of one per seed of run["seeds"] in one program; returns
-  (trainer, un-replicated training state (stacked over seeds), history (a list per seed for several)).
+class PPO(runner.Algorithm):
+  """train.ppo's algorithm for train.runner: the epochs of a train.trainer.PPOLearner (one jitted or pmapped
+  epoch of several updates), its metrics rows, progress text, snapshots and outputs."""
 
-  time_limit (seconds of wall time from the call): the run stops, checkpointed and exported, after the last
-  epoch expected to end inside it (each epoch's duration estimated by the previous one); SIGTERM and SIGINT
-  stop it the same way after the epoch in flight."""
-  out = pathlib.Path(run["out"])
-  members = member_runs(run)
-  pop = len(members)
-  for m in members:
-    pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
-  t_start = time.time()
-  trainer = Trainer(run, env=env)
-  mjx_draco.compat.warn_cpu_stall(trainer.pop * (trainer.n_envs + 2 * trainer.n_probe), "train.ppo")
-  stack = stack_trees if pop > 1 else (lambda xs: xs[0])
-  keys = [jax.random.split(jax.random.PRNGKey(m["seed"])) for m in members]  # (init, loop) per policy
-  ts = trainer.init_state(stack([k[0] for k in keys]))
-  key = stack([k[1] for k in keys])
-  mgrs = [_manager(pathlib.Path(m["out"])) for m in members]
-  epoch0 = 0
-  split = jax.vmap(jax.random.split) if pop > 1 else jax.random.split
-  env_state = None
-  if run.get("resume"):
-    env_shape = jax.eval_shape(trainer.reset_envs, key)  # the layout of this run's env states
-    restored = [restore_checkpoint(mgr, trainer.member(ts, i), trainer.member(key, i), trainer.member(env_shape, i))
-                for i, mgr in enumerate(mgrs)]
-    epochs = {r[2] for r in restored}
-    if len(epochs) > 1:
-      _err(f"--resume: the seeds' checkpoints are at different epochs {sorted(epochs)}")
-    ts, key, epoch0 = stack([r[0] for r in restored]), stack([r[1] for r in restored]), restored[0][2]
-    exact = all(r[3] is not None for r in restored)
-    if exact:  # the env states and the key as the uninterrupted run had them: the same continuation
-      env_state = trainer.place_envs(stack([r[3] for r in restored]))
-    print(f"resumed {out} at {env_steps(trainer.member(ts, 0))} env steps (epoch {epoch0})"
-          f"{'' if exact else NEW_EPISODES}", flush=True)
-  host_ts = ts  # un-replicated (device 0's copy): step count, checkpoints, outputs
-  histories = [load_history(pathlib.Path(m["out"]), env_steps(trainer.member(ts, 0))) for m in members]
-  if env_state is None:
-    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if pop > 1 else jax.random.fold_in
-    ks = split(fold(key, epoch0))
-    key, k_env = (ks[:, 0], ks[:, 1]) if pop > 1 else (ks[0], ks[1])
-    env_state = trainer.reset_envs(k_env)
-  ts = trainer.replicate(ts)
-  from tensorboardX import SummaryWriter
+  cli = "train.ppo"
 
-  tbs = [SummaryWriter(str(pathlib.Path(m["out"]) / "tb")) for m in members]
-  c = run["ppo"]
-  n_dev = trainer.n_devices
-  on_devices = f" ({c['num_envs'] // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
-  seeds = f"{pop} policies (seeds {', '.join(str(m['seed']) for m in members)}) of " if pop > 1 else ""
-  probes = f" + {2 * trainer.n_probe} probe envs" if trainer.n_probe else ""
-  prior = " (no MPC prior)" if run["no_mpc"] else ""
-  if run.get("residual_law"):
-    prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
-  if run.get("ctrl"):
-    prior += f" (controller {json.dumps(run['ctrl'], separators=(',', ':'))})"
-  if run.get("components") and len(run["components"]) < 3:  # (runs before --components act on all three)
-    prior += f" (acting on {','.join(run['components'])} only)"
-  if run.get("cmd_tilt"):
-    prior += f", commands tilted to the fast end (exp({run['cmd_tilt']:g} |x|))"
-  print(f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs"
-        f"{probes}{on_devices}, "
-        f"{trainer.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
-        f"unroll {c['unroll_length']}), {trainer.epoch_updates} updates/epoch, episode {trainer.episode_length} steps"
-        f"{' (staggered first episodes)' if run.get('stagger') else ''}; "
-        f"target {run['timesteps']} env steps{' each' if pop > 1 else ''} -> {out}", flush=True)
-  bar = None
-  if progress:
-    from tqdm import tqdm
+  def __init__(self, run: dict, learner: PPOLearner):
+    self.run, self.learner = run, learner
+    self.members = rf.member_runs(run)
+    self.stacked = len(self.members) > 1
+    self._split = jax.vmap(jax.random.split) if self.stacked else jax.random.split
 
-    bar = tqdm(total=run["timesteps"], initial=min(env_steps(trainer.member(host_ts, 0)), run["timesteps"]),
-               unit="step", unit_scale=True, dynamic_ncols=True)
-  epoch = epoch0
-  last = None
-  t_saved = time.time()
-  stop = _StopRequest()
-  while env_steps(trainer.member(host_ts, 0)) < run["timesteps"] and not stop.reason:
-    ks = split(key)
-    key, k_ep = (ks[:, 0], ks[:, 1]) if pop > 1 else (ks[0], ks[1])
-    t0 = time.time()
-    ts, env_state, stats = trainer.epoch(ts, env_state, k_ep)
+  def _two(self, key):
+    ks = self._split(key)
+    return (ks[:, 0], ks[:, 1]) if self.stacked else (ks[0], ks[1])
+
+  def start(self, mgrs):
+    lrn, members = self.learner, self.members
+    stack = rf.stack if self.stacked else (lambda xs: xs[0])
+    keys = [jax.random.split(jax.random.PRNGKey(m["seed"])) for m in members]  # (init, loop) per policy
+    ts = lrn.init_state(stack([k[0] for k in keys]))
+    key = stack([k[1] for k in keys])
+    epoch0, env_state = 0, None
+    if self.run.get("resume"):
+      env_shape = jax.eval_shape(lrn.reset_envs, key)  # the layout of this run's env states
+      restored = [rf.restore_checkpoint(mgr, lrn.member(ts, i), lrn.member(key, i), lrn.member(env_shape, i))
+                  for i, mgr in enumerate(mgrs)]
+      epochs = {r[2] for r in restored}
+      if len(epochs) > 1:
+        _err(f"--resume: the seeds' checkpoints are at different epochs {sorted(epochs)}")
+      ts, key, epoch0 = stack([r[0] for r in restored]), stack([r[1] for r in restored]), restored[0][2]
+      exact = all(r[3] is not None for r in restored)
+      if exact:  # the env states and the key as the uninterrupted run had them: the same continuation
+        env_state = lrn.place_envs(stack([r[3] for r in restored]))
+      print(f"resumed {self.run['out']} at {rf.env_steps(lrn.member(ts, 0))} env steps (epoch {epoch0})"
+            f"{'' if exact else rf.NEW_EPISODES}", flush=True)
+    if env_state is None:
+      fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if self.stacked else jax.random.fold_in
+      key, k_env = self._two(fold(key, epoch0))
+      env_state = lrn.reset_envs(k_env)
+    return runner.State(ts=lrn.replicate(ts), host=ts, env=env_state, key=key), epoch0
+
+  def header(self, state) -> str:
+    run, lrn, c, pop = self.run, self.learner, self.run["ppo"], len(self.members)
+    n_dev = lrn.n_devices
+    on_devices = f" ({c['num_envs'] // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
+    seeds = f"{pop} policies (seeds {', '.join(str(m['seed']) for m in self.members)}) of " if pop > 1 else ""
+    probes = f" + {2 * lrn.n_probe} probe envs" if lrn.n_probe else ""
+    prior = " (no MPC prior)" if run["no_mpc"] else ""
+    if run.get("residual_law"):
+      prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
+    if run.get("ctrl"):
+      prior += f" (controller {json.dumps(run['ctrl'], separators=(',', ':'))})"
+    if run.get("components") and len(run["components"]) < 3:  # (runs before --components act on all three)
+      prior += f" (acting on {','.join(run['components'])} only)"
+    if run.get("cmd_tilt"):
+      prior += f", commands tilted to the fast end (exp({run['cmd_tilt']:g} |x|))"
+    return (f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs{probes}{on_devices}, "
+            f"{lrn.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
+            f"unroll {c['unroll_length']}), {lrn.epoch_updates} updates/epoch, episode {lrn.episode_length} steps"
+            f"{' (staggered first episodes)' if run.get('stagger') else ''}; "
+            f"target {run['timesteps']} env steps{' each' if pop > 1 else ''} -> {run['out']}")
+
+  def epoch(self, state):
+    key, k_ep = self._two(state.key)
+    ts, env_state, stats = self.learner.epoch(state.ts, state.env, k_ep)
     stats = jax.device_get(stats)
-    dt = time.time() - t0
-    host_ts = trainer.unreplicate(ts)
-    epoch += 1
-    n = env_steps(trainer.member(host_ts, 0))
+    return runner.State(ts=ts, host=self.learner.unreplicate(ts), env=env_state, key=key), stats
+
+  def rows(self, stats, state, epoch: int, dt: float) -> list:
+    lrn, n = self.learner, rf.env_steps(self.part(state.host, 0))
     rows = []
-    for i, m in enumerate(members):
-      row = epoch_metrics(trainer.member(stats, i))
-      row.update(env_steps=n, epoch=epoch, sps=pop * trainer.epoch_updates * trainer.steps_per_update / dt, wall_s=dt)
-      histories[i].append(row)
-      with open(pathlib.Path(m["out"]) / "metrics.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
-      for k, v in row.items():
-        if k not in ("env_steps", "epoch"):
-          tbs[i].add_scalar(k, v, n)
-      tbs[i].flush()
+    for i in range(len(self.members)):
+      row = runner.epoch_metrics(lrn.member(stats, i))
+      row.update(env_steps=n, epoch=epoch, sps=len(self.members) * lrn.epoch_updates * lrn.steps_per_update / dt,
+                 wall_s=dt)
       rows.append(row)
-    last = rows
+    return rows
+
+  def progress(self, rows: list, bar: bool) -> str:
     mean = lambda k: float(np.mean([r.get(k, np.nan) for r in rows]))  # noqa: E731
-    gain = f", gain/step {mean('probe/gain_per_step'):+.4f}" if trainer.n_probe else ""
-    if bar is not None:
-      bar.update(min(n, run["timesteps"]) - bar.n)
-      bar.set_postfix_str(f"{rows[0]['sps']:.0f} steps/s, r/step {mean('train/reward_per_step'):.3f}{gain}, "
-                          f"ep_len {mean('train/episode_length'):.0f}, ep_r {mean('train/episode_reward'):.2f}")
-    else:
-      print(f"epoch {epoch}: {n} steps, {rows[0]['sps']:.0f} steps/s, r/step {mean('train/reward_per_step'):.4f}"
-            f"{gain}, ep_len {mean('train/episode_length'):.1f}", flush=True)
-    if time_limit is not None and time.time() - t_start + dt > time_limit:
-      stop.reason = f"--time-limit {time_limit:g} s"
-    final = n >= run["timesteps"] or bool(stop.reason)
-    every = run.get("snapshot_every", 0)
-    if every and (n // every > (n - pop_steps(trainer)) // every or final):
-      for i, m in enumerate(members):
-        write_snapshot(pathlib.Path(m["out"]), m, trainer, trainer.member(host_ts, i))
-    if checkpoint_due(run, epoch, time.time() - t_saved) or final:
-      _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories,
-                env=jax.device_get(env_state) if run.get("ckpt_envs", True) else None)
-      t_saved = time.time()
-  if bar is not None:
-    bar.close()
-  stop.restore()
-  if stop.reason and env_steps(trainer.member(host_ts, 0)) < run["timesteps"]:
-    print(f"stopped by {stop.reason} at {env_steps(trainer.member(host_ts, 0))} of {run['timesteps']} env steps "
-          f"(checkpointed); continue with: python -m train.ppo --resume --out {out}", flush=True)
-  if last is None:  # nothing left to do (resumed a finished run)
-    _save_all(run, members, mgrs, trainer, host_ts, None, epoch, histories, checkpoint=False)
-  if trainer.axis is not None:
-    from brax.training import pmap
+    gain = f", gain/step {mean('probe/gain_per_step'):+.4f}" if self.learner.n_probe else ""
+    if bar:
+      return (f"{rows[0]['sps']:.0f} steps/s, r/step {mean('train/reward_per_step'):.3f}{gain}, "
+              f"ep_len {mean('train/episode_length'):.0f}, ep_r {mean('train/episode_reward'):.2f}")
+    return (f"{rows[0]['sps']:.0f} steps/s, r/step {mean('train/reward_per_step'):.4f}{gain}, "
+            f"ep_len {mean('train/episode_length'):.1f}")
 
-    pmap.assert_is_replicated(ts, "train.ppo: the devices' training states diverged")
-  for tb in tbs:
-    tb.close()
-  where = f"{out}/seed<S>/" if pop > 1 else f"{out}/"
-  print(f"done: {env_steps(trainer.member(host_ts, 0))} env steps{' per policy' if pop > 1 else ''} in "
-        f"{time.time() - t_start:.0f} s; wrote {where}policy.npz, config.json, learning_curve.png, metrics.jsonl, "
-        f"checkpoints/{' and ' + str(out) + '/learning_curves.png' if pop > 1 else ''}", flush=True)
-  return trainer, host_ts, (histories if pop > 1 else histories[0])
+  def snapshot(self, i: int, ts):
+    rf.write_snapshot(pathlib.Path(self.members[i]["out"]), self.members[i], self.learner, ts)
 
+  def write_outputs(self, i: int, ts, history: list):
+    rf.write_outputs(pathlib.Path(self.members[i]["out"]), self.members[i], self.learner, ts, history)
 
-def pop_steps(trainer) -> int:
-  """Env steps one policy makes in an epoch."""
-  return trainer.epoch_updates * trainer.steps_per_update
+  def saved(self, state, histories: list):
+    """With several seeds also the run's own config.json (for --resume) and the learning curves with their spread."""
+    if self.stacked:
+      rf.write_population(pathlib.Path(self.run["out"]), self.run, self.members, histories,
+                          env_steps=rf.env_steps(self.part(state.host, 0)))
+
+  def finish(self, state):
+    if self.learner.axis is not None:
+      from brax.training import pmap
+
+      pmap.assert_is_replicated(state.ts, "train.ppo: the devices' training states diverged")
+
+  def stopped(self, reason: str, steps: int) -> str:
+    if steps >= self.run["timesteps"]:
+      return ""
+    return (f"stopped by {reason} at {steps} of {self.run['timesteps']} env steps (checkpointed); continue with: "
+            f"python -m train.ppo --resume --out {self.run['out']}")
+
+  def done(self, state, steps: int, seconds: float) -> str:
+    pop, out = len(self.members), self.run["out"]
+    where = f"{out}/seed<S>/" if pop > 1 else f"{out}/"
+    return (f"done: {steps} env steps{' per policy' if pop > 1 else ''} in {seconds:.0f} s; wrote {where}policy.npz, "
+            f"config.json, learning_curve.png, metrics.jsonl, "
+            f"checkpoints/{' and ' + str(out) + '/learning_curves.png' if pop > 1 else ''}")
 
 
-class _StopRequest:
-  """SIGTERM / SIGINT while training: remember it, so the loop ends after the epoch in flight, checkpointed."""
-
-  def __init__(self):
-    import signal
-
-    self.reason = ""
-    self._old = {}
-    for sig in (signal.SIGTERM, signal.SIGINT):
-      try:
-        self._old[sig] = signal.signal(sig, self._handle)
-      except ValueError:  # not the main thread: signals stay as they are
-        pass
-
-  def _handle(self, signum, _frame):
-    import signal
-
-    if self.reason.startswith("signal"):  # a second one: stop now
-      raise KeyboardInterrupt
-    self.reason = f"signal {signal.Signals(signum).name}"
-    print(f"\n{self.reason}: stopping after this epoch (send it again to stop at once)", file=sys.stderr, flush=True)
-
-  def restore(self):
-    import signal
-
-    for sig, old in self._old.items():
-      signal.signal(sig, old)
-
-
-def _save_all(run, members, mgrs, trainer, host_ts, key, epoch, histories, checkpoint=True, env=None):
-  """Checkpoint and outputs of every policy; with several seeds also the run's own config.json (for
-  --resume) and the learning curves with their spread."""
-  for i, (m, mgr) in enumerate(zip(members, mgrs)):
-    ts_i = trainer.member(host_ts, i)
-    if checkpoint:
-      save_checkpoint(mgr, epoch, ts_i, trainer.member(key, i), None if env is None else trainer.member(env, i))
-    write_outputs(pathlib.Path(m["out"]), m, trainer, ts_i, histories[i])
-  if len(members) > 1:
-    write_population(pathlib.Path(run["out"]), run, members, histories,
-                     env_steps=env_steps(trainer.member(host_ts, 0)))
+def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
+  """Run (or resume) a training of one policy, or of one per seed of run["seeds"] in one program (train.runner's
+  loop); returns (learner, un-replicated training state (stacked over seeds), history (a list per seed for
+  several)). time_limit: seconds of wall time from the call, compilation included (train.runner.train)."""
+  t_start = time.time()
+  for m in rf.member_runs(run):
+    pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
+  learner = PPOLearner(run, env=env)
+  mjx_draco.compat.warn_cpu_stall(learner.pop * (learner.n_envs + 2 * learner.n_probe), "train.ppo")
+  state, histories = runner.train(PPO(run, learner), progress=progress, time_limit=time_limit, t_start=t_start)
+  return learner, state.host, (histories if len(histories) > 1 else histories[0])
 
 
 def main(argv=None):
   args = parse_args(argv)
-  if args.time_limit is not None and not args.time_limit > 0:
-    _err(f"--time-limit must be > 0 seconds, got {args.time_limit:g}")
+  check_time_limit(args.time_limit, _err)
   run = resolve(args)
   if run.get("demo"):
     print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
           f"({run['ppo']['num_envs']} envs, {run['timesteps']} env steps); pass --envs/--timesteps for a real run",
           flush=True)
-  try:
-    from mjx_draco import env as env_mod
-
-    env = env_mod.make(run["task"], mode=run["mode"], **env_overrides(run))
-  except (ValueError, NotImplementedError) as e:
-    _err(str(e))
+  env = make_env(run, _err)
   try:
     train(run, progress=not args.no_progress, env=env, time_limit=args.time_limit)
-  except CheckpointError as e:
+  except rf.CheckpointError as e:
     _err(str(e))
   if run.get("select") and run.get("snapshot_every"):  # eval.select in its own process: train/ imports no eval/
     import os  # pylint: disable=import-outside-toplevel

@@ -1,6 +1,7 @@
 """A training run's folder: orbax checkpoints (training state, loop key, env states), policy.npz, config.json,
-metrics.jsonl and the learning curves. Shared by train.ppo and train.apg; nothing here knows the algorithm
-beyond `trainer.env`, `trainer.params(ts)` and a training state with `env_steps`."""
+metrics.jsonl and the learning curves, and the layout of a --seeds run (one folder per seed, their states stacked on
+a leading policy axis). Shared by train.ppo and train.apg; nothing here knows the algorithm beyond `trainer.env`,
+`trainer.params(ts)` and a training state with `env_steps`."""
 
 import json
 import os
@@ -13,15 +14,36 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def member_runs(run: dict) -> list:
+  """The run of each policy: the run itself for one seed; for several (--seeds) one run per seed, in
+  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own)."""
+  seeds = run.get("seeds") or [run["seed"]]
+  if len(seeds) == 1:
+    return [run]
+  out = pathlib.Path(run["out"])
+  return [dict(run, seed=k, seeds=[k], out=str(out / f"seed{k}"), population=str(out)) for k in seeds]
+
+
+def stack(trees: list):
+  """Pytrees of one layout stacked on a new leading (policy) axis."""
+  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def member(tree, k: int):
+  """Slice k of the leading (policy) axis of a pytree (of arrays or of jax.ShapeDtypeStructs)."""
+  return jax.tree_util.tree_map(
+      lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x[k], tree)
+
+
 class CheckpointError(Exception):
   """No checkpoint of a run folder restores (the CLIs print it as a one-line error)."""
 
 
-def _has_checkpoints(folder: pathlib.Path) -> bool:
+def has_checkpoints(folder: pathlib.Path) -> bool:
   return (folder / "checkpoints").is_dir() and any((folder / "checkpoints").iterdir())
 
 
-def _manager(out: pathlib.Path):
+def manager(out: pathlib.Path):
   import orbax.checkpoint as ocp
 
   with _quiet_orbax():  # it reads every checkpoint's metadata: a damaged one is restore_checkpoint's to report
@@ -233,7 +255,7 @@ def _curve_axes(plt):
   return fig, ax
 
 
-def _save_fig(fig, plt, path: pathlib.Path):
+def save_fig(fig, plt, path: pathlib.Path):
   fig.tight_layout()
   tmp = pathlib.Path(str(path) + ".tmp.png")
   fig.savefig(tmp, dpi=100)
@@ -276,7 +298,7 @@ def plot_population(histories: list, seeds, path: pathlib.Path):
   ax[0].legend(fontsize=8)
   if seeds is not None:
     ax[0].set_title(f"seeds {', '.join(map(str, seeds))}: mean and min-max band", fontsize=9)
-  _save_fig(fig, plt, path)
+  save_fig(fig, plt, path)
 
 
 def load_history(out: pathlib.Path, upto_steps: int) -> list:

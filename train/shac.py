@@ -17,9 +17,6 @@ A non-finite actor gradient (a window in which MJX or a QP blew up under reverse
 update and is counted; the critic still learns from the window's (finite) rewards.
 """
 
-import json
-import os
-import pathlib
 import time
 
 import jax
@@ -27,6 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+
+from train.envs import stagger_reset
 
 # Floor of the observation std (brax's default is 1e-6): 1/std multiplies every gradient through an observation,
 # and in the first windows (the initial balance) many observations barely move. With 1e-3 the actor gradient of
@@ -63,7 +62,7 @@ def td_lambda(reward, done, v_next, gamma: float, lam: float):
   return jax.lax.scan(body, jnp.zeros_like(reward[0]), (reward, done, v_next), reverse=True)[1]
 
 
-class Trainer:
+class SHACLearner:
   """SHAC on a brax-wrapped differentiable env: `actor_grad` (the window, the expensive compile) and `learn`
   (actor step, critic fit, normaliser) as two jitted functions; the epoch loops over them on the host.
 
@@ -76,7 +75,6 @@ class Trainer:
     from brax.training.acme import running_statistics
 
     from mjx_draco import policy as pol
-    from train import ppo
 
     if not env.cfg.differentiable:
       raise ValueError("train.apg needs the differentiable env (env.make(..., differentiable=True))")
@@ -104,7 +102,7 @@ class Trainer:
     self.metric_keys = ("sum_reward", "length") + tuple(env.metric_names)
     reset = self.wrapped.reset
     if run.get("stagger"):
-      reset = lambda keys: ppo.stagger_reset(self.wrapped.reset, keys, episode_length=self.episode_length)  # noqa: E731
+      reset = lambda keys: stagger_reset(self.wrapped.reset, keys, episode_length=self.episode_length)  # noqa: E731
     self._reset_one = reset
     kind = np.repeat([0, 1, 2], [self.n_envs, self.n_probe, self.n_probe])  # train / zero residual / policy
     self.kind = jnp.asarray(kind)
@@ -285,7 +283,7 @@ class Trainer:
 
   def compile(self, ts, env_state) -> dict:
     """Trace and compile the window's gradient ahead of the first update (later calls reuse it): times and
-    the compiled program's memory (jax's memory_analysis, also per env). Once per Trainer."""
+    the compiled program's memory (jax's memory_analysis, also per env). Once per learner."""
     if self.compile_info:
       return self.compile_info
     t0 = time.time()
@@ -293,7 +291,7 @@ class Trainer:
     t1 = time.time()
     compiled = lowered.compile()
     self.compile_info = dict(trace_s=t1 - t0, compile_s=time.time() - t1, horizon=self.horizon,
-                             **_memory(compiled, int(env_state.done.size)))
+                             **program_memory(compiled, int(env_state.done.size)))
     return self.compile_info
 
   def update(self, ts, env_state, key):
@@ -339,27 +337,7 @@ class Trainer:
     return loss, jax.vmap(lambda t: ravel_pytree(t)[0])(g)
 
 
-def grad_summary(g: np.ndarray, batch_size: int) -> dict:
-  """Statistics of the gradients g (B, P) of B disjoint batches of batch_size envs each: their norms, the norm of
-  their mean (the gradient of all B x batch_size envs), their variance (trace of the covariance), and what that
-  variance implies for one env (x batch_size) and for a batch of all envs (/ B)."""
-  finite = np.isfinite(g).all(axis=1)
-  out = dict(batches=int(g.shape[0]), batch_size=int(batch_size), params=int(g.shape[1]),
-             nonfinite_share=float(1.0 - finite.mean()))
-  gf = g[finite].astype(np.float64)
-  if len(gf) == 0:
-    return out
-  norms = np.linalg.norm(gf, axis=1)
-  mean = gf.mean(axis=0)
-  var = float(np.mean(np.sum(np.square(gf - mean), axis=1))) * len(gf) / max(len(gf) - 1, 1)
-  out.update(norm_mean=float(norms.mean()), norm_std=float(norms.std()), norm_max=float(norms.max()),
-             zero_share=float(np.mean(norms == 0.0)), mean_grad_norm=float(np.linalg.norm(mean)), trace_var=var,
-             per_env_trace_var=var * batch_size, rel_var=var / max(float(np.sum(np.square(mean))), 1e-30),
-             full_batch_rel_var=var / len(gf) / max(float(np.sum(np.square(mean))), 1e-30))
-  return out
-
-
-def _memory(compiled, n_envs: int) -> dict:
+def program_memory(compiled, n_envs: int) -> dict:
   """The compiled program's memory (jax's memory_analysis; {} where the backend gives none), also per env."""
   try:
     m = compiled.memory_analysis()
@@ -373,98 +351,56 @@ def _memory(compiled, n_envs: int) -> dict:
               per_env_mib=(temp + args + outs) * mib / n_envs)
 
 
-def grad_stats(trainer, ts, key, horizons, n_batches: int, out: pathlib.Path) -> list:
-  """Gradient health at the policy of `ts` for each horizon: the envs are reset and walked out of the initial
-  balance with the zero residual (to spread phases of a footstep); then one program, the window of the largest
-  horizon with the horizon as a traced input (`Trainer.batch_grads`), is traced and compiled (times printed)
-  and run once per horizon, giving the gradient of each of n_batches disjoint batches of envs in that one run
-  (summarised by `grad_summary`; the program's time and memory are those of the largest horizon). Writes
-  grad_stats.json (merged with the other horizons of an earlier call on the same device, env and batch count)
-  and grad_stats.png to `out`; returns the rows."""
-  out = pathlib.Path(out)
-  out.mkdir(parents=True, exist_ok=True)
-  env, n = trainer.env, trainer.n_envs
-  if trainer.n_probe or not 1 <= n_batches <= n:
-    raise ValueError(f"grad_stats needs no probe envs and 1 <= batches <= envs ({n}), got {n_batches}")
-  group = jnp.asarray(np.arange(n) * n_batches // n, jnp.int32)  # n_batches contiguous batches, sizes differ by <= 1
-  k_env, k_warm = jax.random.split(key)
-  lo = int(np.ceil(env.ctrl.cfg.balance_time / env.dt_plan)) + 2
-  hi = lo + int(np.ceil(env.ctrl.cfg.t_s / env.dt_plan))
-  t0 = time.time()
-  env_state = jax.block_until_ready(trainer.warm_up(trainer.reset_envs(k_env), k_warm, lo, hi))
-  print(f"grad-stats: {n} envs walked {lo}-{hi} steps with the zero residual in {time.time() - t0:.1f} s "
-        f"(compile included) on {jax.devices()[0].device_kind}", flush=True)
-  h_max = max(horizons)
-  fn = jax.jit(lambda ts, st, until: trainer.batch_grads(ts, st, group, n_batches, h_max, until))
-  t0 = time.time()
-  lowered = fn.lower(ts, env_state, jnp.int32(h_max))
-  t_trace = time.time() - t0
-  t0 = time.time()
-  compiled = lowered.compile()
-  t_compile = time.time() - t0
-  mem = _memory(compiled, n)
-  print(f"window of {h_max} steps, the horizon traced: trace {t_trace:.1f} s, compile {t_compile:.1f} s"
-        + (f", {mem['per_env_mib']:.2f} MiB/env (temp {mem['temp_mib']:.0f} MiB)" if mem else ""), flush=True)
-  rows = []
-  for h in horizons:
-    t0 = time.time()
-    loss, g = jax.block_until_ready(compiled(ts, env_state, jnp.int32(h)))
-    t_run = time.time() - t0
-    row = dict(horizon=h, program_horizon=h_max, trace_s=t_trace, compile_s=t_compile, run_s=t_run,
-               return_mean=float(-np.mean(np.asarray(loss)) * h), **mem, **grad_summary(np.asarray(g), n // n_batches))
-    stats = jax.devices()[0].memory_stats() or {}
-    if "peak_bytes_in_use" in stats:
-      row["device_peak_mib"] = stats["peak_bytes_in_use"] / 2**20  # of the process so far
-    rows.append(row)
-    print(f"H={h}: {t_run:.2f} s (window of {h_max}); batch |g| {row.get('norm_mean', np.nan):.3g} +- "
-          f"{row.get('norm_std', np.nan):.3g} ({n_batches} batches of {n // n_batches}), |mean g| "
-          f"{row.get('mean_grad_norm', np.nan):.3g}, Var/|g|^2 per env "
-          f"{row.get('rel_var', np.nan) * (n // n_batches):.3g}, non-finite {row['nonfinite_share']:.3f}", flush=True)
-  device = jax.devices()[0].device_kind
-  path = out / "grad_stats.json"
-  if path.exists():  # horizons measured before (same device, envs, batches) stay: several calls fill one table
-    old = json.loads(path.read_text())
-    if (old.get("device"), old.get("envs"), old.get("batches")) == (device, n, n_batches):
-      rows = sorted([r for r in old["rows"] if r["horizon"] not in horizons] + rows, key=lambda r: r["horizon"])
-  doc = dict(device=device, envs=n, batches=n_batches, warm_up=[lo, hi], rows=rows,
-             written=time.strftime("%Y-%m-%d %H:%M:%S"),
-             loss="per env: -(1/H) sum_t gamma^t r_t over the window, no critic (plain APG); gradient w.r.t. the "
-                  "actor params of its mean over a batch of envs; every horizon of one call runs one program, "
-                  "the window of the largest (program_horizon) with the horizon traced")
-  tmp = out / "grad_stats.json.tmp"
-  tmp.write_text(json.dumps(doc, indent=1))
-  os.replace(tmp, path)
-  plot_grad_stats(rows, out / "grad_stats.png")
-  return rows
+def _raise(msg):
+  raise ValueError(msg)
 
 
-def plot_grad_stats(rows: list, path: pathlib.Path):
-  import matplotlib
+def load_init(path: str, err=_raise) -> dict:
+  """A PPO policy.npz as (architecture, task, mode, controller, arrays) for train.apg --init ppo:PATH;
+  `err(msg)` reports a file that is none (train.apg's one-line error)."""
+  from mjx_draco import env as env_mod
+  from mjx_draco import policy as pol
 
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
+  try:
+    p = pol.load_policy(path)
+    with np.load(path, allow_pickle=False) as f:
+      arrays = {k: f[k] for k in f.files if k != "meta_json"}
+  except (FileNotFoundError, ValueError) as e:
+    err(f"--init ppo:{path}: {e}")
+  n_value = len([k for k in arrays if k.startswith("value/params/hidden_") and k.endswith("/kernel")])
+  value_hidden = [int(arrays[f"value/params/hidden_{i}/kernel"].shape[1]) for i in range(n_value - 1)]
+  env = p.env_config.get("env", {})  # the action space it acts in (exports before the law: none, all three)
+  law = env.get("residual_law") or []
+  action = dict(residual_law=",".join(repr(float(x)) for x in law) if law else "none",  # exact: parsed again
+                components=",".join(env.get("action_components", env_mod.COMPONENTS)))
+  return dict(hidden=[int(w.shape[1]) for w, _ in p.layers], value_hidden=value_hidden, task=p.task, mode=p.mode,
+              ctrl=env_mod.policy_ctrl(p.env_config), action=action, policy=p, arrays=arrays)
 
-  rows = [r for r in rows if "norm_mean" in r]
-  if not rows:
-    return
-  h = [r["horizon"] for r in rows]
-  fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-  ax[0].errorbar(h, [r["norm_mean"] for r in rows], [r["norm_std"] for r in rows], fmt="o-", capsize=3,
-                 label=f"batch gradient norm ({rows[0]['batches']} batches of {rows[0]['batch_size']} envs)")
-  ax[0].plot(h, [r["mean_grad_norm"] for r in rows], "^-", label="norm of the mean gradient (all envs)")
-  ax[1].plot(h, [r["rel_var"] * r["batch_size"] for r in rows], "o-", label="trace Var[g] / |E g|^2, one env")
-  ax[1].plot(h, [r["full_batch_rel_var"] for r in rows], "s-", label="the same for the mean over all envs")
-  ax[1].plot(h, [max(r["nonfinite_share"], 1e-4) for r in rows], "x-", label="share of non-finite (floor 1e-4)")
-  for a in ax:
-    a.set_xscale("log")
-    a.set_yscale("log")
-    a.set_xlabel("horizon (high-frequency steps)")
-    a.grid(alpha=0.3, which="both")
-    a.legend(fontsize=8)
-  n = rows[0]["batches"] * rows[0]["batch_size"]
-  ax[0].set_title(f"APG gradient at the initial policy, {n} envs", fontsize=9)
-  fig.tight_layout()
-  tmp = pathlib.Path(str(path) + ".tmp.png")
-  fig.savefig(tmp, dpi=100)
-  plt.close(fig)
-  os.replace(tmp, path)
+
+def init_params(trainer, path: str, key, err=_raise):
+  """(normalizer, policy, value) from a PPO policy.npz, laid out as the trainer's networks: same keys as
+  export_npz wrote them; the normaliser's running sums are rebuilt from its mean, std and count. `err(msg)`
+  reports a policy of another architecture."""
+  from brax.training import types
+
+  p = load_init(path, err)
+  p["policy"].check_env(trainer.env.obs_layout, task=trainer.env.task.name, mode=trainer.env.cfg.mode)
+  arrays = p["arrays"]
+  k_pol, k_val = jax.random.split(key)
+
+  def fill(tree, prefix):
+    def leaf(path, x):
+      name = prefix + "/".join(str(getattr(q, "key", getattr(q, "idx", q))) for q in path)
+      if name not in arrays or arrays[name].shape != x.shape:
+        err(f"--init: {path} has no {name} of shape {x.shape} (not a PPO policy of this architecture)")
+      return jnp.asarray(arrays[name], x.dtype)
+    return jax.tree_util.tree_map_with_path(leaf, tree)
+
+  policy = fill(trainer.nets.policy_network.init(k_pol), "policy/")
+  value = fill(trainer.nets.value_network.init(k_val), "value/")
+  norm = trainer.rs.init_state(jax.ShapeDtypeStruct((trainer.env.observation_size,), jnp.float32))
+  count = int(arrays["obs_count"])
+  std = jnp.asarray(arrays["obs_std"])
+  norm = norm.replace(mean=jnp.asarray(arrays["obs_mean"]), std=std, summed_variance=jnp.square(std) * count,
+                      count=types.UInt64(hi=jnp.uint32(count >> 32), lo=jnp.uint32(count & 0xFFFFFFFF)))
+  return norm, policy, value

@@ -1,4 +1,4 @@
-"""The PPO learner of train.ppo: brax's PPO pieces (losses, unrolls, running observation statistics,
+"""The PPO learner of train.ppo (PPOLearner): brax's PPO pieces (losses, unrolls, running observation statistics,
 `envs.training.wrap`) in one compiled multi-update epoch, for one policy, several vmapped policies
 (--seeds) or one policy data-parallel over local devices (pmap over the axis `i`).
 
@@ -6,59 +6,19 @@ Nothing here touches the file system: train.ppo drives the epochs and train.run_
 """
 
 import functools
-import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from train import config as tconfig
+from train.envs import env_overrides, stagger_reset
+from train.run_folder import member, member_runs
 
 AXIS = "i"  # the pmap axis (brax's _PMAP_AXIS_NAME)
 
 
-def member_runs(run: dict) -> list:
-  """The run of each policy: the run itself for one seed; for several (--seeds) one run per seed, in
-  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own)."""
-  seeds = run.get("seeds") or [run["seed"]]
-  if len(seeds) == 1:
-    return [run]
-  out = pathlib.Path(run["out"])
-  return [dict(run, seed=k, seeds=[k], out=str(out / f"seed{k}"), population=str(out)) for k in seeds]
-
-
-def stack(trees: list):
-  """Pytrees of one layout stacked on a new leading (policy) axis."""
-  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
-
-
-def member(tree, k: int):
-  """Slice k of the leading (policy) axis of a pytree (of arrays or of jax.ShapeDtypeStructs)."""
-  return jax.tree_util.tree_map(
-      lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x[k], tree)
-
-
-def env_overrides(run: dict) -> dict:
-  """env.make overrides of a run: episode length, RL-only prior, controller, reward and MJX solver (runs
-  written before --ctrl / --reward / --mjx-iterations existed give the defaults)."""
-  from mjx_draco import controller  # pylint: disable=import-outside-toplevel
-
-  over = dict(episode_length=run["episode_length"], ctrl_cfg=controller.config_with(run.get("ctrl", {})),
-              solver_iterations=run.get("solver_iterations", 0),
-              solver_ls_iterations=run.get("solver_ls_iterations", 0))
-  over.update(run.get("reward", {}))  # RewardConfig fields (train.ppo --reward)
-  if run.get("residual_law"):
-    over["residual_law"] = tuple(run["residual_law"])
-  if run.get("components"):
-    over["action_components"] = tuple(run["components"])
-  if run.get("cmd_tilt"):
-    over["cmd_tilt"] = float(run["cmd_tilt"])
-  if run["no_mpc"]:
-    over["prior"] = "none"
-  return over
-
-
-class Trainer:
+class PPOLearner:
   """brax PPO pieces with a compiled multi-update epoch: `jax.jit` on one device, `jax.pmap` over
   run["devices"] local devices (envs split evenly, gradients and normaliser statistics averaged).
 
@@ -106,7 +66,7 @@ class Trainer:
     self.n_unrolls = self.bs * self.nmb // self.n_envs  # on every device: envs / devices envs each
     self.envs_local = self.n_envs // max(1, self.n_devices)  # training envs on each device
     msg = tconfig.device_error(self.n_devices, jax.local_device_count(), self.n_envs, self.bs, self.nmb)
-    if msg:  # the CLI checks this first; a Trainer built from Python gets the same message
+    if msg:  # the CLI checks this first; a PPOLearner built from Python gets the same message
       raise ValueError(msg)
     self.steps_per_update = self.bs * self.nmb * self.unroll
     n_updates = -(-run["timesteps"] // self.steps_per_update)
@@ -345,40 +305,7 @@ class NonFiniteGuard:
                        done=jnp.where(bad, 1.0, nst.done), info={**nst.info, "nonfinite": bad.astype(jnp.float32)})
 
 
-def stagger_reset(reset, keys, episode_length: int):
-  """`reset(keys)` of a brax-wrapped env (EpisodeWrapper inside), with each env's step counter set to
-  a draw in [0, episode_length) from its own key: brax's EpisodeWrapper then truncates that env's
-  first episode after episode_length - draw steps (a truncation, so PPO bootstraps its value), and
-  after it the envs reset out of phase. Without it every env starts at step 0 and the ones that
-  survive reset together, so an update of a few steps per env sees one slice of the episode."""
-  state = reset(keys)
-  draw = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 0x57A6), (), 0, episode_length))(keys)
-  return state.replace(info={**state.info, "steps": draw.astype(state.info["steps"].dtype)})
-
-
 def _strip_weak_type(tree):
   """Every leaf a strongly typed array (Python scalars too, e.g. the normaliser's std_eps), so that the
   epoch's inputs have the same types as its outputs: one compile, also after a resume."""
   return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
-
-
-def epoch_metrics(stats: dict) -> dict:
-  """Host-side means over the episodes that ended in an epoch."""
-  s = {k: float(v) for k, v in stats.items()}
-  n = s.pop("episodes")
-  out = {"train/reward_per_step": s.pop("reward_per_step"), "train/episodes": n}
-  for k in list(s):
-    if k.startswith("loss/"):
-      out[f"train/{k}"] = s.pop(k)
-    elif k.startswith("probe/"):
-      out[k] = s.pop(k)
-    elif k.startswith("count/"):  # totals over the epoch
-      out[f"train/{k[len('count/'):]}"] = s.pop(k)
-  if "probe/policy_reward_per_step" in out:
-    out["probe/gain_per_step"] = out["probe/policy_reward_per_step"] - out["probe/zero_reward_per_step"]
-  if n > 0:
-    out["train/episode_reward"] = s.pop("sum_reward") / n
-    out["train/episode_length"] = s.pop("length") / n
-    for k, v in s.items():
-      out[f"episode/{k}" if not k.startswith("reward/") else k] = v / n
-  return out

@@ -197,18 +197,19 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   """PPO end to end (collection + learning) env steps/s of train.ppo's Trainer at n envs (forward, high mode, one
   update of n envs x the default unroll per epoch, the shipped minibatch size), data-parallel over `devices` local
   devices (n / devices envs each). The first epoch is the compile; each timed call is one more epoch."""
-  # train.ppo pulls in brax's PPO and orbax: imported only for this stage.
+  # train.ppo's learner pulls in brax's PPO: imported only for this stage.
+  from train import arguments  # pylint: disable=import-outside-toplevel
   from train import config as tconfig  # pylint: disable=import-outside-toplevel
-  from train import ppo as tppo  # pylint: disable=import-outside-toplevel
+  from train.trainer import PPOLearner  # pylint: disable=import-outside-toplevel
 
   ppo = tconfig.ppo_config().to_dict()
   unroll = ppo["unroll_length"]
   steps = n * unroll * 8 * (repeats + 2)
-  bs, nmb = tppo.adapt_batch(n, unroll, n * unroll * 8, devices)
+  bs, nmb = arguments.adapt_batch(n, unroll, n * unroll * 8, devices)
   ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
   run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
              episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
-  trainer = tppo.Trainer(run, env=su.make_env("high"))
+  trainer = PPOLearner(run, env=su.make_env("high"))
   key = jax.random.PRNGKey(0)
 
   def epoch(carry):  # (training state, env state, epoch count) -> the same after one epoch

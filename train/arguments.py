@@ -1,0 +1,79 @@
+"""Argument resolution shared by train.ppo and train.apg: the action space and controller of a run, --seeds,
+the device and batch checks and --time-limit. Each function reports a bad value through `err(msg)`, the calling
+CLI's one-line error (train.ppo's and train.apg's _err)."""
+
+import jax
+
+from train import config as tconfig
+
+
+def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None, recipe: str = tconfig.DEFAULT_RECIPE):
+  """(residual law as a list (empty: none), action components) from --residual-law / --components, each
+  falling back to `default` (a {'residual_law', 'components'} of texts, e.g. an --init policy's) or else the
+  recipe's for the task (train.config.task_recipe)."""
+  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+
+  fallback = default if default is not None else tconfig.task_recipe(task, recipe)
+  law_text = law_arg if law_arg is not None else fallback["residual_law"]
+  law = []
+  if law_text is not None and law_text.strip().lower() != "none":
+    try:
+      law = env_mod.parse_law(law_text)
+    except ValueError as e:
+      err(f"--residual-law: {e}")
+  comps = list(env_mod.COMPONENTS)
+  comp_text = comp_arg if comp_arg is not None else fallback["components"]
+  if comp_text is not None:
+    comps = [c.strip() for c in comp_text.split(",")]
+    try:
+      env_mod.component_mask(comps)
+    except ValueError as e:
+      err(f"--components: {e}")
+  return law, comps
+
+
+def controller_overrides(task: str, items, err, recipe: str = tconfig.DEFAULT_RECIPE) -> dict:
+  """ControllerConfig overrides of a run: the recipe's for the task (train.config.task_recipe) and then --ctrl's
+  `items`, which win on a name both set."""
+  from mjx_draco import controller  # pylint: disable=import-outside-toplevel  (MJX: not for --help)
+
+  try:
+    return controller.parse_overrides([*tconfig.task_recipe(task, recipe)["ctrl"], *items])
+  except ValueError as e:
+    err(str(e))
+
+
+def parse_seeds(text: str, err) -> list:
+  """--seeds' integers."""
+  try:
+    seeds = [int(v) for v in text.split(",") if v.strip()]
+  except ValueError:
+    err(f"--seeds expects comma-separated integers, got '{text}'")
+  if not seeds or len(set(seeds)) != len(seeds):
+    err(f"--seeds needs distinct integers, got '{text}'")
+  return seeds
+
+
+def check_devices(n_dev: int, envs: int, err, batch_size: int | None = None, num_minibatches: int | None = None):
+  """One-line errors for a device count this host or the batch settings cannot split evenly."""
+  msg = tconfig.device_error(n_dev, jax.local_device_count(), envs, batch_size, num_minibatches, jax.default_backend())
+  if msg:
+    err(msg)
+
+
+def adapt_batch(envs: int, unroll_length: int, timesteps: int, n_dev: int = 1) -> tuple[int, int]:
+  """tconfig.adapt_batch for envs split over n_dev devices: the global choice where its minibatch splits
+  evenly over the devices, else the per-device choice (same global sample targets) times n_dev."""
+  bs, nmb = tconfig.adapt_batch(envs, unroll_length, timesteps)
+  if bs % n_dev:
+    bs, nmb = tconfig.adapt_batch(envs // n_dev, unroll_length, max(1, timesteps // n_dev),
+                                  max(1, tconfig.SAMPLES_PER_UPDATE // n_dev),
+                                  max(1, tconfig.MINIBATCH_SAMPLES // n_dev))
+    bs *= n_dev
+  return bs, nmb
+
+
+def check_time_limit(time_limit, err):
+  """--time-limit: none, or a positive number of seconds."""
+  if time_limit is not None and not time_limit > 0:
+    err(f"--time-limit must be > 0 seconds, got {time_limit:g}")
