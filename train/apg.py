@@ -128,7 +128,6 @@ def _ints(text: str, what: str) -> list:
 
 def resolve(args):
   """Validate the arguments and fill in the defaults; returns a plain dict (what config.json stores)."""
-  from mjx_draco import tasks
 
   out = pathlib.Path(args.out) if args.out else None
   if args.resume:
@@ -141,10 +140,7 @@ def resolve(args):
     if args.seeds is not None:
       _err("--resume continues the run's own seeds; drop --seeds")
     run.update(out=str(out), resume=True)
-    if args.timesteps is not None:
-      if args.timesteps <= 0:
-        _err(f"--timesteps must be > 0, got {args.timesteps}")
-      run["timesteps"] = args.timesteps
+    arguments.resume_timesteps(run, args.timesteps, _err)
     return run
   cpu = jax.default_backend() == "cpu"
   demo = cpu and args.envs is None and args.timesteps is None and args.grad_stats is None
@@ -156,10 +152,7 @@ def resolve(args):
     _err(f"--timesteps must be > 0, got {steps}")
   if envs < 1 or horizon < 1:
     _err(f"--envs and --horizon must be >= 1, got {envs}, {horizon}")
-  if args.task not in tasks.TASKS:
-    _err(f"unknown task '{args.task}'; choose from {', '.join(tasks.TASKS)}")
-  if args.mode not in tasks.MODES:
-    _err(f"unknown mode '{args.mode}'; choose from {', '.join(tasks.MODES)}")
+  arguments.check_task(args.task, args.mode, _err)
   if probe < 0 or args.episode_length < 0 or args.epoch_updates < 0 or args.mjx_ls_iterations < 0:
     _err("--probe-envs, --episode-length, --epoch-updates and --mjx-ls-iterations must be >= 0")
   if args.ckpt_every < 0 or args.critic_iterations < 1 or args.critic_minibatches < 1:
@@ -202,8 +195,8 @@ def resolve(args):
   seeds = arguments.parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]
   if len(seeds) > 1 and grad_stats is not None:
     _err("--seeds trains policies; --grad-stats measures one initial policy (give --seed)")
-  if grad_stats is None and (rf.has_checkpoints(out) or any(rf.has_checkpoints(out / f"seed{k}") for k in seeds)):
-    _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+  if grad_stats is None:
+    arguments.check_fresh(out, seeds, _err)
   make_out(out, _err)
   apg = dict(DEFAULTS, num_envs=envs, horizon=horizon, learning_rate=args.learning_rate,
              critic_learning_rate=args.critic_learning_rate, grad_clip=args.grad_clip, discounting=args.discounting,

@@ -2,9 +2,12 @@
 the device and batch checks and --time-limit. Each function reports a bad value through `err(msg)`, the calling
 CLI's one-line error (train.ppo's and train.apg's _err)."""
 
+import pathlib
+
 import jax
 
 from train import config as tconfig
+from train import run_folder as rf
 
 
 def action_space(task: str, law_arg, comp_arg, err, default: dict | None = None, recipe: str = tconfig.DEFAULT_RECIPE):
@@ -77,3 +80,27 @@ def check_time_limit(time_limit, err):
   """--time-limit: none, or a positive number of seconds."""
   if time_limit is not None and not time_limit > 0:
     err(f"--time-limit must be > 0 seconds, got {time_limit:g}")
+
+
+def check_task(task: str, mode: str, err):
+  """--task and --mode: names mjx_draco.tasks knows."""
+  from mjx_draco import tasks  # pylint: disable=import-outside-toplevel
+
+  if task not in tasks.TASKS:
+    err(f"unknown task '{task}'; choose from {', '.join(tasks.TASKS)}")
+  if mode not in tasks.MODES:
+    err(f"unknown mode '{mode}'; choose from {', '.join(tasks.MODES)}")
+
+
+def resume_timesteps(run: dict, timesteps, err):
+  """--timesteps with --resume: the run's new target (None: it keeps its own)."""
+  if timesteps is not None:
+    if timesteps <= 0:
+      err(f"--timesteps must be > 0, got {timesteps}")
+    run["timesteps"] = timesteps
+
+
+def check_fresh(out: pathlib.Path, seeds: list, err):
+  """A new run's folder holds no run (of one policy, or of any of --seeds' seed<S>/)."""
+  if rf.has_checkpoints(out) or any(rf.has_checkpoints(out / f"seed{k}") for k in seeds):
+    err(f"{out} already holds a run; pass --resume to continue it or choose another --out")

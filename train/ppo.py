@@ -46,9 +46,12 @@ from train.arguments import (
   action_space,
   adapt_batch,
   check_devices,
+  check_fresh,
+  check_task,
   check_time_limit,
   controller_overrides,
   parse_seeds,
+  resume_timesteps,
 )
 from train.envs import make_env
 from train.trainer import PPOLearner
@@ -166,10 +169,7 @@ def resolve(args):
     run["out"] = str(out)  # the folder given now, wherever the run was made
     if not all(rf.has_checkpoints(pathlib.Path(m["out"])) for m in rf.member_runs(run)):
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
-    if args.timesteps is not None:
-      if args.timesteps <= 0:
-        _err(f"--timesteps must be > 0, got {args.timesteps}")
-      run["timesteps"] = args.timesteps
+    resume_timesteps(run, args.timesteps, _err)
     run.setdefault("devices", 1)  # runs written before --devices existed
     if args.devices is not None:  # the checkpoint is un-replicated: any count that splits the batch
       run["devices"] = args.devices
@@ -194,10 +194,7 @@ def resolve(args):
     _err(f"--timesteps must be > 0, got {steps}")
   if envs < 1:
     _err(f"--envs must be >= 1, got {envs}")
-  if args.task not in tasks.TASKS:
-    _err(f"unknown task '{args.task}'; choose from {', '.join(tasks.TASKS)}")
-  if args.mode not in tasks.MODES:
-    _err(f"unknown mode '{args.mode}'; choose from {', '.join(tasks.MODES)}")
+  check_task(args.task, args.mode, _err)
   if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 0 or args.epoch_updates < 0:
     _err("--unroll-length and --updates-per-batch must be >= 1, --ckpt-every and --epoch-updates >= 0")
   if not args.ckpt_seconds > 0:
@@ -244,8 +241,7 @@ def resolve(args):
     _err(str(e))
   if out is None:
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-  if rf.has_checkpoints(out) or any(rf.has_checkpoints(out / f"seed{k}") for k in seeds):
-    _err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+  check_fresh(out, seeds, _err)
   make_out(out, _err)
   ppo = tconfig.ppo_config().to_dict()
   ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
