@@ -128,7 +128,6 @@ def _ints(text: str, what: str) -> list:
 
 def resolve(args):
   """Validate the arguments and fill in the defaults; returns a plain dict (what config.json stores)."""
-
   out = pathlib.Path(args.out) if args.out else None
   if args.resume:
     if out is None or not (out / "config.json").exists() or not (rf.has_checkpoints(out) or _members(out)):
