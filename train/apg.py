@@ -430,7 +430,7 @@ def main(argv=None):
     k_init, key = jax.random.split(jax.random.PRNGKey(run["seed"]))
     init = None if run["init"] == "zero" else shac.init_params(trainer, run["init"][4:], k_init, _err)
     gradients.grad_stats(trainer, trainer.init_state(k_init, init), key, run["grad_stats"], run["grad_batches"],
-                    pathlib.Path(run["out"]))
+                         pathlib.Path(run["out"]))
     return 0
   if run.get("demo"):
     print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
