@@ -97,9 +97,9 @@ def _ppo_run(envs: int, pop: int, out: pathlib.Path, probe: bool) -> dict:
 
 def measure_update(run: dict, repeats: int) -> tuple[dict, object, object]:
   """First epoch and median epoch of train.ppo's trainer for `run`; (record, trainer, training state)."""
-  from train import ppo as tppo  # pylint: disable=import-outside-toplevel
+  from train import trainer as ttrainer  # pylint: disable=import-outside-toplevel
 
-  trainer = tppo.Trainer(run)
+  trainer = ttrainer.PPOLearner(run)
   pop = trainer.pop
   keys = jax.random.split(jax.random.PRNGKey(0), pop)
   key = keys if pop > 1 else keys[0]
@@ -131,7 +131,7 @@ def measure_checkpoint(trainer, ts, env_state, key, folder: pathlib.Path, repeat
   for with_env in (False, True):
     times = []
     for r in range(repeats):
-      mgrs = [run_folder._manager(folder / f"{'env' if with_env else 'noenv'}{r}" / f"seed{i}")  # noqa: SLF001
+      mgrs = [run_folder.manager(folder / f"{'env' if with_env else 'noenv'}{r}" / f"seed{i}")
               for i in range(trainer.pop)]
       host = jax.device_get(ts)
       t0 = time.perf_counter()

@@ -35,7 +35,7 @@ results[stage][batch] (status, compile_s, warmup_s, times_s, median_s, ticks_per
 rl_steps_per_s, sanity counters), ratios[batch] (wbc/physics, full/physics in ticks/s). The file is
 rewritten after every measurement, so a crash keeps what was measured so far.
 
-PPO over several devices (--ppo-devices 1,2,...): train.ppo's Trainer data-parallel over d local devices
+PPO over several devices (--ppo-devices 1,2,...): train.ppo's PPOLearner data-parallel over d local devices
 at a fixed per-device batch, each --batches entry taken as envs per device (d devices: envs = batch x d,
 the update's samples and minibatches grow with d). JSON key ppo_scaling[envs per device][d]: the ppo
 record (devices, envs, rl_steps_per_s = env steps/s of collection + learning, ...) plus efficiency =

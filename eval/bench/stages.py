@@ -194,7 +194,7 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
 
 
 def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
-  """PPO end to end (collection + learning) env steps/s of train.ppo's Trainer at n envs (forward, high mode, one
+  """PPO end to end (collection + learning) env steps/s of train.ppo's PPOLearner at n envs (forward, high mode, one
   update of n envs x the default unroll per epoch, the shipped minibatch size), data-parallel over `devices` local
   devices (n / devices envs each). The first epoch is the compile; each timed call is one more epoch."""
   # train.ppo's learner pulls in brax's PPO: imported only for this stage.
