@@ -26,8 +26,6 @@ same episodes.
 """
 
 import argparse
-import dataclasses
-import json
 import pathlib
 import sys
 import time
@@ -39,10 +37,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from eval import rollout
-from mjx_draco import controller, geometry, tasks
-from mjx_draco import env as env_mod
+from eval.compare_report import markdown, plot, save
+from eval.episode_stats import bootstrap_ci, episode_metrics, frontier, pooled_ci, seed_t_ci, summary, tracking_rms
+from eval.heldout import COMPONENT, LAW, PHYSICS, SPLITS, ZERO, dynamics, episode_seed, make_envs, make_runner
+from eval.heldout import error as _err
 from mjx_draco import policy as pol
+from mjx_draco import tasks
 from mjx_draco.config import glue_negative_lists, make_out
+
+# Where the pieces live: the episodes in eval.heldout, the statistics in eval.episode_stats, the files in
+# eval.compare_report; the names above stay importable from here (tests/test_train.py uses compare.<name>).
+_summary = summary
 
 _GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
 DEFAULT_COMMANDS = {
@@ -54,18 +59,8 @@ DEFAULT_COMMANDS = {
     "lateral": [-0.6, -0.3, 0.3, 0.6],
     "turning": [-1.27, -0.6, 0.6, 1.27],
 }
-COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (default vx)
-SETTLE_S = 1.0  # tracking is measured from this long after the command onset
-SURVIVAL_OK = 0.95
-ZERO = "zero_residual"
 # per episode (episodes.npz)
 EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance", "tracking_bias", "tracking_rms")
-SPLITS = {"select": 10_000, "report": 20_000}  # held-out episode seeds: choose on one, report on the other
-LAW = "law_alone"  # the scripted law a policy was trained on top of (train.ppo --residual-law), without the policy
-
-
-def _err(msg):
-  raise SystemExit(f"eval.compare: error: {msg}")
 
 
 def parse_args(argv=None):
@@ -126,24 +121,6 @@ def policy_paths(specs) -> list:
   return paths
 
 
-PHYSICS = ("trained", "model")
-SOLVER_KEYS = ("solver_iterations", "solver_ls_iterations", "differentiable")
-
-
-def dynamics(env_config: dict, physics: str = "trained") -> dict:
-  """env.make overrides for a policy's exported env config: env.dynamics_overrides, without its MJX solver settings
-  for physics 'model' (the model's own solver) and with the WBC's default kernel for its matrix products (the
-  differentiable env records 'dot', since the Pallas kernel has no reverse-mode rule: the same product)."""
-  over = env_mod.dynamics_overrides(env_config)
-  if physics == "model":
-    over = {k: v for k, v in over.items() if k not in SOLVER_KEYS}
-    c = over.get("ctrl_cfg")
-    if c is not None:
-      kernel = controller.ControllerConfig().wbc_cfg.matvec
-      over["ctrl_cfg"] = dataclasses.replace(c, wbc_cfg=dataclasses.replace(c.wbc_cfg, matvec=kernel))
-  return over
-
-
 def _load(paths, task=None, physics="trained"):
   """The policies; with `task` (eval.compare --task) they may come from several tasks that `task` can stand for."""
   pols = []
@@ -180,201 +157,12 @@ def cross_task_error(trained: str, task: str) -> str | None:
   return None
 
 
-def _hold(env, state, cmd, t_on):
-  """Zero command until t_on (inf: never), then `cmd` (3,) for the rest of the episode; no command changes."""
-  spec = dict(state.info["spec"], lo=cmd, hi=cmd, levels=jnp.int32(0), gap=jnp.full(2, jnp.inf, jnp.float32))
-  delayed = t_on > 0.0
-  info = dict(state.info, spec=spec, cmd=jnp.where(delayed, 0.0, cmd), cmd_t=jnp.where(delayed, t_on, jnp.inf))
-  obs = env.observation(env.measure(env.model(info["pitch"]), state.pipeline_state, info["ctrl"], info["cmd"]))
-  return state.replace(info=info, obs=obs)
-
-
 def parse_commands(text: str) -> list[float]:
   """--commands '0.3,0.6' -> [0.3, 0.6]; ValueError naming the flag on anything else."""
   try:
     return [float(v) for v in text.split(",")]
   except ValueError:
     raise ValueError(f"--commands expects comma-separated numbers, got '{text}'") from None
-
-
-def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False, prepare=None, after=None):
-  """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
-  zero residual (the MPC alone) or -2 for the env's scripted law alone) -> per-step records (B, n_steps) and
-  per-episode draws. act(params, obs) -> action. With `terms`, the records also hold every reward term
-  (`reward/<term>`, zero after a fall) and the action taken (`action`).
-
-  An experiment's own episode (eval.pushes, eval.slopes) comes through two hooks, and the jitted function then takes
-  a fifth argument, knobs (B, K) float32, one row per episode: prepare(state, key, knob) -> state, after the reset
-  (and --pushes' schedule) and before the command is held (e.g. another floor); after(prev, next, knob) -> (next,
-  extra records), after every env step (e.g. the next push of a schedule)."""
-  lay = env.obs_layout
-  i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
-  idx = env.idx
-
-  def one(params, key, cmd, which, knob=None):
-    k_reset, k_on = jax.random.split(key)
-    st = env.reset(k_reset)
-    if pushes:
-      spec = dict(st.info["spec"], push=jnp.float32(1.0))
-      st = st.replace(info=dict(st.info, spec=spec, **env._draw_push(jax.random.fold_in(key, 7),
-                                                                     jnp.float32(env.ctrl.cfg.balance_time), spec)))
-    if prepare is not None:
-      st = prepare(st, jax.random.fold_in(key, 11), knob)
-    onset = st.info["spec"]["onset"]
-    t_on = jax.random.uniform(k_on, (), jnp.float32, onset[0], onset[1])
-    st = _hold(env, st, cmd, t_on)
-    st = env.with_law(st, which != -1)  # the zero residual is the MPC alone: a policy's scripted law is off too
-    mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
-
-    def body(carry, _):
-      st, alive = carry
-      a = jnp.where(which >= 0, act(mine, st.obs), 0.0)
-      nxt = env.step(st, a)
-      extra = {}
-      if after is not None:
-        nxt, extra = after(st, nxt, knob)
-      d = nxt.pipeline_state
-      alive_new = alive & (nxt.done == 0)
-      rec = dict(r=jnp.where(alive, nxt.reward, 0.0), alive=alive_new, switch=nxt.metrics["switch"] > 0,
-                 lx=nxt.obs[i_lx], ly=nxt.obs[i_ly], yaw=geometry.heading(d.site_xmat[idx.torso_site].reshape(3, 3)),
-                 t=d.time)
-      if terms:
-        rec.update({k: jnp.where(alive, v, 0.0) for k, v in nxt.metrics.items() if k.startswith("reward/")})
-        rec["action"] = a
-      rec.update(extra)
-      return (nxt, alive_new), rec
-
-    _, rec = jax.lax.scan(body, (st, jnp.array(True)), None, length=n_steps)
-    return rec, dict(stance=st.info["ctrl"].stance, t_on=t_on)
-
-  if prepare is None and after is None:
-    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
-  return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0)))
-
-
-def episode_metrics(rec, draws, cmds, comp: int, mzh: float, signed: bool = False):
-  """Per episode: return, survived, tracking error (as the command defines it; NaN without enough switches):
-  |measured - command|, or with `signed` measured - command (negative: slower than commanded)."""
-  r = np.asarray(rec["r"]).sum(1)
-  alive = np.asarray(rec["alive"])
-  survived = alive[:, -1]
-  t = np.asarray(rec["t"])
-  t_on = np.asarray(draws["t_on"])
-  err = np.full(len(r), np.nan)
-  for e in range(len(r)):
-    win = alive[e] & (t[e] >= t_on[e] + SETTLE_S)
-    if comp == 2:
-      if win.sum() < 2:
-        continue
-      meas = rollout.mean_rate(t[e][win], np.unwrap(np.asarray(rec["yaw"][e])[win]))
-    else:
-      at = win & np.asarray(rec["switch"][e])
-      if comp == 1:  # L_x alternates +-main about the offset: an even number of switches
-        lx = np.asarray(rec["lx"][e])[at]
-        lx = lx[:len(lx) // 2 * 2]
-        if len(lx) < 2:
-          continue
-        meas = -lx.mean() / mzh
-      else:
-        ly = np.asarray(rec["ly"][e])[at]
-        if len(ly) < 2:
-          continue
-        meas = ly.mean() / mzh
-    err[e] = meas - float(cmds[e, comp])
-  return r, survived.astype(bool), (err if signed else np.abs(err))
-
-
-def tracking_rms(rec, draws, cmds, comp: int, mzh: float):
-  """Per episode: the RMS over its footsteps of (end-of-step speed - command), over the switches from SETTLE_S after
-  the onset until a fall (forward: L_y / (m z_H) at each switch; lateral: -L_x / (m z_H) averaged over each pair of
-  switches, since L_x alternates +-main about the offset). An oscillating gait shows here and not in the bias. NaN
-  with fewer than 2 values, and for the turning task (its command is a rate over the episode)."""
-  out = np.full(len(cmds), np.nan)
-  if comp == 2:
-    return out
-  alive, t, t_on = np.asarray(rec["alive"]), np.asarray(rec["t"]), np.asarray(draws["t_on"])
-  sw, val = np.asarray(rec["switch"]), np.asarray(rec["lx" if comp == 1 else "ly"])
-  for e in range(len(out)):
-    v = val[e][alive[e] & (t[e] >= t_on[e] + SETTLE_S) & sw[e]] / mzh
-    if comp == 1:
-      v = -v[:len(v) // 2 * 2].reshape(-1, 2).mean(1)
-    if len(v) >= 2:
-      out[e] = float(np.sqrt(np.mean((v - float(cmds[e, comp])) ** 2)))
-  return out
-
-
-def seed_t_ci(diffs) -> tuple:
-  """(mean, lo, hi): the mean over seeds of per-seed mean differences and its 95 % Student-t interval over the seed
-  means (k - 1 degrees of freedom), which, unlike a bootstrap of k seeds, can reach beyond the seeds' range.
-  diffs: (seeds, episodes). NaN bounds with one seed."""
-  from scipy import stats  # pylint: disable=import-outside-toplevel
-
-  m = np.asarray(diffs, np.float64).mean(1)
-  if len(m) < 2:
-    return float(m.mean()), float("nan"), float("nan")
-  half = stats.t.ppf(0.975, len(m) - 1) * m.std(ddof=1) / np.sqrt(len(m))
-  return float(m.mean()), float(m.mean() - half), float(m.mean() + half)
-
-
-def bootstrap_ci(x, n_boot: int, rng) -> tuple:
-  """(mean, lo, hi): the mean of x and its 95 % percentile-bootstrap interval."""
-  x = np.asarray(x, np.float64)
-  if len(x) == 0:
-    return (float("nan"),) * 3
-  means = x[rng.integers(0, len(x), (n_boot, len(x)))].mean(1)
-  return float(x.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
-def pooled_ci(diffs, n_boot: int, rng, strata: int = 1) -> tuple:
-  """(mean, lo, hi) of the mean over seeds of per-seed mean differences, resampling seeds and then episodes
-  within each drawn seed; with `strata` > 1 the episodes are that many equal consecutive blocks (the commands,
-  command-major) and each is resampled within its block, so every resample keeps the grid's commands.
-  diffs: (seeds, episodes)."""
-  d = np.asarray(diffs, np.float64)
-  k, n = d.shape
-  s = rng.integers(0, k, (n_boot, k))
-  if strata > 1 and n % strata == 0:
-    w = n // strata
-    e = (rng.integers(0, w, (n_boot, k, strata, w)) + w * np.arange(strata)[:, None]).reshape(n_boot, k, n)
-  else:
-    e = rng.integers(0, n, (n_boot, k, n))
-  means = d[s[..., None], e].mean((1, 2))
-  return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
-def frontier(values, survival) -> dict:
-  """The largest forward (> 0) and backward (< 0) |command| up to which every grid command, 0 included,
-  survives >= SURVIVAL_OK (None: already the smallest one, or 0, does not)."""
-  surv = dict(zip(values, survival))
-  out = {}
-  for name, sign in (("forward", 1), ("backward", -1)):
-    best = None
-    if surv.get(0.0, 1.0) >= SURVIVAL_OK:
-      for v in sorted((v for v in values if sign * v > 0), key=abs):
-        if surv[v] < SURVIVAL_OK:
-          break
-        best = abs(v)
-    out[name] = best
-  return out
-
-
-def _summary(r, surv, err, stance, n_boot, rng, bias=None, rms=None) -> dict:
-  """One run at one command; `bias`: the signed tracking errors (measured - command), whose mean tells a slow
-  policy from a fast one (the error alone does not)."""
-  m, lo, hi = bootstrap_ci(r, n_boot, rng)
-  fin = np.isfinite(err)
-  out = dict(mean_return=m, return_ci=[lo, hi], survival=float(surv.mean()),
-             tracking_error=float(err[fin].mean()) if fin.any() else None, episodes=int(len(r)))
-  if bias is not None:
-    out["tracking_bias"] = float(bias[fin].mean()) if fin.any() else None
-  if rms is not None:
-    ok = np.isfinite(rms)
-    out["tracking_rms"] = float(np.sqrt(np.mean(rms[ok] ** 2))) if ok.any() else None
-  for name, sign in (("right", 1.0), ("left", -1.0)):
-    sel = stance == sign
-    if sel.any():
-      out[f"survival_{name}_stance"] = float(surv[sel].mean())
-  return out
 
 
 def compare(args):
@@ -398,26 +186,6 @@ def compare(args):
     res["residual_law"] = list(env.cfg.residual_law)
   return dict(policies=[str(p) for p in paths], **res, physics=args.physics, trained_tasks=[p.task for p in pols],
               trained_env_steps=[p.meta.get("extra", {}).get("env_steps") for p in pols])
-
-
-def make_envs(p0, task: str, physics: str, episode_length: int, err=_err):
-  """(env, base_env) to evaluate policy p0 (a pol.Policy) on `task`: the env with the controller (and solver) it was
-  trained with, and the MPC-prior env of the zero residual (the same env unless p0 is an RL-only policy)."""
-  over = dict(episode_length=episode_length) if episode_length else {}
-  over.update(dynamics(p0.env_config, physics))
-  try:
-    env = env_mod.make(task, mode=p0.mode, **over)
-    p0.check_env(env.obs_layout, mode=env.cfg.mode)
-  except (ValueError, NotImplementedError) as e:
-    err(str(e))
-  base_env = env if env.task.prior == "mpc" else env_mod.make("forward" if task == "no-mpc" else task, mode=p0.mode,
-                                                               prior="mpc", **over)
-  return env, base_env
-
-
-def episode_seed(args) -> int:
-  """The held-out episodes' seed: --seed if given, else the --split's."""
-  return args.seed if args.seed is not None else SPLITS[args.split]
 
 
 def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pushes: bool, n_boot: int,
@@ -467,7 +235,7 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
     row = dict(command=v)
     for j, name in names.items():
       r, surv, err, stance, bias, rms = (x[sl] for x in per[j])
-      row[name] = _summary(r, surv, err, stance, n_boot, rng, bias, rms)
+      row[name] = summary(r, surv, err, stance, n_boot, rng, bias, rms)
       for key, ref in paired(j):
         m, lo, hi = bootstrap_ci(r - per[ref][0][sl], n_boot, rng)
         row[name][key] = dict(mean=m, ci=[lo, hi])
@@ -500,17 +268,6 @@ def evaluate(env, base_env, params, names, values, episodes: int, seed: int, pus
               per_episode=dict(per_episode, command=cmds[:, comp]))
 
 
-def save(out: pathlib.Path, res: dict, stem: str = "compare") -> None:
-  """Writes <stem>.json (res without its per-episode arrays) and episodes.npz (each run's per-episode return,
-  survival, tracking error and initial stance, command-major as res['rows'], under '<run>/<field>', and the
-  episodes' commands under 'command'), which eval.recipes pairs across evaluations."""
-  per = res.pop("per_episode")
-  flat = {"command": np.asarray(per.pop("command"))}
-  flat.update({f"{name}/{k}": np.asarray(v) for name, d in per.items() for k, v in d.items()})
-  np.savez(out / "episodes.npz", **flat)
-  (out / f"{stem}.json").write_text(json.dumps(res, indent=1) + "\n")
-
-
 def _name(p, path, i: int, n: int) -> str:
   """seed<S> for a policy of a --seeds run folder, else "policy" (one) or "policy<i>" (several)."""
   run = p.meta.get("extra", {}).get("run") or ""
@@ -528,143 +285,6 @@ def policy_names(pols, paths) -> list[str]:
   if len(set(names)) < n:
     names = [f"policy{i}" for i in range(n)]
   return names
-
-
-def fmt_ci(d) -> str:
-  """{"mean": m, "ci": [lo, hi]} -> '+1.2 [+0.3, +2.0]' (compare.json's and recipes.json's differences)."""
-  return f"{d['mean']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}]"
-
-
-def fmt_frontier(d) -> str:
-  """A survival frontier {"forward": v, "backward": v} -> 'forward 0.9, backward 0.9' ('–' where none survives)."""
-  return (f"forward {d['forward'] if d['forward'] is not None else '–'}, backward "
-          f"{d['backward'] if d['backward'] is not None else '–'}")
-
-
-def markdown(res, noun: tuple = ("policy", "policies")) -> str:
-  c, names = res["component"], res["names"]
-  pooled = len(names) > 1 and noun[0] == "policy"  # seeds of one recipe
-  law = LAW in res["overall"]  # the policies' scripted law alone ran too
-  cols = ([LAW] if law else []) + names
-  f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
-
-  def trk(d):  # the tracking error, and its signed mean where the evaluation has it
-    b = d.get("tracking_bias")
-    return f(d["tracking_error"]) + ("" if b is None else f" ({b:+.3f})")
-
-  ci = fmt_ci
-  trained = ", ".join(dict.fromkeys(res.get("trained_tasks", [res["task"]])))
-  on = res["task"] if trained == res["task"] else f"{res['task']} (trained on {trained})"
-  lines = [f"{len(names)} {noun[len(names) > 1]} ({', '.join(names)}; task {on}, mode "
-           f"{res['mode']}) vs the zero residual, {res['episodes_per_command']} distinct held-out episodes of "
-           f"{res['episode_length']} steps per command (seed {res['seed']}{', with pushes' if res['pushes'] else ''}). "
-           f"Return difference: policy - zero residual, mean [bootstrap 95 % CI]"
-           f"{'; seeds pooled (seeds, then episodes resampled)' if pooled else ''}. Tracking error: "
-           f"|measured - command| [{res['unit']}] as the command is defined, from {SETTLE_S:.0f} s after the onset, "
-           f"in brackets the mean of measured - command (negative: slower than commanded)."
-           + (f" The policies act on top of the scripted law {','.join(f'{x:g}' for x in res['residual_law'])} "
-              f"(K,B[,A[,V]], train.ppo --residual-law); {LAW} is that law without a policy, and 'vs law' the "
-              f"paired difference policy - law." if law else ""),
-           "",
-           f"| {c} | zero-res. return | zero-res. survival | zero-res. track err | "
-           + " | ".join(f"{n} return diff | {n} survival | {n} track err" for n in cols)
-           + (" | seeds: return diff" if pooled else "") + (" | seeds: vs law" if law else "") + " |",
-           "|---" * (4 + 3 * len(cols) + pooled + law) + "|"]
-  for r in res["rows"]:
-    z = r[ZERO]
-    cells = [f"{r['command']:+.2f}", f"{z['mean_return']:.1f}", f"{z['survival']:.2f}", trk(z)]
-    for n in cols:
-      a = r[n]
-      cells += [ci(a["diff_vs_zero"]), f"{a['survival']:.2f}", trk(a)]
-    if pooled:
-      cells.append(ci(r["seeds"]["diff_vs_zero"]))
-    if law:
-      cells.append(ci(r["seeds"]["diff_vs_law"]))
-    lines.append("| " + " | ".join(cells) + " |")
-  o = res["overall"]
-  fr = fmt_frontier
-  lines += ["", f"All commands: zero residual mean return {o[ZERO]['mean_return']:.1f}, survival "
-            f"{o[ZERO]['survival']:.2f}, survival frontier ({SURVIVAL_OK:.0%}) {fr(o[ZERO]['frontier'])}."]
-  for n in cols:
-    vs_law = f", vs law {ci(o[n]['diff_vs_law'])}" if "diff_vs_law" in o[n] else ""
-    lines.append(f"{n}: mean return {o[n]['mean_return']:.1f}, difference {ci(o[n]['diff_vs_zero'])}{vs_law}, "
-                 f"survival {o[n]['survival']:.2f}, frontier {fr(o[n]['frontier'])}.")
-  if pooled or law:
-    vs_law = f", vs law {ci(o['seeds']['diff_vs_law'])}" if law else ""
-    lines.append(f"Seeds pooled: difference {ci(o['seeds']['diff_vs_zero'])}{vs_law}.")
-  split = [f"{n} at {r['command']:+.2f}: right stance {r[n]['survival_right_stance']:.2f}, left "
-           f"{r[n]['survival_left_stance']:.2f}" for r in res["rows"] for n in [ZERO] + cols
-           if "survival_right_stance" in r[n] and "survival_left_stance" in r[n]
-           and abs(r[n]["survival_right_stance"] - r[n]["survival_left_stance"]) >= 0.25]
-  if split:
-    lines += ["", f"Survival that depends on the initial stance (a difference of 0.25 or more): {'; '.join(split)}."]
-  if pooled and all("t_ci" in r["seeds"]["diff_vs_zero"] for r in res["rows"]):
-    lines += ["", seeds_table(res)]
-  return "\n".join(lines) + "\n"
-
-
-def seeds_table(res) -> str:
-  """The seeds of one recipe against the MPC alone, per command: the pooled difference with its bootstrap CI and the
-  t interval over the seed means, as a share of the MPC's return, and the worst seed's survival, |tracking bias| and
-  tracking RMS (end-of-step speed against the command)."""
-  names, u = res["names"], res["unit"]
-  f = lambda x: "–" if x is None else f"{x:.3f}"  # noqa: E731
-
-  def worst(r, k, fn):  # over the seeds that have the value (None: none has)
-    vals = [r[n][k] for n in names if r[n].get(k) is not None]
-    return fn(vals) if vals else None
-  lines = [f"{len(names)} seeds against the MPC alone: the pooled difference [bootstrap 95 % CI] and [95 % t interval "
-           f"over the {len(names)} seed means], that as a share of the MPC's return, and the worst seed's survival, "
-           f"|tracking bias| and tracking RMS [{u}] (the end-of-step speed at each footstep against the command).", "",
-           "| command | MPC return | MPC survival | MPC bias, RMS | seeds: difference | t interval | share of MPC "
-           "return | survival (worst seed) | bias, abs (worst seed) | RMS (worst seed) |", "|---" * 10 + "|"]
-  for r in res["rows"]:
-    z, d = r[ZERO], r["seeds"]["diff_vs_zero"]
-    b = worst(r, "tracking_bias", lambda v: max(abs(x) for x in v))
-    zb = "–" if z.get("tracking_bias") is None else f"{z['tracking_bias']:+.3f}"
-    lines.append(f"| {r['command']:+.2f} | {z['mean_return']:.1f} | {z['survival']:.2f} | {zb}, "
-                 f"{f(z.get('tracking_rms'))} | {fmt_ci(d)} | [{d['t_ci'][0]:+.1f}, {d['t_ci'][1]:+.1f}] | "
-                 f"{100 * d['mean'] / z['mean_return']:+.1f} % | {worst(r, 'survival', min):.2f} | {f(b)} | "
-                 f"{f(worst(r, 'tracking_rms', max))} |")
-  o = res["overall"]["seeds"]["diff_vs_zero"]
-  if "t_ci" in o:
-    lines += ["", f"All commands, seeds pooled: {fmt_ci(o)} (episodes resampled within each command), t interval over "
-              f"the seed means [{o['t_ci'][0]:+.1f}, {o['t_ci'][1]:+.1f}]."]
-  return "\n".join(lines)
-
-
-def plot(res, path, label: str = "MPC+RL"):
-  # matplotlib only here (a slow import, and its backend must be chosen before pyplot is imported)
-  import matplotlib
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-
-  x = np.array([r["command"] for r in res["rows"]])
-  fig, ax = plt.subplots(1, 3, figsize=(15, 4))
-  styles = [(ZERO, dict(color="k", lw=2, label="zero residual (MPC)"))]
-  if LAW in res["overall"]:
-    styles.append((LAW, dict(color="grey", lw=2, label="MPC + scripted law (no policy)")))
-  styles += [(n, dict(color=f"C{i}", label=f"{label} {n}")) for i, n in enumerate(res["names"])]
-  for k, (name, style) in enumerate(styles):
-    ret = np.array([r[name]["mean_return"] for r in res["rows"]])
-    lo = np.array([r[name]["return_ci"][0] for r in res["rows"]])
-    hi = np.array([r[name]["return_ci"][1] for r in res["rows"]])
-    ax[0].plot(x, [r[name]["survival"] for r in res["rows"]], "o-", ms=3, **style)
-    ax[1].errorbar(x + 0.006 * k, ret, yerr=[ret - lo, hi - ret], fmt="o-", ms=3, capsize=2, **style)
-    ax[2].plot(x, [np.nan if r[name]["tracking_error"] is None else r[name]["tracking_error"] for r in res["rows"]],
-               "o-", ms=3, **style)
-  ax[0].axhline(SURVIVAL_OK, color="grey", ls=":", lw=1)
-  for a, lab in zip(ax, ("survival", "mean episode return (95 % CI)", f"tracking error [{res['unit']}]")):
-    a.set_xlabel(f"command {res['component']} [{res['unit']}]")
-    a.set_ylabel(lab)
-    a.grid(alpha=0.3)
-  ax[0].legend(fontsize=8)
-  fig.suptitle(f"{res['task']} ({res['mode']}): {res['episodes_per_command']} distinct held-out episodes per command",
-               fontsize=10)
-  fig.tight_layout()
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
 
 
 def main(argv=None):

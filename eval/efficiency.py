@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from eval import compare
+from eval import episode_stats
 from mjx_draco.config import make_out
 
 
@@ -58,7 +58,7 @@ def curve(select: dict, metrics: list) -> dict:
   rows = []
   for st in steps:
     x = np.asarray(by_steps[st], np.float64)[:, None]
-    m, lo, hi = compare.seed_t_ci(x)
+    m, lo, hi = episode_stats.seed_t_ci(x)
     rows.append(dict(env_steps=st, wall_s=wall_at(metrics, st), mean_return=m, ci=[lo, hi]))
   mpc = select["zero_residual"]["mean_return"]
   reach = next((r for r in rows if r["mean_return"] >= mpc), None)

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from eval import compare, protocols
+from eval import episode_stats, heldout, protocols
 
 TOL = 0.1  # m/s
 GRID = ",".join(f"{s * v / 10:g}" for s in (1, -1) for v in range(1, 11))
@@ -44,14 +44,15 @@ def parse_args(argv=None):
 
 def tracked(survival, bias, rms, tol: float = TOL) -> bool:
   """One command: survival >= 95 % and |bias|, RMS both within tol (a None bias or RMS: not tracked)."""
-  return survival >= compare.SURVIVAL_OK and bias is not None and rms is not None and abs(bias) <= tol and rms <= tol
+  return (survival >= episode_stats.SURVIVAL_OK and bias is not None and rms is not None and abs(bias) <= tol
+          and rms <= tol)
 
 
 def lateral_frontier(values, survival, bias, rms, tol: float = TOL) -> dict:
   """{"left": largest v_y > 0, "right": largest |v_y|, v_y < 0} up to which every grid command that way is tracked
   (None: not even the smallest)."""
   ok = [1.0 if tracked(s, b, r, tol) else 0.0 for s, b, r in zip(survival, bias, rms)]
-  f = compare.frontier(list(values), ok)
+  f = episode_stats.frontier(list(values), ok)
   return dict(left=f["forward"], right=f["backward"])
 
 
@@ -87,15 +88,15 @@ def run(args) -> dict:
   env, values, n = runs.env, args.values, args.episodes
   cmds = np.zeros((len(values) * n, 3), np.float32)
   cmds[:, 1] = np.repeat(values, n)
-  runner = compare.make_runner(env, env.episode_length, False, runs.act)
+  runner = heldout.make_runner(env, env.episode_length, False, runs.act)
   res = runs.run(runner, protocols.keys_for(args, len(cmds)), cmds, what="eval.lateral")
   mzh = float(env.ap.mzh)
   eps = {}
   for name, (rec, draws) in res.items():
-    _, surv, bias = compare.episode_metrics(rec, draws, cmds, 1, mzh, signed=True)
-    rms = compare.tracking_rms(rec, draws, cmds, 1, mzh)
+    _, surv, bias = episode_stats.episode_metrics(rec, draws, cmds, 1, mzh, signed=True)
+    rms = episode_stats.tracking_rms(rec, draws, cmds, 1, mzh)
     eps[name] = np.stack([surv.astype(float), bias, rms], -1).reshape(len(values), n, 3)
-  rng = np.random.default_rng(compare.episode_seed(args))
+  rng = np.random.default_rng(heldout.episode_seed(args))
   out = summarize(values, eps, args.tol, args.bootstrap, rng)
   seeds = {side: protocols.across_seeds([out[k]["frontier"][side] for k in runs.names]) for side in ("left", "right")}
   return dict(protocols.meta(args, runs, "lateral"), commands=values, tol=args.tol, paper=PAPER, runs=out,
@@ -107,7 +108,7 @@ def markdown(res: dict) -> str:
   names = [protocols.ZERO] + res["names"]
   lines = [f"Lateral commands, {res['episodes']} episodes of {res['seconds']:g} s each ({res['mode']} frequency, "
            f"{res['split']} split, seed {res['seed']}). Cell: survival, bias, RMS of the end-of-step lateral speed "
-           f"[m/s]; tracked (✓): survival ≥ {compare.SURVIVAL_OK:.0%}, |bias| and RMS ≤ {res['tol']:g}.", "",
+           f"[m/s]; tracked (✓): survival ≥ {episode_stats.SURVIVAL_OK:.0%}, |bias| and RMS ≤ {res['tol']:g}.", "",
            "| v_y | " + " | ".join(protocols.label(n) for n in names) + " |", "|---" * (1 + len(names)) + "|"]
   for c, v in enumerate(res["commands"]):
     cells = []
@@ -141,7 +142,7 @@ def plot(res: dict, path) -> None:
     for a, k in zip(ax, ("survival", "bias", "rms")):
       y = np.array([np.nan if row[k] is None else row[k] for row in r["rows"]])
       a.plot(x[o], y[o], "o-", ms=3, label=protocols.label(name), **style)
-  ax[0].axhline(compare.SURVIVAL_OK, color="grey", ls=":")
+  ax[0].axhline(episode_stats.SURVIVAL_OK, color="grey", ls=":")
   for a, signs in zip(ax[1:], ((-1, 1), (1,))):  # the tracked band: |bias| and RMS <= tol
     for s in signs:
       a.axhline(s * res["tol"], color="grey", ls=":")

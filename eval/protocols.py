@@ -1,8 +1,9 @@
 """What the paper's Section V experiments share (eval.lateral, eval.turning, eval.pushes, eval.slopes): the command
 line (--policy / --mpc-only, --split, --episodes, --out), the envs and policies, one batched run of the MPC alone and
-every policy on the same held-out episodes (eval.compare's runner), the statistics and the files written.
+every policy on the same held-out episodes (eval.compare's runner, in eval.heldout), the statistics and the files
+written.
 
-Every experiment runs the zero residual (the MPC alone, `compare.ZERO`) and each policy of --policy (one file, or
+Every experiment runs the zero residual (the MPC alone, `eval.heldout.ZERO`) and each policy of --policy (one file, or
 every seed of a run folder, as eval.compare) in one jitted program on the same episodes (the same keys: each its own
 initial stance, perturbed start and command onset, from --split's seed). With --mpc-only there is no policy: the MPC
 alone of --mode runs by itself (what the experiments measure before any policy of theirs is trained).
@@ -20,13 +21,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eval import compare
+from eval import compare, episode_stats, heldout
 from mjx_draco import env as env_mod
 from mjx_draco import policy as pol
 from mjx_draco import tasks
 from mjx_draco.config import glue_negative_lists, make_out
 
-ZERO = compare.ZERO
+ZERO = heldout.ZERO
 
 
 def add_args(p, episodes: int, seconds: float | None):
@@ -38,7 +39,7 @@ def add_args(p, episodes: int, seconds: float | None):
   p.add_argument("--episodes", type=int, default=episodes, help=f"distinct episodes per case (default {episodes})")
   if seconds is not None:
     p.add_argument("--seconds", type=float, default=seconds, help=f"episode length [s] (default {seconds:g})")
-  p.add_argument("--split", choices=tuple(compare.SPLITS), default="select",
+  p.add_argument("--split", choices=tuple(heldout.SPLITS), default="select",
                  help="held-out episodes: select (to choose on) or report (the numbers reported; default select)")
   p.add_argument("--seed", type=int, default=None, help="held-out seed, in place of --split's")
   p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the CIs (default 1000)")
@@ -95,8 +96,8 @@ class Runs:
     why = compare.cross_task_error(pols[0].task, task)
     if why:
       err(why)
-    env, _ = compare.make_envs(pols[0], task, "trained", 0, err)
-    self.env, base = compare.make_envs(pols[0], task, "trained", steps_for(env, args.seconds), err)
+    env, _ = heldout.make_envs(pols[0], task, "trained", 0, err)
+    self.env, base = heldout.make_envs(pols[0], task, "trained", steps_for(env, args.seconds), err)
     if base is not self.env:
       err("these experiments compare residual policies with the MPC alone; an RL-only policy has no zero residual")
     self.params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
@@ -104,8 +105,8 @@ class Runs:
     self.act = pol.jax_apply
 
   def run(self, runner, keys, cmds, knobs=None, what: str = "eval") -> dict:
-    """Every run (the MPC alone, then each policy) on the same episodes in one call of `runner` (compare.make_runner);
-    {run name: (records, draws)}, host arrays."""
+    """Every run (the MPC alone, then each policy) on the same episodes in one call of `runner`
+    (eval.heldout.make_runner); {run name: (records, draws)}, host arrays."""
     js = [-1] + list(range(len(self.names)))
     B = len(keys)
     which = jnp.asarray(np.repeat(np.asarray(js, np.int32), B))
@@ -127,7 +128,7 @@ class Runs:
 
 
 def keys_for(args, n: int):
-  return jax.random.split(jax.random.PRNGKey(compare.episode_seed(args)), n)
+  return jax.random.split(jax.random.PRNGKey(heldout.episode_seed(args)), n)
 
 
 def mean_ci(x, n_boot: int, rng) -> dict:
@@ -136,7 +137,7 @@ def mean_ci(x, n_boot: int, rng) -> dict:
   x = x[np.isfinite(x)]
   if len(x) == 0:
     return dict(mean=None, ci=[None, None], n=0)
-  m, lo, hi = compare.bootstrap_ci(x, n_boot, rng)
+  m, lo, hi = episode_stats.bootstrap_ci(x, n_boot, rng)
   return dict(mean=m, ci=[lo, hi], n=int(len(x)))
 
 
@@ -145,7 +146,7 @@ def across_seeds(values) -> dict | None:
   if not values:
     return None
   v = np.array([0.0 if x is None else x for x in values], np.float64)
-  m, lo, hi = compare.seed_t_ci(v[:, None])
+  m, lo, hi = episode_stats.seed_t_ci(v[:, None])
   return dict(mean=m, t_ci=[None if np.isnan(lo) else lo, None if np.isnan(hi) else hi], seeds=values)
 
 
@@ -162,7 +163,7 @@ def boot_frontier(groups: list, stat, n_boot: int, rng) -> list:
 def meta(args, runs: Runs, experiment: str) -> dict:
   """What every result file records: the experiment, the runs, the episodes, the card and the date."""
   return dict(experiment=experiment, names=runs.names, policies=[str(p) for p in runs.paths],
-              mode=runs.env.cfg.mode, task=runs.env.task.name, split=args.split, seed=compare.episode_seed(args),
+              mode=runs.env.cfg.mode, task=runs.env.task.name, split=args.split, seed=heldout.episode_seed(args),
               episodes=args.episodes, seconds=args.seconds, episode_steps=runs.env.episode_length,
               card=jax.devices()[0].device_kind, date=datetime.date.today().isoformat(),
               command="python -m eval." + experiment + " " + " ".join(sys.argv[1:]))

@@ -23,7 +23,7 @@ import sys
 
 import numpy as np
 
-from eval import compare, protocols
+from eval import episode_stats, heldout, protocols
 
 TYPES = {"short": 0.0175, "medium": 0.1, "long": 1.0}  # s
 GRID = {"short": (150.0, 100.0), "medium": (25.0, 25.0), "long": (10.0, 5.0)}  # N: first level, step
@@ -90,7 +90,7 @@ def topple_force(started, alive, levels) -> tuple:
 def survived_force(levels, survival) -> float | None:
   """Fresh start: the largest force up to which every level of the grid keeps survival >= 95 % (None: not the
   first)."""
-  return compare.frontier(list(levels), list(survival))["forward"]
+  return episode_stats.frontier(list(levels), list(survival))["forward"]
 
 
 def _hooks(env):
@@ -156,7 +156,7 @@ def run_protocol(args, protocol: str) -> tuple:
   cmds = np.zeros((len(knobs), 3), np.float32)
   cmds[:, 0] = args.vx
   prepare, after = _hooks(runs.env)
-  runner = compare.make_runner(runs.env, runs.env.episode_length, False, runs.act, prepare=prepare, after=after)
+  runner = heldout.make_runner(runs.env, runs.env.episode_length, False, runs.act, prepare=prepare, after=after)
   res = runs.run(runner, protocols.keys_for(args, len(knobs)), cmds, knobs, what=f"eval.pushes {protocol}")
   return runs, labels, res
 
@@ -186,7 +186,7 @@ def summarize(args, protocol: str, labels, res, rng) -> dict:
 
 
 def run(args) -> dict:
-  rng = np.random.default_rng(compare.episode_seed(args))
+  rng = np.random.default_rng(heldout.episode_seed(args))
   out, runs = {}, None
   for protocol in args.protocols:
     runs, labels, res = run_protocol(args, protocol)

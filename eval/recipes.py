@@ -25,7 +25,9 @@ import sys
 
 import numpy as np
 
-from eval.compare import LAW, SURVIVAL_OK, ZERO, fmt_ci, fmt_frontier, frontier
+from eval.compare_report import fmt_ci, fmt_frontier
+from eval.episode_stats import SURVIVAL_OK, frontier
+from eval.heldout import LAW, ZERO
 from mjx_draco.config import make_out
 
 MATCH = ("task", "mode", "seed", "episodes_per_command", "episode_length", "pushes", "component")

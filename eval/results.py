@@ -40,7 +40,7 @@ import json
 import pathlib
 import sys
 
-from eval import compare, paper, recipes, steps, terms
+from eval import compare_report, heldout, paper, recipes, steps, terms
 from eval.bench.report import fmt_rate
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -129,7 +129,7 @@ def headline(entry: dict, data) -> str:
     errs = [r[n]["tracking_error"] for r in data["rows"] for n in names if r[n]["tracking_error"] is not None]
     pooled = f" ({len(names)} seeds pooled)" if len(names) > 1 else ""
     worst = min(((r[n]["survival"], r["command"]) for r in data["rows"] for n in names))
-    return (f"{compare.fmt_ci(diff)} vs the MPC alone{pooled}; survival {min(surv):.2f}"
+    return (f"{compare_report.fmt_ci(diff)} vs the MPC alone{pooled}; survival {min(surv):.2f}"
             + (f"-{max(surv):.2f}" if max(surv) > min(surv) else "")
             + (f" (worst: {worst[0]:.2f} at {worst[1]:+.1f})" if worst[0] < min(surv) else "")
             + (f"; tracking error ≤ {max(errs):.3f} {data['unit']}" if errs else ""))
@@ -144,7 +144,7 @@ def headline(entry: dict, data) -> str:
   if kind == "steps":
     summ = data["summary"]
     pol = [summ[n]["survival"] for n in data["names"]]
-    return (f"survival through the profile: MPC alone {summ[compare.ZERO]['survival']:.2f}, policies "
+    return (f"survival through the profile: MPC alone {summ[heldout.ZERO]['survival']:.2f}, policies "
             f"{min(pol):.2f}" + (f"-{max(pol):.2f}" if max(pol) > min(pol) else "")
             + f" ({len(data['names'])} seeds × {data['episodes']} episodes)")
   if kind == "terms":
@@ -157,7 +157,8 @@ def headline(entry: dict, data) -> str:
   if kind == "recipes":
     a, b = data["names"]
     o = data["overall"]
-    return f"{a} − {b}: {compare.fmt_ci(o['diff'])}; survival {a} {o[a]['survival']:.2f}, {b} {o[b]['survival']:.2f}"
+    return (f"{a} − {b}: {compare_report.fmt_ci(o['diff'])}; survival {a} {o[a]['survival']:.2f}, "
+            f"{b} {o[b]['survival']:.2f}")
   if kind == "bench":
     parts = []
     for item in entry["show"]:
@@ -196,7 +197,7 @@ def _section(entry: dict, data, rel: str) -> str:
     lines += [entry["note"], ""]
   lines += ["```"] + entry["commands"] + ["```", ""]
   if kind == "compare":
-    lines.append(compare.markdown(_rows(data, entry.get("rows"))).rstrip("\n"))
+    lines.append(compare_report.markdown(_rows(data, entry.get("rows"))).rstrip("\n"))
   elif kind == "recipes":
     lines.append(recipes.markdown(data).rstrip("\n"))
   elif kind == "terms":

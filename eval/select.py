@@ -24,7 +24,7 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import numpy as np
 
-from eval import compare
+from eval import compare, heldout
 from mjx_draco.config import glue_negative_lists
 from train.run_folder import SNAPSHOTS  # the folder train.ppo writes them to
 
@@ -91,12 +91,12 @@ def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length
   flat = [p for ps in paths for p in ps]
   pols = compare._load(flat)  # one recipe: same task, layout and dynamics, or a one-line error
   p0 = pols[0]
-  env, base_env = compare.make_envs(p0, p0.task, "trained", episode_length, _err)
+  env, base_env = heldout.make_envs(p0, p0.task, "trained", episode_length, _err)
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = [f"{f.name}/{p.stem}" for f, ps in zip(folders, paths) for p in ps]
-  res = compare.evaluate(env, base_env, params, names, values, episodes, compare.SPLITS["select"], False, 200)
+  res = compare.evaluate(env, base_env, params, names, values, episodes, heldout.SPLITS["select"], False, 200)
   per = res["per_episode"]
-  zero = per[compare.ZERO]
+  zero = per[heldout.ZERO]
   out, k = [], 0
   for f, ps in zip(folders, paths):
     rows = []
@@ -108,7 +108,7 @@ def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length
       k += 1
     b = best_index([r["mean_return"] for r in rows])
     out.append(dict(folder=str(f), snapshots=rows, best=b, best_env_steps=rows[b]["env_steps"]))
-  return dict(split="select", seed=compare.SPLITS["select"], commands=list(values), episodes_per_command=episodes,
+  return dict(split="select", seed=heldout.SPLITS["select"], commands=list(values), episodes_per_command=episodes,
               task=res["task"], mode=res["mode"], wall_s=res["wall_s"], members=out,
               zero_residual=dict(mean_return=float(zero["return"].mean()), survival=float(np.mean(zero["survived"]))))
 

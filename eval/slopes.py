@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from eval import compare, protocols
+from eval import episode_stats, heldout, protocols
 
 WAYS = {"uphill": 0.0, "downhill": 180.0, "left": 90.0, "right": -90.0}  # the direction the floor rises towards
 ANGLES = "0,2.5,5,7.5,10,11.5,12.5,15,17.5,20,22.5,25"
@@ -56,9 +56,9 @@ def steepest(angles, survival, bias=None, tol: float = TOL) -> float | None:
   a None bias fails); None when the gentlest does not."""
   ok = [s if bias is None else (s if b is not None and abs(b) <= tol else 0.0)
         for s, b in zip(survival, bias if bias is not None else survival)]
-  best = compare.frontier(list(angles), ok)["forward"]
+  best = episode_stats.frontier(list(angles), ok)["forward"]
   flat = dict(zip(angles, ok)).get(0.0)
-  return 0.0 if best is None and flat is not None and flat >= compare.SURVIVAL_OK else best
+  return 0.0 if best is None and flat is not None and flat >= episode_stats.SURVIVAL_OK else best
 
 
 def tilted(env):
@@ -122,13 +122,13 @@ def run(args) -> dict:
   knobs = np.repeat(np.arange(len(tilts), dtype=np.float32)[:, None], n, 0)
   cmds = np.zeros((len(knobs), 3), np.float32)
   cmds[:, 0] = args.vx
-  runner = compare.make_runner(env, env.episode_length, False, runs.act, prepare=_prepare(env, quats, ks, table))
+  runner = heldout.make_runner(env, env.episode_length, False, runs.act, prepare=_prepare(env, quats, ks, table))
   res = runs.run(runner, protocols.keys_for(args, len(knobs)), cmds, knobs, what="eval.slopes")
-  rng = np.random.default_rng(compare.episode_seed(args))
+  rng = np.random.default_rng(heldout.episode_seed(args))
   out = {}
   for name, (rec, draws) in res.items():
-    _, surv, bias = compare.episode_metrics(rec, draws, cmds, 0, float(env.ap.mzh), signed=True)
-    rms = compare.tracking_rms(rec, draws, cmds, 0, float(env.ap.mzh))
+    _, surv, bias = episode_stats.episode_metrics(rec, draws, cmds, 0, float(env.ap.mzh), signed=True)
+    rms = episode_stats.tracking_rms(rec, draws, cmds, 0, float(env.ap.mzh))
     ways = {}
     for w in args.way_list:
       rows = []
@@ -183,7 +183,7 @@ def plot(res: dict, path) -> None:
       ax[1, j].plot(res["angles"], [np.nan if x["bias"]["mean"] is None else x["bias"]["mean"] for x in rows], "o-",
                     ms=3, **style)
     ax[0, j].set_title(w)
-    ax[0, j].axhline(compare.SURVIVAL_OK, color="grey", ls=":")
+    ax[0, j].axhline(episode_stats.SURVIVAL_OK, color="grey", ls=":")
     ax[1, j].axhline(0.0, color="grey", ls=":")
     ax[0, j].set_ylabel("survival")
     ax[1, j].set_ylabel("speed bias [m/s]")

@@ -23,7 +23,7 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import numpy as np
 
-from eval import compare
+from eval import compare, heldout
 from mjx_draco.config import glue_negative_lists, make_out
 
 BAND = 0.05  # m/s: the tracking tolerance of the forward task's targets
@@ -41,7 +41,7 @@ def parse_args(argv=None):
   p.add_argument("--hold", type=float, default=3.0, help="seconds each command is held (default 3)")
   p.add_argument("--band", type=float, default=BAND, help=f"settling band [m/s] (default {BAND})")
   p.add_argument("--episodes", type=int, default=4, help="distinct episodes (default 4)")
-  p.add_argument("--split", choices=tuple(compare.SPLITS), default="select", help="held-out episodes (default select)")
+  p.add_argument("--split", choices=tuple(heldout.SPLITS), default="select", help="held-out episodes (default select)")
   p.add_argument("--out", required=True)
   args = p.parse_args(glue_negative_lists(argv))
   try:
@@ -89,12 +89,12 @@ def run(args) -> dict:
   paths = compare.policy_paths(args.policy)
   pols = compare._load(paths)
   p0 = pols[0]
-  if compare.COMPONENT.get(p0.task, 0) != 0:
+  if heldout.COMPONENT.get(p0.task, 0) != 0:
     _err(f"eval.steps steps the forward command; {paths[0]} is a policy of task {p0.task}")
   hold, prof = float(args.hold), np.asarray(args.values, np.float32)
-  env, _ = compare.make_envs(p0, p0.task, "trained", 0, _err)
+  env, _ = heldout.make_envs(p0, p0.task, "trained", 0, _err)
   rl_dt = env.dt_plan if env.high else env.ctrl.cfg.t_s  # an RL step lasts at least t_s at low frequency
-  env, base_env = compare.make_envs(p0, p0.task, "trained", int(np.ceil(len(prof) * hold / rl_dt)) + 1, _err)
+  env, base_env = heldout.make_envs(p0, p0.task, "trained", int(np.ceil(len(prof) * hold / rl_dt)) + 1, _err)
   if base_env is not env:
     _err("eval.steps compares residual policies with the MPC alone; an RL-only policy has no zero residual")
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
@@ -110,8 +110,8 @@ def run(args) -> dict:
     cmd_t = jnp.where(k + 1 < L, (k + 1).astype(jnp.float32) * hold, jnp.inf)
     return nxt.replace(info=dict(nxt.info, spec=dict(nxt.info["spec"], lo=c, hi=c), cmd_t=cmd_t)), {}
 
-  runner = compare.make_runner(env, env.episode_length, False, prepare=from_start, after=schedule)
-  keys = jax.random.split(jax.random.PRNGKey(compare.SPLITS[args.split] + 1), args.episodes)
+  runner = heldout.make_runner(env, env.episode_length, False, prepare=from_start, after=schedule)
+  keys = jax.random.split(jax.random.PRNGKey(heldout.SPLITS[args.split] + 1), args.episodes)
   js = [-1] + list(range(len(names)))
   B = len(js) * args.episodes
   which = np.repeat(np.asarray(js, np.int32), args.episodes)
@@ -122,7 +122,7 @@ def run(args) -> dict:
   mzh = float(env.ap.mzh)
   runs = {}
   for q, j in enumerate(js):
-    name = compare.ZERO if j == -1 else names[j]
+    name = heldout.ZERO if j == -1 else names[j]
     eps = []
     for e in range(q * args.episodes, (q + 1) * args.episodes):
       sw = np.asarray(rec["switch"][e])
@@ -156,13 +156,13 @@ def summarize(runs: dict, n_levels: int) -> dict:
 
 def markdown(res: dict) -> str:
   f = lambda x, r: "–" if x is None else f"{x:.2f} ({r:.0%})"  # noqa: E731
-  names = [compare.ZERO] + res["names"]
+  names = [heldout.ZERO] + res["names"]
   lines = [f"Forward command profile {', '.join(f'{v:+.1f}' for v in res['profile'])} m/s, {res['hold']:g} s each, "
            f"{res['episodes']} episodes ({res['split']} split). Rise: 90 % of the step; settle: within "
            f"±{res['band']:g} m/s to the next step; seconds after the step, mean over the episodes that reached it "
            "(in brackets their share).", "",
            "| step | " + " | ".join(f"{n}: rise, settle" for n in names) + " |", "|---" * (1 + len(names)) + "|"]
-  for j, row in enumerate(res["summary"][compare.ZERO]["steps"]):
+  for j, row in enumerate(res["summary"][heldout.ZERO]["steps"]):
     cells = [f"{row['c0']:+.1f} → {row['c1']:+.1f}"]
     for n in names:
       r = res["summary"][n]["steps"][j]
@@ -183,7 +183,7 @@ def plot(res: dict, path: pathlib.Path) -> None:
   tt = np.arange(len(res["profile"]) + 1) * res["hold"]
   ax.step(tt, res["profile"] + res["profile"][-1:], where="post", color="k", lw=1, label="command")
   for name, eps in res["runs"].items():
-    label = "MPC alone" if name == compare.ZERO else name
+    label = "MPC alone" if name == heldout.ZERO else name
     for i, e in enumerate(eps):
       ax.plot(e["t"], e["v"], lw=0.8, alpha=0.6, color=None if i == 0 else ax.lines[-1].get_color(),
               label=label if i == 0 else None)

@@ -18,7 +18,7 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import numpy as np
 
-from eval import compare
+from eval import compare, heldout
 from mjx_draco import tasks
 from mjx_draco.config import glue_negative_lists, make_out
 
@@ -34,7 +34,7 @@ def parse_args(argv=None):
   p.add_argument("--policy", required=True, help="a policy.npz of train.ppo")
   p.add_argument("--commands", default="-0.3,0,0.3", help="comma-separated commands (default %(default)s)")
   p.add_argument("--episodes", type=int, default=4, help="distinct episodes per command (default 4)")
-  p.add_argument("--split", choices=tuple(compare.SPLITS), default="select", help="held-out episodes (default select)")
+  p.add_argument("--split", choices=tuple(heldout.SPLITS), default="select", help="held-out episodes (default select)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's)")
   p.add_argument("--out", required=True)
   args = p.parse_args(glue_negative_lists(argv))
@@ -62,7 +62,7 @@ def summarize(rec, cmd_of_episode, values, names) -> dict:
   """rec: per-step records (B, T) of len(names) + 1 runs (the zero residual last), each len(values) x n episodes,
   command-major. -> per command, per run: every term's mean episode sum, return, survival, residual statistics."""
   terms = [t for t in tasks.TERMS if f"reward/{t}" in rec]
-  runs = list(names) + [compare.ZERO]
+  runs = list(names) + [heldout.ZERO]
   B = len(cmd_of_episode)
   per_run = B // len(runs)
   alive = np.asarray(rec["alive"])
@@ -79,7 +79,7 @@ def summarize(rec, cmd_of_episode, values, names) -> dict:
           terms={t: float(np.asarray(rec[f"reward/{t}"])[sl].sum(1).mean()) for t in terms},
           ret=float(np.asarray(rec["r"])[sl].sum(1).mean()), survival=float(live[:, -1].mean()),
           residual_mean=[float(x) for x in a.mean(0)], residual_rms=[float(x) for x in np.sqrt((a ** 2).mean(0))])
-    z = row["runs"][compare.ZERO]
+    z = row["runs"][heldout.ZERO]
     for name in names:
       r = row["runs"][name]
       r["diff"] = {t: r["terms"][t] - z["terms"][t] for t in terms}
@@ -93,7 +93,7 @@ def markdown(res: dict) -> str:
            f"{res['episodes_per_command']} episodes per command, split {res['split']}).", ""]
   names = res["variants"]
   for row in res["rows"]:
-    z = row["runs"][compare.ZERO]
+    z = row["runs"][heldout.ZERO]
     lines += [f"**command {row['command']:+.2f}** (MPC alone: return {z['ret']:.1f}, survival {z['survival']:.2f})", "",
               "| term | MPC alone | " + " | ".join(f"{n} - MPC" for n in names) + " |",
               "|---|---:|" + "---:|" * len(names)]
@@ -117,7 +117,7 @@ def run(args) -> dict:
   from mjx_draco import policy as pol  # pylint: disable=import-outside-toplevel
 
   p0 = compare._load([pathlib.Path(args.policy)])[0]
-  env, base_env = compare.make_envs(p0, p0.task, "trained", args.episode_length, _err)
+  env, base_env = heldout.make_envs(p0, p0.task, "trained", args.episode_length, _err)
   if base_env is not env:
     _err("eval.terms compares a residual policy with the MPC alone; an RL-only policy has no zero residual")
   comps = env.cfg.action_components
@@ -128,13 +128,13 @@ def run(args) -> dict:
                 mask=jnp.asarray(np.stack([masks[n] for n in names])))
   act = lambda p, obs: pol.jax_apply(p["net"], obs) * p["mask"]  # noqa: E731
   n, values = args.episodes, args.values
-  comp = compare.COMPONENT.get(env.task.name, 0)
+  comp = heldout.COMPONENT.get(env.task.name, 0)
   cmds = np.zeros((len(values) * n, 3), np.float32)
   cmds[:, comp] = np.repeat(values, n)
-  keys = jax.random.split(jax.random.PRNGKey(compare.SPLITS[args.split]), len(values) * n)
+  keys = jax.random.split(jax.random.PRNGKey(heldout.SPLITS[args.split]), len(values) * n)
   runs = len(names) + 1
   which = np.repeat(np.r_[np.arange(len(names)), -1], len(cmds)).astype(np.int32)
-  runner = compare.make_runner(env, env.episode_length, False, act, terms=True)
+  runner = heldout.make_runner(env, env.episode_length, False, act, terms=True)
   rec, _ = runner(params, jnp.tile(keys, (runs, 1)), jnp.asarray(np.tile(cmds, (runs, 1))), jnp.asarray(which))
   rec = jax.device_get(rec)
   res = summarize(rec, np.tile(cmds[:, comp], runs), values, names)

@@ -23,7 +23,7 @@ import sys
 
 import numpy as np
 
-from eval import compare, protocols
+from eval import episode_stats, heldout, protocols
 
 RATE = 1.27
 SWEEP = "0.6,1.0,1.27,1.6,1.9,2.2,2.5,2.8,3.1"
@@ -67,9 +67,9 @@ def turns(t, yaw, alive, sign: float, t_end: float = np.inf) -> tuple:
 def rate_frontier(values, survival, bias, tol: float = TOL) -> dict:
   """{"ccw", "cw"}: the largest |rate| up to which every rate that way keeps survival >= 95 % and |bias| <= tol x
   |rate| (None: not even the smallest)."""
-  ok = [1.0 if s >= compare.SURVIVAL_OK and b is not None and abs(b) <= tol * abs(v) else 0.0
+  ok = [1.0 if s >= episode_stats.SURVIVAL_OK and b is not None and abs(b) <= tol * abs(v) else 0.0
         for v, s, b in zip(values, survival, bias)]
-  f = compare.frontier(list(values), ok)
+  f = episode_stats.frontier(list(values), ok)
   return dict(ccw=f["forward"], cw=f["backward"])
 
 
@@ -80,12 +80,12 @@ def run(args) -> dict:
   values = [s * v for s in (1.0, -1.0) for v in mags]
   cmds = np.zeros((len(values) * n, 3), np.float32)
   cmds[:, 2] = np.repeat(values, n)
-  runner = compare.make_runner(env, env.episode_length, False, runs.act)
+  runner = heldout.make_runner(env, env.episode_length, False, runs.act)
   res = runs.run(runner, protocols.keys_for(args, len(cmds)), cmds, what="eval.turning")
-  rng = np.random.default_rng(compare.episode_seed(args))
+  rng = np.random.default_rng(heldout.episode_seed(args))
   out = {}
   for name, (rec, draws) in res.items():
-    _, surv, err = compare.episode_metrics(rec, draws, cmds, 2, float(env.ap.mzh), signed=True)
+    _, surv, err = episode_stats.episode_metrics(rec, draws, cmds, 2, float(env.ap.mzh), signed=True)
     tn = np.array([turns(rec["t"][e], rec["yaw"][e], rec["alive"][e], np.sign(cmds[e, 2]), args.seconds)
                    for e in range(len(cmds))])
     rows = []
@@ -126,7 +126,7 @@ def markdown(res: dict) -> str:
       cells.append(f"{r['survival']:.2f}; {protocols.fmt(r['turns'])}; {err}")
     lines.append(f"| {v:+.2f} | " + " | ".join(cells) + " |")
   lines += ["", f"At ±{res['rate']:g} rad/s (paper: MPC+RL {PAPER['turns_rl']} turns per episode, baseline "
-            f"{PAPER['turns_baseline']}); highest rate tracked (survival ≥ {compare.SURVIVAL_OK:.0%}, |error| ≤ "
+            f"{PAPER['turns_baseline']}); highest rate tracked (survival ≥ {episode_stats.SURVIVAL_OK:.0%}, |error| ≤ "
             f"{res['tol']:g} × rate; paper: MPC+RL {PAPER['rate_rl']} rad/s):"]
   for n in names:
     a, fr = res["runs"][n]["at_rate"], res["runs"][n]["frontier"]
@@ -153,7 +153,7 @@ def plot(res: dict, path) -> None:
                               else (row[k]["mean"] if isinstance(row[k], dict) else row[k]) for row in r["rows"]])
     for a, k in zip(ax, ("survival", "turns", "error")):
       a.plot(x[o], val(k)[o], "o-", ms=3, label=protocols.label(name), **style)
-  ax[0].axhline(compare.SURVIVAL_OK, color="grey", ls=":")
+  ax[0].axhline(episode_stats.SURVIVAL_OK, color="grey", ls=":")
   ax[1].axhline(res["target_turns"], color="grey", ls=":")
   for a, lab in zip(ax, ("survival", "turns in the commanded direction", "yaw-rate error [rad/s]")):
     a.set_xlabel("yaw-rate command [rad/s]")

@@ -89,7 +89,7 @@ def test_compare_lateral_turning_and_stance_summaries():
   """eval.compare's numbers beyond the forward task: lateral tracking reads v_y = -L_x^offset / (m z_H) from L_x,
   which alternates about the offset at the switches; turning reads the slope of the heading; the survival per
   initial stance counts the episodes that began on the right foot (stance +1) and on the left (-1)."""
-  from eval import compare
+  from eval import episode_stats
 
   mzh, main, vy, n_t = 20.0, 3.0, 0.3, 8
   t = np.tile(np.arange(n_t, dtype=float), (2, 1))
@@ -98,11 +98,11 @@ def test_compare_lateral_turning_and_stance_summaries():
              lx=np.tile(lx, (2, 1)), ly=np.zeros((2, n_t)), yaw=0.5 * t, t=t)
   draws = dict(t_on=np.array([-1.0, -1.0]))  # tracked from t = 0
   lateral = np.array([[0.0, vy, 0.0], [0.0, -vy, 0.0]], np.float32)
-  np.testing.assert_allclose(compare.episode_metrics(rec, draws, lateral, 1, mzh)[2], [0.0, 2 * vy], atol=1e-6)
+  np.testing.assert_allclose(episode_stats.episode_metrics(rec, draws, lateral, 1, mzh)[2], [0.0, 2 * vy], atol=1e-6)
   turning = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.0]], np.float32)
-  np.testing.assert_allclose(compare.episode_metrics(rec, draws, turning, 2, mzh)[2], [0.0, 0.5], atol=1e-6)
+  np.testing.assert_allclose(episode_stats.episode_metrics(rec, draws, turning, 2, mzh)[2], [0.0, 0.5], atol=1e-6)
   surv = np.array([True, True, False, True])
-  out = compare._summary(np.ones(4), surv, np.zeros(4), np.array([1.0, 1.0, -1.0, -1.0]), 200,
+  out = episode_stats.summary(np.ones(4), surv, np.zeros(4), np.array([1.0, 1.0, -1.0, -1.0]), 200,
                          np.random.default_rng(0))
   assert (out["survival"], out["survival_right_stance"], out["survival_left_stance"]) == (0.75, 1.0, 0.5)
 

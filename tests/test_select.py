@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from eval import compare, select
+from eval import episode_stats, heldout, select
 from train import config as tconfig
 
 
@@ -17,18 +17,18 @@ def test_t_interval_over_seed_means_matches_scipy_and_reaches_past_the_seeds():
   seeds it reaches beyond their range, where a bootstrap over three seeds cannot."""
   rng = np.random.default_rng(3)
   d = rng.normal(size=(5, 40)) + np.arange(5)[:, None]  # seeds that differ more than their episodes
-  m, lo, hi = compare.seed_t_ci(d)
+  m, lo, hi = episode_stats.seed_t_ci(d)
   ref = stats.ttest_1samp(d.mean(1), 0.0).confidence_interval(0.95)
   np.testing.assert_allclose([m, lo, hi], [d.mean(), ref.low, ref.high], rtol=1e-10)
   three = np.array([[1.0] * 4, [2.0] * 4, [3.0] * 4])
-  _, lo, hi = compare.seed_t_ci(three)
+  _, lo, hi = episode_stats.seed_t_ci(three)
   assert lo < 1.0 and hi > 3.0  # t(2) = 4.30: 2 +- 4.30 / sqrt(3) = [-0.48, 4.48], past the seeds 1 .. 3
   np.testing.assert_allclose([lo, hi], [2 - 4.302653 / np.sqrt(3), 2 + 4.302653 / np.sqrt(3)], rtol=1e-6)
-  _, b_lo, b_hi = compare.pooled_ci(three, 2000, np.random.default_rng(0))
+  _, b_lo, b_hi = episode_stats.pooled_ci(three, 2000, np.random.default_rng(0))
   assert 1.0 <= b_lo and b_hi <= 3.0
-  assert np.isnan(compare.seed_t_ci(three[:1])[1])
-  assert compare.bootstrap_ci([3.0], 100, np.random.default_rng(0)) == (3.0, 3.0, 3.0)  # one episode: no spread
-  assert all(np.isnan(compare.bootstrap_ci([], 100, np.random.default_rng(0))))
+  assert np.isnan(episode_stats.seed_t_ci(three[:1])[1])
+  assert episode_stats.bootstrap_ci([3.0], 100, np.random.default_rng(0)) == (3.0, 3.0, 3.0)  # one episode: no spread
+  assert all(np.isnan(episode_stats.bootstrap_ci([], 100, np.random.default_rng(0))))
 
 
 def test_stratified_bootstrap_keeps_every_command():
@@ -36,13 +36,13 @@ def test_stratified_bootstrap_keeps_every_command():
   and not within a command give a zero-width interval, where resampling across commands gives a wide one; the
   stratified endpoints match an independent seeded resample done here."""
   d = np.tile(np.r_[np.zeros(8), np.full(8, 100.0)], (3, 1))
-  m, lo, hi = compare.pooled_ci(d, 500, np.random.default_rng(1), strata=2)
+  m, lo, hi = episode_stats.pooled_ci(d, 500, np.random.default_rng(1), strata=2)
   assert (m, lo, hi) == pytest.approx((50.0, 50.0, 50.0))
-  _, lo_u, hi_u = compare.pooled_ci(d, 500, np.random.default_rng(1))
+  _, lo_u, hi_u = episode_stats.pooled_ci(d, 500, np.random.default_rng(1))
   assert hi_u - lo_u > 10.0
   rng = np.random.default_rng(7)
   d = rng.normal(size=(4, 12)) + np.repeat([0.0, 5.0, -3.0], 4)
-  m, lo, hi = compare.pooled_ci(d, 3000, np.random.default_rng(11), strata=3)
+  m, lo, hi = episode_stats.pooled_ci(d, 3000, np.random.default_rng(11), strata=3)
   mine, r = [], np.random.default_rng(123)
   for _ in range(3000):
     seeds = r.integers(0, 4, 4)
@@ -68,21 +68,21 @@ def test_tracking_rms_sees_oscillation_that_the_bias_does_not():
   and before a fall count; the lateral command is the mean of each pair of switches; turning has none."""
   cmds = np.array([[0.5, 0.0, 0.0]])
   rec, draws = _rec([0.4, 0.6] * 4, t_on=-0.5)  # switches at 0.5 ... 4.0 s, all in the window
-  assert compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(0.1)
-  r, _, bias = compare.episode_metrics(dict(rec, r=np.zeros((1, 40)), yaw=np.zeros((1, 40))), draws, cmds, 0, 2.0,
+  assert episode_stats.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(0.1)
+  r, _, bias = episode_stats.episode_metrics(dict(rec, r=np.zeros((1, 40)), yaw=np.zeros((1, 40))), draws, cmds, 0, 2.0,
                                        signed=True)
   assert bias[0] == pytest.approx(0.0, abs=1e-12)
   rec, draws = _rec([9.0, 0.5, 0.7, 0.5, 0.7, 0.5, 0.7, 0.5])  # the switch at 0.5 s comes before the window
-  assert compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(np.sqrt(0.12 / 7))
+  assert episode_stats.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(np.sqrt(0.12 / 7))
   rec, draws = _rec([9.0, 0.5, 0.5, 0.9, 0.5, 0.9, 9.0, 9.0], fall_at=30)  # after the fall: not counted
-  assert compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(np.sqrt(0.32 / 5))
+  assert episode_stats.tracking_rms(rec, draws, cmds, 0, 2.0)[0] == pytest.approx(np.sqrt(0.32 / 5))
   rec, draws = _rec([-0.2, -0.4] * 4, t_on=-0.5)  # lateral: -L_x pairs average to 0.3 m/s, commanded 0.3: RMS 0
-  assert compare.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
-  assert np.isnan(compare.tracking_rms(rec, draws, cmds, 2, 2.0)[0])
+  assert episode_stats.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
+  assert np.isnan(episode_stats.tracking_rms(rec, draws, cmds, 2, 2.0)[0])
   rec, draws = _rec([-0.2, -0.4] * 3 + [-9.0, 0.0], t_on=-0.5, fall_at=35)  # 7 switches alive: the odd one is left out
-  assert compare.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
+  assert episode_stats.tracking_rms(rec, draws, np.array([[0.0, 0.3, 0.0]]), 1, 2.0)[0] == pytest.approx(0.0, abs=1e-12)
   rec, draws = _rec([0.5] * 8, t_on=3.5)  # no switch left in the window: no value
-  assert np.isnan(compare.tracking_rms(rec, draws, cmds, 0, 2.0)[0])
+  assert np.isnan(episode_stats.tracking_rms(rec, draws, cmds, 0, 2.0)[0])
 
 
 def test_select_keeps_each_seeds_best_snapshot(tmp_path):
@@ -101,7 +101,7 @@ def test_select_keeps_each_seeds_best_snapshot(tmp_path):
   assert [m.name for m in select.members(run)] == ["seed2", "seed10"]
   assert [select.steps_of(p) for p in select.snapshots(run / "seed2")] == [100, 200, 300]
   assert [select.steps_of(p) for p in select.snapshots(run / "seed2", last=2)] == [200, 300]
-  res = dict(split="select", seed=compare.SPLITS["select"], members=[
+  res = dict(split="select", seed=heldout.SPLITS["select"], members=[
       dict(folder=str(run / f"seed{s}"), best=b, snapshots=[
           dict(path=str(p), env_steps=select.steps_of(p), mean_return=0.0) for p in select.snapshots(run / f"seed{s}")])
       for s, b in ((2, 1), (10, 2))])
@@ -118,7 +118,7 @@ def test_select_keeps_each_seeds_best_snapshot(tmp_path):
   assert (run / "seed10" / "policy.npz").read_bytes() == b"seed10 step300"
   assert json.loads((run / "seed2" / "selected.json").read_text())["best"] == 1
   assert not list(run.glob("seed*/policy.npz.tmp"))
-  assert compare.SPLITS["select"] != compare.SPLITS["report"]
+  assert heldout.SPLITS["select"] != heldout.SPLITS["report"]
 
 
 def test_recipes_are_recorded_in_full_and_refused_where_they_do_not_apply():
@@ -152,7 +152,7 @@ def test_terms_summary_splits_the_return_by_term_and_by_run():
   row = res["rows"][0]["runs"]
   assert row["a"]["diff"]["ly"] == pytest.approx(-4.0) and row["b"]["diff"]["smooth"] == pytest.approx(-2.0)
   assert row["a"]["diff_return"] == pytest.approx(-4.0) and row["b"]["diff_return"] == pytest.approx(-10.0)
-  assert row["a"]["survival"] == 0.5 and row[compare.ZERO]["survival"] == 1.0
+  assert row["a"]["survival"] == 0.5 and row[heldout.ZERO]["survival"] == 1.0
   assert row["a"]["residual_mean"] == pytest.approx([0.0, 0.0, 1.0])
   assert list(terms.variants(("x", "y", "yaw"))) == ["policy", "x only", "y only", "yaw only"]
   assert list(terms.variants(("x",))) == ["policy"]

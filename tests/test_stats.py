@@ -6,7 +6,7 @@ metrics of the lateral and turning commands, the per-stance survival and the sur
 import numpy as np
 import pytest
 
-from eval import compare, recipes
+from eval import compare, episode_stats, recipes
 
 N_BOOT = 20_000
 
@@ -23,7 +23,7 @@ def _close(got, want, sd, what):
 
 def test_bootstrap_ci_is_the_95_percent_percentile_interval():
   x = np.random.default_rng(0).exponential(2.0, 60)  # skewed: the percentile interval is not symmetric
-  m, lo, hi = compare.bootstrap_ci(x, N_BOOT, np.random.default_rng(1))
+  m, lo, hi = episode_stats.bootstrap_ci(x, N_BOOT, np.random.default_rng(1))
   ref = np.random.default_rng(99)
   means = np.array([ref.choice(x, len(x), replace=True).mean() for _ in range(N_BOOT)])
   sd = means.std()
@@ -31,8 +31,8 @@ def test_bootstrap_ci_is_the_95_percent_percentile_interval():
   _close(lo, _percentiles(means)[0], sd, "lo")
   _close(hi, _percentiles(means)[1], sd, "hi")
   assert hi - m > m - lo  # the right-skewed mean: a longer upper arm
-  assert all(np.isnan(compare.bootstrap_ci([], 100, np.random.default_rng(0))))
-  m1, lo1, hi1 = compare.bootstrap_ci([4.0], 100, np.random.default_rng(0))
+  assert all(np.isnan(episode_stats.bootstrap_ci([], 100, np.random.default_rng(0))))
+  m1, lo1, hi1 = episode_stats.bootstrap_ci([4.0], 100, np.random.default_rng(0))
   assert m1 == lo1 == hi1 == 4.0
 
 
@@ -40,7 +40,7 @@ def test_pooled_ci_resamples_seeds_then_episodes():
   rng = np.random.default_rng(2)
   k, n = 4, 30
   diffs = np.array([-3.0, 0.0, 1.0, 5.0])[:, None] + rng.normal(0.0, 1.0, (k, n))  # seeds far apart
-  m, lo, hi = compare.pooled_ci(diffs, N_BOOT, np.random.default_rng(3))
+  m, lo, hi = episode_stats.pooled_ci(diffs, N_BOOT, np.random.default_rng(3))
   ref = np.random.default_rng(77)
   means = np.empty(N_BOOT)
   for b in range(N_BOOT):
@@ -89,7 +89,7 @@ def test_lateral_and_turning_tracking():
   rec["lx"][1, 1] = 99.0  # episode 1: before its onset + settle, not counted
   draws = dict(t_on=np.array([0.0, 1.0]))
   cmds = np.array([[0, 0.3, 0], [0, 0.1, 0]], np.float32)
-  r, surv, err = compare.episode_metrics(rec, draws, cmds, 1, mzh=mzh, signed=True)
+  r, surv, err = episode_stats.episode_metrics(rec, draws, cmds, 1, mzh=mzh, signed=True)
   np.testing.assert_allclose(r, [28.0, 28.0])
   # episode 0: switches at t = 1..5 after t >= 1, the first 4 (even): mean L_x = off; episode 1: t >= 2, 4 of them
   np.testing.assert_allclose(err, [0.2 - 0.3, 0.2 - 0.1], atol=1e-6)  # float32 commands
@@ -99,11 +99,11 @@ def test_lateral_and_turning_tracking():
   rec["alive"][1, 6:] = False  # episode 1 falls: the rate over its live steps only
   rec["yaw"][1, 6:] = 50.0
   cmds = np.array([[0, 0, 0.6], [0, 0, 0.4]], np.float32)
-  _, surv, err = compare.episode_metrics(rec, draws, cmds, 2, mzh=mzh)
+  _, surv, err = episode_stats.episode_metrics(rec, draws, cmds, 2, mzh=mzh)
   np.testing.assert_allclose(err, [0.1, 0.1], atol=1e-6)
   np.testing.assert_array_equal(surv, [True, False])
   rec["alive"][1, 3:] = False  # one live step after onset + settle: no rate
-  assert np.isnan(compare.episode_metrics(rec, draws, cmds, 2, mzh=mzh)[2][1])
+  assert np.isnan(episode_stats.episode_metrics(rec, draws, cmds, 2, mzh=mzh)[2][1])
 
 
 def test_summary_splits_survival_by_stance():
@@ -111,18 +111,19 @@ def test_summary_splits_survival_by_stance():
   surv = np.array([True, False, True, True])
   err = np.array([0.1, np.nan, 0.3, 0.2])
   stance = np.array([1.0, 1.0, -1.0, -1.0])
-  s = compare._summary(r, surv, err, stance, 200, np.random.default_rng(0), bias=np.array([0.1, np.nan, -0.3, 0.2]))
+  s = episode_stats.summary(r, surv, err, stance, 200, np.random.default_rng(0),
+                            bias=np.array([0.1, np.nan, -0.3, 0.2]))
   assert s["mean_return"] == 3.0 and s["episodes"] == 4 and s["survival"] == 0.75
   assert s["tracking_error"] == pytest.approx(0.2) and s["tracking_bias"] == pytest.approx(0.0, abs=1e-12)
   assert s["survival_right_stance"] == 0.5 and s["survival_left_stance"] == 1.0
   assert s["return_ci"][0] >= 1.0 and s["return_ci"][1] <= 6.0 and s["return_ci"][0] < 3.0 < s["return_ci"][1]
-  none = compare._summary(r, surv, np.full(4, np.nan), np.ones(4), 200, np.random.default_rng(0))
+  none = episode_stats.summary(r, surv, np.full(4, np.nan), np.ones(4), 200, np.random.default_rng(0))
   assert none["tracking_error"] is None and "survival_left_stance" not in none
 
 
 def test_frontier_edges():
-  ok, bad = compare.SURVIVAL_OK, compare.SURVIVAL_OK - 1e-9
-  f = compare.frontier
+  ok, bad = episode_stats.SURVIVAL_OK, episode_stats.SURVIVAL_OK - 1e-9
+  f = episode_stats.frontier
   assert f([-0.3, -0.2, -0.1, 0.0, 0.1, 0.2], [bad, ok, 1.0, 1.0, ok, 1.0]) == dict(forward=0.2, backward=0.2)
   assert f([-0.1, 0.0, 0.1, 0.2], [1.0, 1.0, bad, 1.0]) == dict(forward=None, backward=0.1)
   assert f([0.3, 0.6], [1.0, 1.0]) == dict(forward=0.6, backward=None)  # no 0 in the grid: not required

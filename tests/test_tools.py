@@ -228,17 +228,17 @@ def test_compare_model_physics_drops_only_the_solver():
   """eval.compare --physics model: a policy trained in train.apg's solver settings (one Newton iteration, the WBC's
   'dot' kernel) runs in the physics of a train.ppo policy with the same controller, law and action components;
   'trained' keeps them; a policy of another controller stays apart."""
-  from eval import compare
+  from eval import compare, heldout
   ppo_like = dict(env=dict(residual_law=[0.0, 0.0, 0.05, 0.45], action_components=["x"]),
                   ctrl=dict(residual_box="none"))
   apg_like = dict(env=dict(ppo_like["env"], differentiable=True, solver_iterations=1, solver_ls_iterations=4),
                   ctrl=dict(residual_box="none", wbc_cfg=dict(matvec="dot")))
-  trained, model = compare.dynamics(apg_like, "trained"), compare.dynamics(apg_like, "model")
+  trained, model = heldout.dynamics(apg_like, "trained"), heldout.dynamics(apg_like, "model")
   assert trained["differentiable"] and trained["solver_iterations"] == 1 and trained["solver_ls_iterations"] == 4
   assert trained["ctrl_cfg"].wbc_cfg.matvec == "dot" and model["ctrl_cfg"].wbc_cfg.matvec == "auto"
   other = dict(apg_like, ctrl=dict(apg_like["ctrl"], mpc_cfg=dict(u_x_max=0.3)))
-  assert compare.dynamics(other, "model") != model
-  assert model == compare.dynamics(ppo_like, "model") == compare.dynamics(ppo_like, "trained") != trained
+  assert heldout.dynamics(other, "model") != model
+  assert model == heldout.dynamics(ppo_like, "model") == heldout.dynamics(ppo_like, "trained") != trained
   assert model["action_components"] == ("x",) and model["residual_law"] == [0.0, 0.0, 0.05, 0.45]
   assert compare.parse_args(["--policy", "p.npz", "--out", "x", "--physics", "model"]).physics == "model"
   with pytest.raises(SystemExit):
@@ -293,7 +293,7 @@ def test_mutants_are_small_valid_changes():
     assert len(mutate._functions(ast.parse(src[f]), names)) == len(names)
   assert set(mutate.TARGETS) == set(mutate.TESTS) and all((ROOT / t).exists() for ts in mutate.TESTS.values()
                                                             for t in ts)
-  ms = mutate.all_mutants(["eval/compare.py", "train/shac.py"])
+  ms = mutate.all_mutants(["eval/compare.py", "eval/episode_stats.py", "train/shac.py"])
   assert len(ms) > 200 and {m.operator for m in ms} == set(mutate.OPERATORS)
   for m in random.Random(0).sample(ms, 40):
     new = m.apply(src[m.file])

@@ -35,8 +35,9 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 # file -> the functions (Class.method for methods) whose code is mutated
 TARGETS = {
-    "eval/compare.py": ("bootstrap_ci", "pooled_ci", "seed_t_ci", "frontier", "episode_metrics", "tracking_rms",
-                        "_summary", "parse_commands", "policy_paths", "cross_task_error", "policy_names", "_name"),
+    "eval/episode_stats.py": ("bootstrap_ci", "pooled_ci", "seed_t_ci", "frontier", "episode_metrics", "tracking_rms",
+                              "summary"),
+    "eval/compare.py": ("parse_commands", "policy_paths", "cross_task_error", "policy_names", "_name"),
     "eval/select.py": ("best_index", "members", "snapshots", "steps_of", "apply"),
     "eval/steps.py": ("step_response", "summarize"),
     "eval/terms.py": ("variants", "summarize"),
@@ -55,6 +56,8 @@ TARGETS = {
 }
 # file -> the test files that cover it
 TESTS = {
+    "eval/episode_stats.py": ("tests/test_stats.py", "tests/test_select.py", "tests/test_cli.py",
+                              "tests/test_train.py"),
     "eval/compare.py": ("tests/test_stats.py", "tests/test_select.py", "tests/test_cli.py", "tests/test_train.py"),
     "eval/select.py": ("tests/test_select.py",),
     "eval/steps.py": ("tests/test_steps.py",),

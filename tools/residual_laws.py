@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import tools
-from eval import compare
+from eval import compare, compare_report
 from mjx_draco import controller
 from mjx_draco import env as menv
 from mjx_draco.config import glue_negative_lists
@@ -106,12 +106,12 @@ def run(args) -> dict:
                    for n, (k, b, a, v) in zip(names, args.law)], ctrl=args.ctrl,
              residual_scale=env.residual_scale.tolist(), footstep_box=list(env.ctrl.cfg.footstep_box()))
   args.out.mkdir(parents=True, exist_ok=True)
-  compare.save(args.out, res, stem="laws")
+  compare_report.save(args.out, res, stem="laws")
   print(f"wrote {args.out}/laws.json")
-  md = compare.markdown(res, noun=("law", "laws"))
+  md = compare_report.markdown(res, noun=("law", "laws"))
   md += "\n" + "; ".join(f"{n}: {law_text(*lw)}" for n, lw in zip(names, args.law)) + "\n"
   (pathlib.Path(args.out) / "laws.md").write_text(md)
-  compare.plot(res, args.out / "laws.png", label="MPC + law")
+  compare_report.plot(res, args.out / "laws.png", label="MPC + law")
   print(md)
   print(f"wrote {args.out}/laws.json, laws.md and laws.png ({res['wall_s']:.0f} s)")
   return res

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import tools
-from eval import compare
+from eval import compare, episode_stats
 from eval.episodes import masked_episode
 from mjx_draco import env as menv
 from mjx_draco import policy as pol
@@ -104,7 +104,7 @@ def run(args) -> dict:
           f"mean return {res[name]['mean_return']:7.2f}")
   diff = np.asarray(ret[:n_ep] - ret[n_ep:])
   tie = np.abs(diff) < 0.01  # the same episode to a hundredth of a reward unit (e.g. a gated-off law)
-  m, lo, hi = compare.bootstrap_ci(diff, 2000, np.random.default_rng(args.seed))
+  m, lo, hi = episode_stats.bootstrap_ci(diff, 2000, np.random.default_rng(args.seed))
   pd = res["paired_return_difference"] = dict(mean=m, ci=[lo, hi], policy_better=int(np.sum((diff > 0) & ~tie)),
                                               policy_worse=int(np.sum((diff < 0) & ~tie)), tied=int(np.sum(tie)))
   print(f"paired return difference (policy - zero): mean {m:.2f} [bootstrap 95 % CI {lo:.2f}, {hi:.2f}], policy "
