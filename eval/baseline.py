@@ -19,7 +19,7 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import numpy as np
 
-from eval import rollout
+from eval import rollout, rollout_summary
 
 # name: (vx, vy, yaw_rate, seconds judged)
 FIXED = {
@@ -60,7 +60,7 @@ def run_fixed(seconds: float, out: pathlib.Path | None, ctrl=()):
                      qp_fallbacks=res["qp_fallbacks"][i], max_abs_tau=res["max_abs_tau"][i]))
   if out:
     (out / "fixed.json").write_text(json.dumps(res))
-    rollout.plot(res, str(out / "fixed.png"))
+    rollout_summary.plot(res, str(out / "fixed.png"))
   return rows
 
 
@@ -73,7 +73,7 @@ def level_means(axis: int, t, rpy, vel, cmd, t_alive, settle: float = 0.5):
   axis 0/1: forward/lateral CoM speed in the heading frame; 2: yaw rate (heading change / time).
   """
   yaw = np.unwrap(rpy[:, 2])
-  v_head = rollout.heading_velocity(vel, yaw)
+  v_head = rollout_summary.heading_velocity(vel, yaw)
   out = {}
   levels = cmd[:, axis]
   starts = np.r_[0, np.nonzero(np.diff(levels))[0] + 1]
@@ -82,7 +82,7 @@ def level_means(axis: int, t, rpy, vel, cmd, t_alive, settle: float = 0.5):
     w = (t >= t[a] + settle) & (t < t[b - 1]) & (t < t_alive)
     if w.sum() < 3:
       continue
-    val = rollout.mean_rate(t[w], yaw[w]) if axis == 2 else v_head[w, axis].mean()
+    val = rollout_summary.mean_rate(t[w], yaw[w]) if axis == 2 else v_head[w, axis].mean()
     out[f"{levels[a]:g}"] = round(float(val), 3)
   return out
 
@@ -110,7 +110,7 @@ def run_ramps(seconds: float, out: pathlib.Path | None, ctrl=()):
                      reached=reached))
   if out:
     (out / "ramps.json").write_text(json.dumps(res))
-    rollout.plot(res, str(out / "ramps.png"))
+    rollout_summary.plot(res, str(out / "ramps.png"))
   return rows
 
 

@@ -7,7 +7,7 @@ Pure NumPy (SciPy for the t quantile): nothing here runs an env.
 
 import numpy as np
 
-from eval import rollout
+from eval import rollout_summary
 
 SETTLE_S = 1.0  # tracking is measured from this long after the command onset
 SURVIVAL_OK = 0.95
@@ -27,7 +27,7 @@ def episode_metrics(rec, draws, cmds, comp: int, mzh: float, signed: bool = Fals
     if comp == 2:
       if win.sum() < 2:
         continue
-      meas = rollout.mean_rate(t[e][win], np.unwrap(np.asarray(rec["yaw"][e])[win]))
+      meas = rollout_summary.mean_rate(t[e][win], np.unwrap(np.asarray(rec["yaw"][e])[win]))
     else:
       at = win & np.asarray(rec["switch"][e])
       if comp == 1:  # L_x alternates +-main about the offset: an even number of switches
