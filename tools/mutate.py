@@ -45,9 +45,10 @@ TARGETS = {
     "eval/recipes.py": ("recipe_ci", "combine"),
     "mjx_draco/policy.py": ("NumpyPolicy.__init__", "NumpyPolicy.__call__", "NumpyPolicy.jax_params",
                             "NumpyPolicy.check_env", "jax_apply", "load_policy", "export_npz", "_flat"),
-    "mjx_draco/env.py": ("fallen", "push_xfrc", "component_mask", "law_params", "law_action", "DracoEnv.observation",
-                         "DracoEnv.reward_terms", "DracoEnv.terminated", "DracoEnv.residual",
-                         "DracoEnv.penalized_residual"),  # measure and step: slow tests only (MJX compiles)
+    # mjx_draco/env.py's measure and step: slow tests only (MJX compiles)
+    "mjx_draco/env.py": ("fallen", "push_xfrc", "DracoEnv.observation", "DracoEnv.reward_terms", "DracoEnv.terminated",
+                         "DracoEnv.residual", "DracoEnv.penalized_residual"),
+    "mjx_draco/residual.py": ("component_mask", "law_params", "law_action"),
     "train/trainer.py": ("Trainer._reset_all", "Trainer._update", "Trainer._actor_step", "Trainer._epoch_fn",
                          "epoch_metrics", "stagger_reset", "NonFiniteGuard.step", "_strip_weak_type"),
     "train/run_folder.py": ("restore_checkpoint", "_flat_env", "_unflat_env", "checkpoint_due", "env_steps",
@@ -66,6 +67,7 @@ TESTS = {
     "eval/recipes.py": ("tests/test_stats.py", "tests/test_train.py"),
     "mjx_draco/policy.py": ("tests/test_policy.py", "tests/test_cli.py"),
     "mjx_draco/env.py": ("tests/test_env.py",),
+    "mjx_draco/residual.py": ("tests/test_env.py",),
     "train/trainer.py": ("tests/test_train.py",),
     "train/run_folder.py": ("tests/test_train.py",),
     "train/shac.py": ("tests/test_apg.py",),
