@@ -33,6 +33,7 @@ from mujoco import mjx
 from mjx_draco import alip, config, geometry, mpc, robot, swing, wbc
 
 RESIDUAL_BOXES = ("extended", "mpc", "none")
+RESIDUAL_BOUND = 1.0  # |residual| per component, in action units: a footstep moves by at most residual_scale
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +105,14 @@ class ControllerConfig:
   def z_h(self) -> float:
     """Nominal CoM height z_H above the stance contact [m] (from the ALIP model)."""
     return self.mpc_cfg.alip.z_h
+
+
+def clip_residual(residual):
+  """The residual's bound, defined here only: each component (action units) clipped to +-RESIDUAL_BOUND, so that a
+  residual moves the MPC footstep by at most ControllerConfig.residual_scale (5 cm, 5 cm, 0.05 rad; prior "none":
+  no_prior_range). plan() bounds whatever residual it is given with it; DracoEnv.residual bounds the policy's action
+  with it and, once the scripted law's part is added, their sum, which is what the env passes to plan()."""
+  return jnp.clip(jnp.asarray(residual, jnp.float32), -RESIDUAL_BOUND, RESIDUAL_BOUND)
 
 
 def config_overrides(cfg: "ControllerConfig") -> dict:
@@ -231,8 +240,9 @@ class Controller:
   def plan(self, mx, d, s: CtrlState, cmd: Command, residual=None, prior: str = "mpc") -> CtrlState:
     """MPC (+ residual in the MPC frame, in units of residual_scale) -> swing target replan.
 
-    prior="mpc": footstep = MPC footstep + clip(residual, -1, 1) * residual_scale, then the footstep box of
-    `cfg.residual_box` (by default the MPC's box widened by the residual scale).
+    prior="mpc": footstep = MPC footstep + clip_residual(residual) * residual_scale (each component within
+    +-RESIDUAL_BOUND = 1 action unit), then the footstep box of `cfg.residual_box` (by default the MPC's box widened
+    by the residual scale).
     prior="none": no MPC (RL only); the action alone sets the footstep in the footstep frame
     (see ControllerConfig.no_prior_range), yaw = MPC-frame heading + action yaw.
     s.target / s.action afterwards describe the target the swing follows (unchanged inside the
@@ -248,7 +258,7 @@ class Controller:
       # The MPC frame is frozen at the step's start (yaw_mpc); pass psi0 so that the planner's footstep
       # frame psi0 + yaw_rate T_s is that same frame even if the yaw command changed within the step.
       psi0 = s.yaw_mpc - alip.yaw_per_step(self.mpc.cfg.alip, cmd.yaw_rate)
-      act_in = jnp.zeros(3) if residual is None else jnp.clip(jnp.asarray(residual, jnp.float32), -1.0, 1.0)
+      act_in = jnp.zeros(3) if residual is None else clip_residual(residual)
       if prior == "mpc":
         t_r = self.remaining_time(s) + self.mpc_time_shift(cmd.vx)
         out = self.mpc.solve(x4, t_r, s.stance, ly, lx, yaw_rate=cmd.yaw_rate, k_x=s.slope[0], k_y=s.slope[1],

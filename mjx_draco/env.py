@@ -276,22 +276,26 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     return law_action(obs, law, lay.index("L_y"), lay.index("Ly_des"), float(self.ap.mzh),
                       float(self.residual_scale[0]))
 
-  def residual(self, action, obs, law=None, mask=None):
-    """The residual the controller gets for a policy's `action` at `obs` (action units, (3,)): the action clipped
-    to [-1, 1] on the components the policy acts on (`mask`, default EnvConfig.action_components': zero on the
-    others), plus the scripted law's (`law` defaults to the env's own), clipped again. env.step passes the law
-    and the mask of the state's `spec`, so that they are data of the compiled step, not constants."""
+  def _own(self, action, mask=None):
+    """The policy's part of the residual: its action within the residual's bound (controller.clip_residual,
+    [-1, 1]) on the components it acts on (`mask`, default EnvConfig.action_components': zero on the others)."""
     mask = jnp.asarray(self.action_mask) if mask is None else mask
-    a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) * mask
-    return jnp.clip(a + self.law_action(obs, law), -1.0, 1.0)
+    return controller.clip_residual(action) * mask
+
+  def residual(self, action, obs, law=None, mask=None):
+    """The residual the controller gets for a policy's `action` at `obs` (action units, (3,)): the policy's part
+    (`_own`: the action within [-1, 1], masked) plus the scripted law's (`law` defaults to the env's own), the sum
+    within [-1, 1] again (controller.clip_residual: the bound plan() applies, so plan() leaves it as it is).
+    env.step passes the law and the mask of the state's `spec`, so that they are data of the compiled step, not
+    constants."""
+    return controller.clip_residual(self._own(action, mask) + self.law_action(obs, law))
 
   def penalized_residual(self, action, residual, mask=None):
     """What the residual penalties see (action units): the policy's clipped, masked action plus the share
     RewardConfig.res_on_law of the rest of `residual` (env.residual's: the law's part, after the clip)."""
     if self.rew.res_on_law == 1.0:  # the residual itself, bit for bit (the recipes trained so far)
       return residual
-    mask = jnp.asarray(self.action_mask) if mask is None else mask
-    own = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0) * mask
+    own = self._own(action, mask)
     return own + self.rew.res_on_law * (residual - own)
 
   def with_law(self, state: brax_base.State, on) -> brax_base.State:

@@ -340,6 +340,35 @@ def test_residual_clips_masks_and_adds_the_law(reward_env):
   np.testing.assert_allclose(got, want, atol=1e-6)
 
 
+def test_an_action_past_the_bound_steps_where_the_bound_does(reward_env):
+  """The residual's one bound (controller.clip_residual, +-1 action unit): an action far outside it puts the footstep
+  exactly where the action at the bound does, through env.residual and the controller's plan (the path of env.step),
+  without and with a scripted law; the bound moves the MPC footstep by the residual scale (5 cm, 5 cm, 0.05 rad)."""
+  env = reward_env
+  ctrl, mx, d = env.ctrl, env.mx, env.d0
+  s = ctrl.init(mx, d, stance0=1.0)._replace(walking=jnp.array(True), t_step=jnp.float32(0.1))
+  cmd = jnp.array([0.3, 0.0, 0.0], jnp.float32)
+  obs = env.observation(env.measure(mx, d, s, cmd))
+
+  @jax.jit
+  def plan(action, law):
+    return ctrl.plan(mx, d, s, controller.Command(cmd[0], cmd[1], cmd[2]),
+                     env.residual(action, obs, law, jnp.ones(3, jnp.float32)))
+
+  zero_law = jnp.asarray(env_mod.law_params(()))
+  law = jnp.asarray(env_mod.law_params((0.0, 0.02)))  # dx = +2 cm = +0.4 action units
+  base = plan(jnp.zeros(3), zero_law)
+  for lw, shift in ((zero_law, 0.0), (law, 0.4)):
+    for bound in ([1.0, 1.0, 1.0], [-1.0, -1.0, -1.0], [1.0, -1.0, 1.0]):
+      at = plan(jnp.asarray(bound), lw)
+      far = plan(40.0 * jnp.asarray(bound), lw)
+      for field in ("target", "target_yaw", "action"):
+        np.testing.assert_array_equal(np.asarray(getattr(far, field)), np.asarray(getattr(at, field)), err_msg=field)
+      # the footstep moved by the residual scale times the bounded residual (the law's part added before the bound)
+      res = np.clip(np.array(bound) + [shift, 0.0, 0.0], -1.0, 1.0)
+      np.testing.assert_allclose(np.asarray(at.action - base.action), 0.05 * res, atol=2e-6)
+
+
 _HF = {}  # the compiled wrapped step and the last batch state of hf_walk
 HF_EPISODE = 60  # the HF tests share one compiled program: 2 envs, this episode length, brax's wrappers
 
