@@ -232,7 +232,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     return jnp.concatenate(head + [meas["alpha"], meas["torso"], meas["swing"], meas["w"], meas["beta"]] + tail)
 
   def reward_terms(self, meas, cmd, sigma_old, yaw_mpc_old, switched, a_prev, lx_prev, res, used) -> dict:
-    """Every reward term of §6.4 (unmasked by termination), keyed by name."""
+    """Every reward term of docs/REFERENCE.md §6.4 (unmasked by termination), keyed by name."""
     rc, ap = self.rew, self.ap
     mzh, main = ap.mzh, alip.lx_main(ap)
     lx_off = alip.lx_offset_from_speed(ap, cmd[1])

@@ -3,10 +3,10 @@
 Actor (docs/REFERENCE.md §6.6): MLP 2 x 64, tanh, a linear mean head whose kernel starts at zero (and
 whose bias starts at zero, brax's default), so that the deterministic action is exactly 0 at the
 start of training: the policy starts as the MPC-only controller. Gaussian exploration with a learned
-state-independent log-std (init std 1 in action units, §7 #26). The env clips actions to [-1, 1]
-and the controller multiplies them by the residual scale (5 cm, 5 cm, 0.05 rad). Observations are
-normalised by brax's running mean/std and clipped to +-clip_obs (60, as VecNormalize in the authors'
-code). Critic: 2 x 64 tanh.
+state-independent log-std (init std 1 in action units, log-std 0: one of rpc's two starts, docs/REFERENCE.md
+§6.6). The env clips actions to [-1, 1] and the controller multiplies them by the residual scale
+(5 cm, 5 cm, 0.05 rad). Observations are normalised by brax's running mean/std and clipped to
++-clip_obs (60, as VecNormalize in the authors' code). Critic: 2 x 64 tanh.
 
 `export_npz` writes every weight (policy and value), the normaliser, the action scale, the
 observation layout, task, mode and env config; `load_policy` reads it back with NumPy only and

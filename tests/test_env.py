@@ -96,9 +96,9 @@ def reward_env():
 
 
 def test_reward_terms_vs_numpy(reward_env):
-  """Every reward term of random measurements (switch or not, the residual used or not) against §6.4 written
-  in NumPy here: the end-of-step kernels only at a switch, the intra-step ones only without, the residual
-  penalties always (times `used`)."""
+  """Every reward term of random measurements (switch or not, the residual used or not) against docs/REFERENCE.md
+  §6.4 written in NumPy here: the end-of-step kernels only at a switch, the intra-step ones only without, the
+  residual penalties always (times `used`)."""
   env = reward_env
   rc, ap = env.rew, env.ap
   mzh, main, n = ap.mzh, alip.lx_main(ap), 256
