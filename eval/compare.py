@@ -37,16 +37,38 @@ import jax.numpy as jnp
 import numpy as np
 
 from eval import rollout
-from eval.compare_report import markdown, plot, save
-from eval.episode_stats import bootstrap_ci, episode_metrics, frontier, pooled_ci, seed_t_ci, summary, tracking_rms
-from eval.heldout import COMPONENT, LAW, PHYSICS, SPLITS, ZERO, dynamics, episode_seed, make_envs, make_runner
+from eval.compare_report import fmt_ci, fmt_frontier, markdown, plot, save, seeds_table  # noqa: F401  (re-exported)
+from eval.episode_stats import (  # noqa: F401  (re-exported)
+  SETTLE_S,
+  SURVIVAL_OK,
+  bootstrap_ci,
+  episode_metrics,
+  frontier,
+  pooled_ci,
+  seed_t_ci,
+  summary,
+  tracking_rms,
+)
+from eval.heldout import (  # noqa: F401  (re-exported)
+  COMPONENT,
+  LAW,
+  PHYSICS,
+  SOLVER_KEYS,
+  SPLITS,
+  ZERO,
+  _hold,
+  dynamics,
+  episode_seed,
+  make_envs,
+  make_runner,
+)
 from eval.heldout import error as _err
 from mjx_draco import policy as pol
 from mjx_draco import tasks
 from mjx_draco.config import glue_negative_lists, make_out
 
 # Where the pieces live: the episodes in eval.heldout, the statistics in eval.episode_stats, the files in
-# eval.compare_report; the names above stay importable from here (tests/test_train.py uses compare.<name>).
+# eval.compare_report; every name eval.compare had stays importable from here (tests/test_train.py uses some).
 _summary = summary
 
 _GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
