@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 from eval import render
-from eval.rollout_summary import plot, summarize
+from eval.rollout_summary import heading_velocity, mean_rate, plot, summarize  # noqa: F401  (re-exported)
 from mjx_draco import controller, robot, tasks
 from mjx_draco import env as env_mod
 from mjx_draco import policy as policy_mod
