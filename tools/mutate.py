@@ -35,8 +35,9 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 # file -> the functions (Class.method for methods) whose code is mutated
 TARGETS = {
-    "eval/compare.py": ("bootstrap_ci", "pooled_ci", "seed_t_ci", "frontier", "episode_metrics", "tracking_rms",
-                        "_summary", "parse_commands", "policy_paths", "cross_task_error", "policy_names", "_name"),
+    "eval/episode_stats.py": ("bootstrap_ci", "pooled_ci", "seed_t_ci", "frontier", "episode_metrics", "tracking_rms",
+                              "summary"),
+    "eval/compare.py": ("parse_commands", "policy_paths", "cross_task_error", "policy_names", "_name"),
     "eval/select.py": ("best_index", "members", "snapshots", "steps_of", "apply"),
     "eval/steps.py": ("step_response", "summarize"),
     "eval/terms.py": ("variants", "summarize"),
@@ -44,9 +45,10 @@ TARGETS = {
     "eval/recipes.py": ("recipe_ci", "combine"),
     "mjx_draco/policy.py": ("NumpyPolicy.__init__", "NumpyPolicy.__call__", "NumpyPolicy.jax_params",
                             "NumpyPolicy.check_env", "jax_apply", "load_policy", "export_npz", "_flat"),
-    "mjx_draco/env.py": ("fallen", "push_xfrc", "component_mask", "law_params", "law_action", "DracoEnv.observation",
-                         "DracoEnv.reward_terms", "DracoEnv.terminated", "DracoEnv.residual",
-                         "DracoEnv.penalized_residual"),  # measure and step: slow tests only (MJX compiles)
+    # mjx_draco/env.py's measure and step: slow tests only (MJX compiles)
+    "mjx_draco/env.py": ("fallen", "push_xfrc", "DracoEnv.observation", "DracoEnv.reward_terms", "DracoEnv.terminated",
+                         "DracoEnv.residual", "DracoEnv.penalized_residual"),
+    "mjx_draco/residual.py": ("component_mask", "law_params", "law_action"),
     "train/trainer.py": ("PPOLearner._reset_all", "PPOLearner._update", "PPOLearner._actor_step",
                          "PPOLearner._epoch_fn", "NonFiniteGuard.step", "_strip_weak_type"),
     "train/runner.py": ("epoch_metrics",),
@@ -57,6 +59,8 @@ TARGETS = {
 }
 # file -> the test files that cover it
 TESTS = {
+    "eval/episode_stats.py": ("tests/test_stats.py", "tests/test_select.py", "tests/test_cli.py",
+                              "tests/test_train.py"),
     "eval/compare.py": ("tests/test_stats.py", "tests/test_select.py", "tests/test_cli.py", "tests/test_train.py"),
     "eval/select.py": ("tests/test_select.py",),
     "eval/steps.py": ("tests/test_steps.py",),
@@ -65,6 +69,7 @@ TESTS = {
     "eval/recipes.py": ("tests/test_stats.py", "tests/test_train.py"),
     "mjx_draco/policy.py": ("tests/test_policy.py", "tests/test_cli.py"),
     "mjx_draco/env.py": ("tests/test_env.py",),
+    "mjx_draco/residual.py": ("tests/test_env.py",),
     "train/trainer.py": ("tests/test_train.py",),
     "train/runner.py": ("tests/test_train.py",),
     "train/envs.py": ("tests/test_train.py",),
