@@ -76,6 +76,7 @@ DEFAULT_COMMANDS = {
     "forward": _GRID,
     "forward-changing": _GRID,
     "no-mpc": _GRID,
+    "forward-wide": [round(v, 2) for v in np.arange(-1.2, 1.2001, 0.1)],
     "push": [-0.3, 0.0, 0.3],
     "slope": [-0.3, 0.0, 0.3],
     "lateral": [-0.6, -0.3, 0.3, 0.6],

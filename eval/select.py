@@ -28,7 +28,13 @@ from eval import compare, heldout
 from mjx_draco.config import glue_negative_lists
 from train.run_folder import SNAPSHOTS  # the folder train.ppo writes them to
 
-COMMANDS = (-0.9, -0.6, -0.3, 0.0, 0.3, 0.5, 0.7, 0.9)
+# The select split's commands per task (of the task's commanded component): both ends of its range, its middle and
+# the speeds where the MPC alone starts to fail (forward: +0.5 ... +0.9 m/s).
+_FORWARD = (-0.9, -0.6, -0.3, 0.0, 0.3, 0.5, 0.7, 0.9)
+COMMANDS = {"forward": _FORWARD, "forward-changing": _FORWARD, "no-mpc": _FORWARD,
+            "forward-wide": (-1.2, -0.9, -0.5, 0.0, 0.5, 0.7, 0.9, 1.1, 1.2),
+            "lateral": (-0.83, -0.6, -0.3, 0.0, 0.3, 0.6, 0.83), "turning": (-1.27, -0.9, -0.5, 0.0, 0.5, 0.9, 1.27),
+            "push": (-0.3, 0.0, 0.3), "slope": (-0.3, 0.0, 0.3)}
 
 
 def _err(msg):
@@ -39,8 +45,9 @@ def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--run", required=True, help="a train.ppo run folder (one policy, or seed*/ of --seeds)")
   p.add_argument("--episodes", type=int, default=6, help="distinct episodes per command (default 6)")
-  p.add_argument("--commands", default=",".join(f"{v:g}" for v in COMMANDS),
-                 help="comma-separated commands of the task's component (default %(default)s)")
+  p.add_argument("--commands", default=None,
+                 help="comma-separated commands of the task's component (default by the run's task, forward: "
+                      + ",".join(f"{v:g}" for v in COMMANDS["forward"]) + ")")
   p.add_argument("--last", type=int, default=0, metavar="K", help="rate only each seed's K latest snapshots (0: all)")
   p.add_argument("--apply", action=argparse.BooleanOptionalAction, default=True,
                  help="make each seed's best snapshot its policy.npz (default on)")
@@ -49,7 +56,7 @@ def parse_args(argv=None):
   if args.episodes < 1 or args.last < 0 or args.episode_length < 0:
     _err("--episodes must be >= 1, --last and --episode-length >= 0")
   try:
-    args.values = compare.parse_commands(args.commands)
+    args.values = None if args.commands is None else compare.parse_commands(args.commands)
   except ValueError as e:
     _err(str(e))
   return args
@@ -77,7 +84,8 @@ def best_index(scores) -> int:
 
 
 def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length: int = 0) -> dict:
-  """Every snapshot of `run` and the zero residual on the select split's episodes: {'members': [{'folder',
+  """Every snapshot of `run` and the zero residual on the select split's episodes (at `values`; None: the task's
+  COMMANDS): {'members': [{'folder',
   'snapshots': [{'path', 'env_steps', 'mean_return', 'diff_vs_zero', 'survival'}], 'best'}], 'zero_residual': ...}."""
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
@@ -91,6 +99,8 @@ def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length
   flat = [p for ps in paths for p in ps]
   pols = compare._load(flat)  # one recipe: same task, layout and dynamics, or a one-line error
   p0 = pols[0]
+  if values is None:
+    values = COMMANDS.get(p0.task, COMMANDS["forward"])
   env, base_env = heldout.make_envs(p0, p0.task, "trained", episode_length, _err)
   params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[p.jax_params() for p in pols])
   names = [f"{f.name}/{p.stem}" for f, ps in zip(folders, paths) for p in ps]

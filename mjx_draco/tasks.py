@@ -107,6 +107,8 @@ TASKS = {
     "forward": Task("forward", vx=(-0.925, 0.925), cmd_levels=11, **PERTURB),
     # Uniform speeds re-drawn every 2-5 s (the paper's changing-command experiment, Fig. 4(b)).
     "forward-changing": Task("forward-changing", vx=(-0.925, 0.925), cmd_change=(2.0, 5.0), **PERTURB),
+    # Beyond the paper: the forward task widened to +-1.2 m/s, 13 levels of 0.2 m/s.
+    "forward-wide": Task("forward-wide", vx=(-1.2, 1.2), cmd_levels=13, **PERTURB),
     "lateral": Task("lateral", vy=(-0.83, 0.83), **PERTURB),
     "turning": Task("turning", yaw_rate=(-1.27, 1.27), **PERTURB),
     "push": Task("push", vx=(-0.3, 0.3), push=True, **PERTURB),

@@ -183,3 +183,21 @@ def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing
   c2 = efficiency.curve(select_json, metrics)
   assert c2["reach_env_steps"] is None
   assert efficiency.headline(dict(curves={"b": c2})) == "b -39.5 at 0.00 M (does not reach the MPC alone)"
+
+
+def test_select_commands_lie_in_each_tasks_range_and_reach_its_ends():
+  """eval.select's default commands, per task: inside the range the task trains on (a select split outside it would
+  rate snapshots on commands never trained), including the range's fast end; the forward-wide task (+-1.2 m/s) is
+  rated past the forward task's 0.925 m/s. Without --commands the run's task chooses."""
+  from eval import select
+  from mjx_draco import tasks
+
+  for name, task in tasks.TASKS.items():
+    k = {"lateral": 1, "turning": 2}.get(name, 0)
+    lo, hi = (task.vx, task.vy, task.yaw_rate)[k]
+    vals = select.COMMANDS[name]
+    assert min(vals) >= lo - 1e-9 and max(vals) <= hi + 1e-9, name
+    assert max(vals) >= hi - 0.03 - 1e-9, name
+  assert max(select.COMMANDS["forward-wide"]) == 1.2 > max(select.COMMANDS["forward"])
+  assert select.parse_args(["--run", "r"]).values is None
+  assert select.parse_args(["--run", "r", "--commands", "-0.3,0.3"]).values == [-0.3, 0.3]

@@ -90,7 +90,7 @@ PAPER = Recipe(name="paper", residual_law=None, components="x,y,yaw",
 TUNED = Recipe(name="tuned", residual_law=None, components="x",
                ctrl=("t_extra_speed=[0.08,0.4]", "mpc_cfg.u_x_max=0.3"), init_noise_std=0.1, timesteps=TIMESTEPS,
                about="MPC remaining time t_extra_speed (0.08, 0.4), 0.30 m box, residual x only, std 0.1")
-FORWARD_TASKS = ("forward", "forward-changing")
+FORWARD_TASKS = ("forward", "forward-changing", "forward-wide")
 RECIPES = {"paper": PAPER, "tuned": TUNED}
 DEFAULT_RECIPE = "paper"
 
