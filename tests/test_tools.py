@@ -13,22 +13,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from tools import (
-  explore_noise,
-  learning_curves,
-  mutate,
-  residual_laws,
-  seg1_stress,
-  step_timing,
-  train_dist_eval,
-  wbc_pert_stats,
-  wbc_push_stats,
-)
+from tools import mutate, residual_laws, step_timing
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-TOOLS = {"train_dist_eval": train_dist_eval, "explore_noise": explore_noise, "seg1_stress": seg1_stress,
-         "wbc_pert_stats": wbc_pert_stats, "wbc_push_stats": wbc_push_stats, "residual_laws": residual_laws,
-         "step_timing": step_timing, "mutate": mutate}
+TOOLS = {"residual_laws": residual_laws, "step_timing": step_timing, "mutate": mutate}
 
 
 @pytest.mark.parametrize("name", list(TOOLS))
@@ -43,22 +31,6 @@ def test_help_describes_and_gives_an_example(name, capsys):
 
 
 @pytest.mark.parametrize("name, argv, message", [
-    ("train_dist_eval", ["no_such_policy.npz"], "no such policy file: no_such_policy.npz"),
-    ("train_dist_eval", [__file__, "--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
-    ("train_dist_eval", [], "give a policy file or --law K,B[,A[,V]] (one of them)"),
-    ("train_dist_eval", [__file__, "--law", "0,0"], "give a policy file or --law K,B[,A[,V]] (one of them)"),
-    ("train_dist_eval", ["--law", "0.2"], "--law: expected K,B[,A[,V]]"),
-    ("train_dist_eval", ["--law", "0,0", "--task", "flying"], "--task: unknown task 'flying'; choose from forward"),
-    ("train_dist_eval", ["policies/forward_hf.npz", "--task", "turning"], "task mismatch: the policy was trained on"),
-    ("explore_noise", ["--stds", "0,-0.3"], "--stds: expected comma-separated numbers >= 0"),
-    ("explore_noise", ["--out", "tests"], "--out: tests is a folder; give a file name"),
-    ("explore_noise", ["--components", "x,z"], "--components: expected distinct names of x, y, yaw, got 'x,z'"),
-    ("explore_noise", ["--law", "0,nan"], "--law: expected K,B[,A[,V]]"),
-    ("seg1_stress", ["--settings", "seg1,seg9"], "--settings: unknown seg9; choose from default, seg1"),
-    ("wbc_pert_stats", ["--variants", "default,default+nope"], "variant 'default+nope': unknown token 'nope'"),
-    ("wbc_push_stats", ["plan0"], "variant 'plan0' sets plan_midstep, which is not a WbcConfig field"),
-    ("wbc_push_stats", ["--start", "8"], "--start (8.0 s) must be before the end of the run (--seconds 7.0)"),
-    ("wbc_push_stats", ["--out", "pyproject.toml"], "--out: pyproject.toml is a file, not a folder"),
     ("residual_laws", ["--law", "0.2"], "--law: expected K,B[,A[,V]] (gains in s, bias in m, gate in m/s)"),
     ("residual_laws", ["--law", "0,0", "--commands", "0.3,fast"], "--commands expects comma-separated numbers"),
     ("residual_laws", ["--law", "0,0", "--ctrl", "residual_box=wide"], "residual_box"),
@@ -94,22 +66,13 @@ def test_step_timing_lag_inverts_the_alip_flow():
 
 
 def test_runs_as_a_module():
-  r = subprocess.run([sys.executable, "-m", "tools.explore_noise", "--stds", "x"], cwd=ROOT, capture_output=True,
-                     text=True, timeout=120)
+  r = subprocess.run([sys.executable, "-m", "tools.step_timing", "--commands", "0.3,fast"], cwd=ROOT,
+                     capture_output=True, text=True, timeout=120)
   assert r.returncode == 2 and r.stdout == ""
-  assert r.stderr.strip().splitlines()[-1].startswith("python -m tools.explore_noise: error: argument --stds")
+  assert r.stderr.strip().splitlines()[-1].startswith("python -m tools.step_timing: error: ")
 
 
 @pytest.mark.slow
-def test_seg1_stress_writes_its_table(tmp_path):
-  out = tmp_path / "stress.json"
-  seg1_stress.main(["--settings", "default", "--seeds", "1", "--out", str(out)])
-  row = json.loads(out.read_text())["settings"]["default"]
-  assert row["ticks"] == 4
-  for case in ("double", "single"):
-    assert 0.0 <= row[case]["median"] <= row[case]["max"] < 10.0  # N m: converged solves, not a blow-up
-
-
 @pytest.mark.slow
 def test_residual_laws_pair_with_the_zero_residual(tmp_path):
   """A law of zero gain and bias is the zero residual exactly (same held-out episodes), and so is a feed-forward
@@ -131,15 +94,6 @@ def test_residual_laws_pair_with_the_zero_residual(tmp_path):
 
 
 @pytest.mark.slow
-def test_wbc_pert_stats_writes_its_shares(tmp_path):
-  out = tmp_path / "pert.json"
-  wbc_pert_stats.main(["--states", "1", "--variants", "default", "--out", str(out)])
-  runs = json.loads(out.read_text())["runs"]
-  assert set(runs) == {"default|moderate", "default|large"}
-  for row in runs.values():
-    assert row["n"] == 1 and row["nonfinite"] == 0.0 and 0.0 <= row["unconverged"] <= 1.0
-
-
 def test_pyproject_lists_every_package_and_ships_the_model():
   """The packages are listed by name (pyproject.toml says why): a package folder left out of the list would be
   missing from a non-editable install."""
@@ -182,34 +136,6 @@ def _metrics(folder, steps, values, wall):
   (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"env_st')  # a torn line
 
 
-def test_learning_curves_pool_seeds_on_the_steps_all_reached(tmp_path):
-  # a --seeds folder with two seeds on different step grids (gain = steps / 1000 and 2 steps / 1000), one plain run
-  _metrics(tmp_path / "ppo" / "seed0", [100, 300, 500], [0.1, 0.3, 0.5], [30.0, 1.0, 1.0])
-  _metrics(tmp_path / "ppo" / "seed1", [200, 400], [0.4, 0.8], [40.0, 2.0])
-  _metrics(tmp_path / "apg", [100, 200], [-0.1, -0.2], [5.0, 5.0])
-  (tmp_path / "apg" / "config.json").write_text(json.dumps({"compile": {"trace_s": 60.0, "compile_s": 30.0}}))
-  out = tmp_path / "lc"
-  learning_curves.main(["--group", f"ppo={tmp_path / 'ppo'}", "--group", f"apg={tmp_path / 'apg'}", "--out", str(out)])
-  res = json.loads((out / "curves.json").read_text())["groups"]
-  ppo = res["ppo"]
-  assert len(ppo["seeds"]) == 2 and ppo["grid_env_steps"][-1] == 400  # the steps both seeds reached
-  i = next(k for k, s in enumerate(ppo["grid_env_steps"]) if s >= 200)  # seed1's curve starts at 200
-  x = ppo["grid_env_steps"][i]
-  assert ppo["mean"][i] == pytest.approx(1.5 * x / 1000, abs=1e-9)
-  assert ppo["lo"][i] == pytest.approx(x / 1000) and ppo["hi"][i] == pytest.approx(2 * x / 1000)
-  assert ppo["final"] == [0.5, 0.8] and ppo["final_wall_s"] == [32.0, 42.0]  # wall time accumulates
-  assert res["apg"]["final_mean"] == pytest.approx(-0.2) and (out / "curves.png").stat().st_size > 10_000
-  assert res["apg"]["final_wall_s"] == [100.0]  # train.apg's ahead-of-time trace and compile count too
-
-
-def test_learning_curves_bad_input_is_one_line(tmp_path, capsys):
-  for argv, msg in ((["--group", "ppo"], "expects NAME=DIR"), (["--group", f"x={tmp_path}"], "no metrics.jsonl")):
-    with pytest.raises(SystemExit):
-      learning_curves.main(argv + ["--out", str(tmp_path / "o")])
-    err = capsys.readouterr().err
-    assert msg in err and err.count("\n") == 1
-
-
 def test_negative_lists_reach_their_flags():
   """'--commands -0.9,0.9' is a value, not an unknown option (argparse alone fails it with 'expected one
   argument'); the same for a law with a negative gain."""
@@ -243,43 +169,6 @@ def test_compare_model_physics_drops_only_the_solver():
   assert compare.parse_args(["--policy", "p.npz", "--out", "x", "--physics", "model"]).physics == "model"
   with pytest.raises(SystemExit):
     compare.parse_args(["--policy", "p.npz", "--out", "x", "--physics", "newton1"])
-
-
-def test_masked_episode_holds_the_key_for_a_footstep():
-  """eval.episodes.masked_episode(hold=True), the footstep-held noise of train.ppo --noise footstep that
-  tools.explore_noise --noise footstep draws: the step key stays until a step ends a footstep, and the step
-  after the switch takes its own. A fake env whose reward is the action and whose steps 2 and 5 switch legs;
-  the keys are the step indices, so the held action sequence is 0 0 0 3 3 3 6 6 (sum 21; 28 unheld)."""
-  from typing import NamedTuple
-
-  import jax.numpy as jnp
-
-  from eval.episodes import masked_episode
-
-  class St(NamedTuple):
-    obs: jnp.ndarray
-    reward: jnp.ndarray
-    done: jnp.ndarray
-    metrics: dict
-
-  class Fake:
-    episode_length = 8
-
-    def reset(self, key):
-      return St(jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0), {"switch": jnp.float32(0.0)})
-
-    def step(self, st, a):
-      t = st.obs
-      return St(t + 1.0, jnp.sum(a), jnp.float32(0.0), {"switch": jnp.where((t == 2) | (t == 5), 1.0, 0.0)})
-
-  act = lambda obs, k: k.astype(jnp.float32)  # noqa: E731
-  assert float(masked_episode(Fake(), None, act, hold=True)[1]) == 21.0
-  assert float(masked_episode(Fake(), None, act)[1]) == 28.0
-  terms = masked_episode(Fake(), None, act, hold=True, action_stats=True)[3]  # actions 0 0 0 3 3 3 6 6
-  assert (float(terms["action/abs"]), float(terms["action/change"])) == (21.0, 6.0)
-  terms = masked_episode(Fake(), None, lambda obs, k: jnp.stack([k, -2 * k]).astype(jnp.float32), action_stats=True)[3]
-  np.testing.assert_array_equal(terms["action/abs"], [28.0, 56.0])  # 0 ... 7 per component, one change of 1 a step
-  np.testing.assert_array_equal(terms["action/change"], [7.0, 14.0])
 
 
 def test_mutants_are_small_valid_changes():

@@ -11,5 +11,4 @@
 
 import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
-from eval.bench.accuracy import PB_FIELDS  # noqa: F401  (the package's API: tools.wbc_push_stats)
 from eval.bench.cli import main, parse_args  # noqa: F401  (the package's API: python -m eval.bench, tests/test_cli.py)
