@@ -170,12 +170,21 @@ def meta(args, runs: Runs, experiment: str) -> dict:
 
 
 def write(out, stem: str, res: dict, md: str, plot, table: bool = True) -> None:
-  """<stem>.json, <stem>.png and (with `table`) the markdown table <stem>.md in `out`; prints the table."""
+  """<stem>.json, <stem>.png (plot(res, plt) -> the figure) and (with `table`) the markdown table <stem>.md in
+  `out`; prints the table."""
   out = pathlib.Path(out)
   (out / f"{stem}.json").write_text(json.dumps(res, indent=1, default=_plain) + "\n")
   if table:
     (out / f"{stem}.md").write_text(md)
-  plot(res, out / f"{stem}.png")
+  import matplotlib  # pylint: disable=import-outside-toplevel
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
+
+  fig = plot(res, plt)
+  fig.tight_layout()
+  fig.savefig(out / f"{stem}.png", dpi=100)
+  plt.close(fig)
   print(md)
   print(f"wrote {out}/{stem}.json{f', {stem}.md' if table else ''}, {stem}.png")
 

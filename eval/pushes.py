@@ -231,12 +231,8 @@ def markdown(res: dict) -> str:
   return "\n".join(lines) + "\n"
 
 
-def plot(res: dict, path) -> None:
-  import matplotlib  # pylint: disable=import-outside-toplevel
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
-
+def plot(res: dict, plt):
+  """The figure of `res` (protocols.write lays it out and saves it)."""
   prots, types = list(res["results"]), list(res["types"])
   fig = plt.figure(figsize=(4 * len(types), 4 * len(prots)))
   th = np.radians(res["directions"] + res["directions"][:1])
@@ -250,9 +246,7 @@ def plot(res: dict, path) -> None:
         ax.plot(th, v, "o-", ms=3, color="k" if name == protocols.ZERO else f"C{k}", label=protocols.label(name))
       ax.set_title(f"{t} ({res['types'][t]:g} s), {protocol} [N]", fontsize=9)
   fig.axes[0].legend(fontsize=7, loc="lower left", bbox_to_anchor=(-0.3, -0.25))
-  fig.tight_layout()
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
+  return fig
 
 
 def main(argv=None):

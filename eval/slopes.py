@@ -167,12 +167,8 @@ def markdown(res: dict) -> str:
   return "\n".join(lines)
 
 
-def plot(res: dict, path) -> None:
-  import matplotlib  # pylint: disable=import-outside-toplevel
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
-
+def plot(res: dict, plt):
+  """The figure of `res` (protocols.write lays it out and saves it)."""
   ways = res["ways"]
   fig, ax = plt.subplots(2, len(ways), figsize=(4 * len(ways), 7), squeeze=False)
   for j, w in enumerate(ways):
@@ -189,9 +185,7 @@ def plot(res: dict, path) -> None:
     ax[1, j].set_ylabel("speed bias [m/s]")
     ax[1, j].set_xlabel("slope [deg]")
   ax[0, 0].legend(fontsize=7)
-  fig.tight_layout()
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
+  return fig
 
 
 def main(argv=None):

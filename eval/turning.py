@@ -138,12 +138,8 @@ def markdown(res: dict) -> str:
   return "\n".join(lines) + "\n"
 
 
-def plot(res: dict, path) -> None:
-  import matplotlib  # pylint: disable=import-outside-toplevel
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
-
+def plot(res: dict, plt):
+  """The figure of `res` (protocols.write lays it out and saves it)."""
   x = np.array(res["rates"])
   o = np.argsort(x)
   fig, ax = plt.subplots(1, 3, figsize=(14, 4))
@@ -161,9 +157,7 @@ def plot(res: dict, path) -> None:
     a.grid(alpha=0.3)
   ax[0].legend(fontsize=7)
   fig.suptitle(f"turning ({res['mode']}), {res['episodes']} episodes of {res['seconds']:g} s per rate", fontsize=10)
-  fig.tight_layout()
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
+  return fig
 
 
 def main(argv=None):
