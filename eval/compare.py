@@ -71,12 +71,17 @@ from mjx_draco.config import glue_negative_lists, make_out
 # eval.compare_report; every name eval.compare had stays importable from here (tests/test_train.py uses some).
 _summary = summary
 
-_GRID = [round(v, 2) for v in np.arange(-0.9, 0.9001, 0.1)]
+def _grid(top: float) -> list:
+  """-top ... top in steps of 0.1."""
+  return [round(v, 2) for v in np.arange(-top, top + 1e-4, 0.1)]
+
+
+_GRID = _grid(0.9)
 DEFAULT_COMMANDS = {
     "forward": _GRID,
     "forward-changing": _GRID,
     "no-mpc": _GRID,
-    "forward-wide": [round(v, 2) for v in np.arange(-1.2, 1.2001, 0.1)],
+    "forward-wide": _grid(1.2),
     "push": [-0.3, 0.0, 0.3],
     "slope": [-0.3, 0.0, 0.3],
     "lateral": [-0.6, -0.3, 0.3, 0.6],

@@ -139,11 +139,7 @@ def main(argv=None):
     res["curves"][name] = curve(*load(pathlib.Path(run)))
   (out / "efficiency.json").write_text(json.dumps(res, indent=1) + "\n")
   plot(res, out / "efficiency.png")
-  for name, c in res["curves"].items():
-    reach = ("not within the run" if c["reach_env_steps"] is None else
-             f"{c['reach_env_steps'] / 1e6:.2f} M env steps, {c['reach_wall_s']:.0f} s")
-    print(f"{name}: {len(c['points'])} points, last {c['points'][-1]['mean_return']:.1f} (MPC alone "
-          f"{c['mpc_return']:.1f}); reaches the MPC alone's return at {reach}")
+  print(markdown(res))
   print(f"wrote {out}/efficiency.json, efficiency.png")
   return 0
 

@@ -95,8 +95,9 @@ def _ppo_run(envs: int, pop: int, out: pathlib.Path, probe: bool) -> dict:
   return tppo.resolve(tppo.parse_args(argv))
 
 
-def measure_update(run: dict, repeats: int) -> tuple[dict, object, object]:
-  """First epoch and median epoch of train.ppo's trainer for `run`; (record, trainer, training state)."""
+def measure_update(run: dict, repeats: int) -> tuple[dict, tuple]:
+  """First epoch and median epoch of train.ppo's learner for `run`; (record, (learner, training state, env states,
+  key) after the timed epochs)."""
   from train import trainer as ttrainer  # pylint: disable=import-outside-toplevel
 
   trainer = ttrainer.PPOLearner(run)
@@ -107,19 +108,12 @@ def measure_update(run: dict, repeats: int) -> tuple[dict, object, object]:
   ts, env_state = trainer.replicate(trainer.init_state(key)), trainer.reset_envs(key)
   jax.block_until_ready((ts, env_state))
   init_s = time.perf_counter() - t0
-
-  def epoch(carry):
-    ts, st, i = carry
-    ts, st, _ = trainer.epoch(ts, st, jax.random.fold_in(keys[0], i) if pop == 1 else
-                              jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, i))
-    return ts, st, i + 1
-
-  t = timing.time_calls(epoch, (ts, env_state, 0), repeats=repeats, warmup=0, progress=True)
+  t = stages.time_epochs(trainer, key, ts, env_state, repeats)
   per_epoch = trainer.steps_per_update * trainer.epoch_updates  # one policy's env steps
   rec = dict(status="ok", pop=pop, envs=trainer.n_envs, probe_envs=2 * trainer.n_probe, init_s=init_s,
              first_epoch_s=t.compile_s, times_s=t.times_s, median_s=t.median_s, steps_per_epoch=per_epoch,
              env_steps_per_s=pop * per_epoch / t.median_s, env_steps_per_s_per_policy=per_epoch / t.median_s)
-  return rec, trainer, t.carry[0]
+  return rec, (trainer, t.carry[0], t.carry[1], key)
 
 
 def measure_checkpoint(trainer, ts, env_state, key, folder: pathlib.Path, repeats: int) -> dict:
@@ -127,13 +121,12 @@ def measure_checkpoint(trainer, ts, env_state, key, folder: pathlib.Path, repeat
   without the env states (--no-ckpt-envs)."""
   from train import run_folder  # pylint: disable=import-outside-toplevel
 
-  out = {}
+  out, host = {}, jax.device_get(ts)
   for with_env in (False, True):
     times = []
     for r in range(repeats):
       mgrs = [run_folder.manager(folder / f"{'env' if with_env else 'noenv'}{r}" / f"seed{i}")
               for i in range(trainer.pop)]
-      host = jax.device_get(ts)
       t0 = time.perf_counter()
       for i, mgr in enumerate(mgrs):
         env_i = trainer.member(env_state, i) if with_env else None
@@ -173,27 +166,23 @@ def main(argv=None):
   save()
   tmp = pathlib.Path(tempfile.mkdtemp(prefix="mjx_draco_budget_"))
   try:
-    last = None
     for pop in args.pop_list:
+      last = None  # the previous population's learner and state go before the next one is built
       print(f"  ppo, {pop} polic{'y' if pop == 1 else 'ies'} ...", end="", flush=True)
-      rec, trainer, ts = measure_update(_ppo_run(n, pop, tmp / f"pop{pop}", probe=True), args.repeats)
+      rec, last = measure_update(_ppo_run(n, pop, tmp / f"pop{pop}", probe=True), args.repeats)
       res["ppo"][str(pop)] = rec
       print(f"; first epoch {rec['first_epoch_s']:.1f} s, median {rec['median_s']:.2f} s -> "
             f"{report.fmt_rate(rec['env_steps_per_s'])} env steps/s", flush=True)
-      last = (pop, trainer, ts)
       save()
-    pop, trainer, ts = last
     print("  checkpoint ...", end="", flush=True)
-    keys = jax.random.split(jax.random.PRNGKey(1), pop)
-    env_state = trainer.reset_envs(keys if pop > 1 else keys[0])
-    ck = measure_checkpoint(trainer, ts, env_state, keys if pop > 1 else keys[0], tmp / "ckpt", args.repeats)
+    ck = measure_checkpoint(*last, tmp / "ckpt", args.repeats)  # the largest population, after its epochs
     ck["pop"] = pop
     res["results"]["checkpoint"] = ck
     print(f" {ck['without_env_s']:.2f} s ({ck['with_env_s']:.2f} s with env states) for {pop} policies", flush=True)
-    del trainer, ts, env_state, last
+    del last
     small = args.pop_list[0]  # the cheapest program to compile once more
     print(f"  ppo without probes, {small} polic{'y' if small == 1 else 'ies'} ...", end="", flush=True)
-    nop, _, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", probe=False), args.repeats)
+    nop, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", probe=False), args.repeats)
     nop["probe_share"] = 1.0 - nop["median_s"] / res["ppo"][str(small)]["median_s"]
     res["results"]["ppo_no_probes"] = nop
     print(f"; median {nop['median_s']:.2f} s: the probes take {100 * nop['probe_share']:.1f} % of an update",

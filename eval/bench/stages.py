@@ -193,6 +193,19 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
               finite=after["finite"], done_at_end=after["done"], loadavg_1min=timing.loadavg(), mode=mode)
 
 
+def time_epochs(trainer, key, ts, env_state, repeats: int) -> timing.Timing:
+  """The first epoch of a PPOLearner from (ts, env_state) (compilation and one epoch: Timing.compile_s), then
+  `repeats` timed epochs; epoch i's key is `key` folded with i (one key per policy of a population)."""
+  fold = jax.random.fold_in if trainer.pop == 1 else jax.vmap(jax.random.fold_in, in_axes=(0, None))
+
+  def epoch(carry):  # (training state, env state, epoch count) -> the same after one epoch
+    ts, st, i = carry
+    ts, st, _ = trainer.epoch(ts, st, fold(key, i))
+    return ts, st, i + 1
+
+  return timing.time_calls(epoch, (ts, env_state, 0), repeats=repeats, warmup=0, progress=True)
+
+
 def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   """PPO end to end (collection + learning) env steps/s of train.ppo's PPOLearner at n envs (forward, high mode, one
   update of n envs x the default unroll per epoch, the shipped minibatch size), data-parallel over `devices` local
@@ -211,14 +224,7 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
              episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
   trainer = PPOLearner(run, env=su.make_env("high"))
   key = jax.random.PRNGKey(0)
-
-  def epoch(carry):  # (training state, env state, epoch count) -> the same after one epoch
-    ts, st, i = carry
-    ts, st, _ = trainer.epoch(ts, st, jax.random.fold_in(key, i))
-    return ts, st, i + 1
-
-  t = timing.time_calls(epoch, (trainer.replicate(trainer.init_state(key)), trainer.reset_envs(key), 0),
-                        repeats=repeats, warmup=0, progress=True)
+  t = time_epochs(trainer, key, trainer.replicate(trainer.init_state(key)), trainer.reset_envs(key), repeats)
   rate = trainer.steps_per_update / t.median_s
   rec = dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, unroll_length=unroll, batch_size=bs,
              num_minibatches=nmb, updates_per_batch=ppo["num_updates_per_batch"], **timing_fields(t),
