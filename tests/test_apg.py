@@ -184,7 +184,7 @@ def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
   run = _toy_run(tmp_path, "--timesteps", "320")
   _, ts, hist = apg.train(run, progress=False, env=env)
   assert all(r["grad/nonfinite_share"] == 1.0 for r in hist) and int(ts.skipped) == int(ts.updates) == 10
-  init = shac.SHACLearner(run, env).init_state(jax.random.split(jax.random.PRNGKey(run["seed"]))[0])
+  init = shac.SHACLearner(run, env).init_state(jax.random.split(jax.random.PRNGKey(run.seed))[0])
   for a, b in zip(jax.tree_util.tree_leaves(ts.policy), jax.tree_util.tree_leaves(init.policy)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the actor never moved
   assert np.isfinite(hist[-1]["loss/critic"])  # the critic still learns from the finite rewards
@@ -210,7 +210,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
   g = jax.tree_util.tree_unflatten(tree, [jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
   norm = float(jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(g))))
-  b1 = run["apg"]["betas"][0]
+  b1 = run.apg.betas[0]
   for factor in (10.0, 0.2):
     g_f = jax.tree_util.tree_map(lambda x: x * (factor * 0.5 / norm), g)
     ts2, stats = trainer.learn(ts, loss, g_f, tr, jax.random.PRNGKey(3))
@@ -225,7 +225,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
     seen = ts2.normalizer  # the training envs' observations only (all 1; the probes' are 5)
     np.testing.assert_allclose(np.asarray(seen.mean), 1.0, rtol=1e-6)
     assert int(seen.count) == n * h
-    alpha = run["apg"]["target_alpha"]
+    alpha = run.apg.target_alpha
     for t2, t1, v2 in zip(*(jax.tree_util.tree_leaves(x) for x in (ts2.target_value, ts.target_value, ts2.value))):
       np.testing.assert_allclose(np.asarray(t2), alpha * np.asarray(t1) + (1 - alpha) * np.asarray(v2), atol=1e-6)
     if factor < 1.0:  # below the clip: the gradient as it is
@@ -300,10 +300,10 @@ def test_init_from_a_ppo_policy_takes_its_architecture_and_controller(tmp_path):
   run = apg.resolve(apg.parse_args(["--init", f"ppo:{PPO_POLICY}", "--out", str(tmp_path / "o")]))
   with np.load(PPO_POLICY) as f:
     meta = json.loads(str(f["meta_json"]))
-    assert run["apg"]["hidden"] == [int(f[f"policy/params/MLP_0/hidden_{i}/kernel"].shape[1]) for i in range(2)]
-  assert run["ctrl"] == dict(meta["env_config"].get("ctrl", {}), residual_box="mpc")  # eval.compare's rule
-  assert run["init"] == f"ppo:{PPO_POLICY}"
-  assert run["residual_law"] == [] and run["components"] == ["x", "y", "yaw"]  # exported before the law: none, all
+    assert run.apg.hidden == tuple(int(f[f"policy/params/MLP_0/hidden_{i}/kernel"].shape[1]) for i in range(2))
+  assert run.ctrl == dict(meta["env_config"].get("ctrl", {}), residual_box="mpc")  # eval.compare's rule
+  assert run.init == f"ppo:{PPO_POLICY}"
+  assert run.residual_law == () and run.components == ("x", "y", "yaw")  # exported before the law: none, all
 
 
 SHIPPED = __import__("pathlib").Path(__file__).parents[1] / "policies" / "forward_hf_tuned.npz"  # the tuned recipe's
@@ -322,7 +322,7 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   assert comps == ["x"] and ctrl["t_extra_speed"]  # what the test is about: not the paper's action space and MPC
   run = apg.resolve(apg.parse_args(["--envs", "2", "--horizon", "4", "--probe-envs", "0", "--init", f"ppo:{SHIPPED}",
                                     "--out", str(tmp_path / "ft")]))
-  assert run["residual_law"] == law and run["components"] == comps and run["ctrl"] == ctrl
+  assert run.residual_law == tuple(law) and run.components == tuple(comps) and run.ctrl == ctrl
   trainer = shac.SHACLearner(run, apg.make_env(run))
   assert trainer.env.ctrl.cfg.t_extra_speed == tuple(ctrl["t_extra_speed"])
   # the env it fine-tunes in applies the policy's law and masks the components it does not act on
@@ -332,12 +332,12 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   obs = np.random.default_rng(0).normal(size=(5, trainer.env.observation_size)).astype(np.float32)
   np.testing.assert_allclose(np.asarray(trainer.act(norm, policy, jnp.asarray(obs))), p(obs), atol=1e-5)
   zero = apg.resolve(apg.parse_args(["--recipe", "tuned", "--out", str(tmp_path / "z")]))
-  assert zero["residual_law"] == law and zero["components"] == comps  # the tuned recipe, as train.ppo's
+  assert zero.residual_law == tuple(law) and zero.components == tuple(comps)  # the tuned recipe, as train.ppo's
   recipe = ("t_extra_speed", "mpc_cfg")
-  assert {k: zero["ctrl"][k] for k in recipe} == {k: ctrl[k] for k in recipe}
+  assert {k: zero.ctrl[k] for k in recipe} == {k: ctrl[k] for k in recipe}
   plain = apg.resolve(apg.parse_args(["--out", str(tmp_path / "p")]))  # the default recipe: the paper's
-  assert plain["residual_law"] == [] and plain["components"] == ["x", "y", "yaw"]
-  assert plain["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
+  assert plain.residual_law == () and plain.components == ("x", "y", "yaw")
+  assert plain.ctrl == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
   with pytest.raises(SystemExit, match="--components"):
     apg.resolve(apg.parse_args(["--components", "x,z", "--out", str(tmp_path / "bad")]))
   # a law of more digits than a short print keeps comes over exactly
@@ -348,7 +348,7 @@ def test_init_from_the_shipped_policy_starts_where_it_is(tmp_path):
   arrays["meta_json"] = np.asarray(json.dumps(meta))
   np.savez(tmp_path / "long.npz", **arrays)
   run = apg.resolve(apg.parse_args(["--init", f"ppo:{tmp_path / 'long.npz'}", "--out", str(tmp_path / "l")]))
-  assert run["residual_law"] == long_law
+  assert run.residual_law == tuple(long_law)
 
 
 # A 0.05 s initial balance (default 0.1 s): the residual acts from the 6th step on, 12 steps make two windows of it.
@@ -369,7 +369,7 @@ def draco_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("apg") / "run"
     run = apg.resolve(apg.parse_args(DRACO_ARGV + ["--out", str(out)]))
     trainer = shac.SHACLearner(run, apg.make_env(run))
-    init = trainer.init_state(jax.random.split(jax.random.PRNGKey(run["seed"]))[0])
+    init = trainer.init_state(jax.random.split(jax.random.PRNGKey(run.seed))[0])
     _, ts, hist = apg.train(run, progress=False, trainer=trainer)
     _CACHE["run"] = dict(run=run, out=out, trainer=trainer, init=init, ts=ts, hist=hist)
   return _CACHE["run"]

@@ -360,11 +360,11 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   argv = ["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "r"), "--ctrl", "wbc_cfg.rho_segments=1",
           "--mjx-iterations", "1", "--mjx-ls-iterations", "3", "--components", "x,yaw", "--recipe", "tuned"]
   run = ppo.resolve(ppo.parse_args(argv))
-  assert run["components"] == ["x", "yaw"]
+  assert run.components == ("x", "yaw")
   recipe = {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}  # the tuned recipe's, before --ctrl's
-  assert run["ctrl"] == {**recipe, "wbc_cfg": {"rho_segments": 1}}
-  assert (run["solver_iterations"], run["solver_ls_iterations"]) == (1, 3)
-  env = env_mod.make("forward", **envs.env_overrides(json.loads(json.dumps(run))))
+  assert run.ctrl == {**recipe, "wbc_cfg": {"rho_segments": 1}}
+  assert (run.solver_iterations, run.solver_ls_iterations) == (1, 3)
+  env = env_mod.make("forward", **envs.env_overrides(json.loads(json.dumps(run.to_dict()))))
   assert env.ctrl.cfg.wbc_cfg.rho_segments == 1 and env.ctrl.wbc.cfg.rho_segments == 1
   assert (env.m.opt.iterations, env.m.opt.ls_iterations, env.mx.opt.iterations) == (1, 3, 1)
   info = env.config_dict()

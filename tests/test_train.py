@@ -2,6 +2,7 @@
 checkpoints, resumes from the full training state, and exports a policy that NumPy runs like JAX."""
 
 import contextlib
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -14,7 +15,7 @@ import pytest
 
 from train import config as tconfig
 from train import envs as train_envs
-from train import ppo, run_folder, runner
+from train import ppo, run_config, run_folder, runner
 from train.trainer import PPOLearner
 
 
@@ -61,12 +62,14 @@ def test_checkpoint_cadence():
   """--ckpt-every N counts epochs; the default (0) checkpoints by the clock, --ckpt-seconds after the last one.
   A run dict from before --ckpt-seconds (ckpt_every 1) keeps checkpointing every epoch."""
   due = run_folder.checkpoint_due
-  assert [due(dict(ckpt_every=3), e, 0.0) for e in range(1, 7)] == [False, False, True, False, False, True]
-  by_clock = dict(ckpt_every=0, ckpt_seconds=60.0)
+  run = lambda **kw: dataclasses.replace(run_config.RunConfig(), **kw)  # noqa: E731
+  assert [due(run(ckpt_every=3), e, 0.0) for e in range(1, 7)] == [False, False, True, False, False, True]
+  by_clock = run(ckpt_every=0, ckpt_seconds=60.0)
   assert not due(by_clock, 5, 59.9) and due(by_clock, 1, 60.0)
   secs = run_folder.CKPT_SECONDS
-  assert due(dict(ckpt_every=0), 1, secs) and not due(dict(ckpt_every=0), 1, secs - 1)
-  assert all(due(dict(ckpt_every=1), e, 0.0) for e in range(1, 4)) and due({}, 7, 0.0)
+  assert due(run(ckpt_every=0), 1, secs) and not due(run(ckpt_every=0), 1, secs - 1)
+  old = {k: v for k, v in run_config.RunConfig().to_dict().items() if k not in ("ckpt_every", "ckpt_seconds")}
+  assert all(due(run(ckpt_every=1), e, 0.0) for e in range(1, 4)) and due(run_config.RunConfig.from_dict(old), 7, 0.0)
   assert ppo.parse_args([]).ckpt_every == 0 and ppo.parse_args([]).ckpt_seconds == run_folder.CKPT_SECONDS
 
 
@@ -88,40 +91,40 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
   from mjx_draco import env as env_mod
 
   run = ppo.resolve(ppo.parse_args(["--reward", "s_pi=0.1", "--reward", "w_res_xy=0.5", "--out", str(tmp_path / "r")]))
-  assert run["reward"] == {"s_pi": 0.1, "w_res_xy": 0.5}
-  env = env_mod.make(run["task"], mode=run["mode"], **train_envs.env_overrides(run))
+  assert run.reward == {"s_pi": 0.1, "w_res_xy": 0.5}
+  env = env_mod.make(run.task, mode=run.mode, **train_envs.env_overrides(run))
   assert (env.rew.s_pi, env.rew.w_res_xy, env.rew.w_pi) == (0.1, 0.5, env_mod.make("forward").rew.w_pi)
   assert env.config_dict()["reward"]["s_pi"] == 0.1
   assert "s_pi" not in env_mod.dynamics_overrides(env.config_dict())
   # --residual-law (a list that may start with a negative gain) reaches the training env and the exported config
   run = ppo.resolve(ppo.parse_args(["--residual-law", "-0.02,0,0.05,0.45", "--out", str(tmp_path / "l")]))
-  assert run["residual_law"] == [-0.02, 0.0, 0.05, 0.45]
-  env = env_mod.make(run["task"], mode=run["mode"], **train_envs.env_overrides(run))
+  assert run.residual_law == (-0.02, 0.0, 0.05, 0.45)
+  env = env_mod.make(run.task, mode=run.mode, **train_envs.env_overrides(run))
   np.testing.assert_array_equal(env.law, np.float32([-0.02, 0.0, 0.05, 0.45]))
   assert env_mod.dynamics_overrides(env.config_dict())["residual_law"] == (-0.02, 0.0, 0.05, 0.45)
   # The named recipes. 'paper' (the default): the authors' MPC unchanged, all three components, no law, std 0.5 and
   # its budget; 'tuned': x alone over an MPC whose remaining time follows the command's lag and whose box reaches
   # 0.30 m, std 0.1. A flag given wins over the recipe's value; the run records the recipe by name and in full.
   fwd = ppo.resolve(ppo.parse_args(["--out", str(tmp_path / "n")]))
-  assert fwd["residual_law"] == [] and fwd["components"] == ["x", "y", "yaw"]
-  assert fwd["ctrl"] == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
-  assert fwd["ppo"]["init_noise_std"] == 0.5 and fwd["recipe"]["name"] == "paper"
-  env = env_mod.make(fwd["task"], mode=fwd["mode"], **train_envs.env_overrides(fwd))
+  assert fwd.residual_law == () and fwd.components == ("x", "y", "yaw")
+  assert fwd.ctrl == {"t_extra_speed": [0.0, 0.0], "mpc_cfg": {"u_x_max": 0.25}}
+  assert fwd.ppo.init_noise_std == 0.5 and fwd.recipe.name == "paper"
+  env = env_mod.make(fwd.task, mode=fwd.mode, **train_envs.env_overrides(fwd))
   assert env.ctrl.cfg.t_extra_speed == (0.0, 0.0) and env.ctrl.mpc.cfg.u_x_max == 0.25
   assert list(env.action_mask) == [1.0, 1.0, 1.0]
   tuned = ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--out", str(tmp_path / "tu")]))
-  assert tuned["residual_law"] == [] and tuned["components"] == ["x"] and tuned["recipe"]["name"] == "tuned"
-  assert tuned["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}
-  assert tuned["ppo"]["init_noise_std"] == 0.1
-  env = env_mod.make(tuned["task"], mode=tuned["mode"], **train_envs.env_overrides(tuned))
+  assert tuned.residual_law == () and tuned.components == ("x",) and tuned.recipe.name == "tuned"
+  assert tuned.ctrl == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}
+  assert tuned.ppo.init_noise_std == 0.1
+  env = env_mod.make(tuned.task, mode=tuned.mode, **train_envs.env_overrides(tuned))
   assert env.cfg.action_components == ("x",) and list(env.action_mask) == [1.0, 0.0, 0.0]
   assert env.ctrl.cfg.t_extra_speed == (0.08, 0.4) and env.ctrl.cfg.mpc_cfg.u_x_max == 0.3
   assert env.ctrl.mpc.cfg.u_x_max == 0.3  # the MPC the controller built, not only its config
   assert env_mod.dynamics_overrides(env.config_dict())["ctrl_cfg"] == env.ctrl.cfg  # what a policy keeps
   mixed = ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--init-noise-std", "0.3", "--components", "x,y",
                                       "--ctrl", "mpc_cfg.u_x_max=0.25", "--out", str(tmp_path / "mx")]))
-  assert mixed["ppo"]["init_noise_std"] == 0.3 and mixed["components"] == ["x", "y"]
-  assert mixed["ctrl"] == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.25}}
+  assert mixed.ppo.init_noise_std == 0.3 and mixed.components == ("x", "y")
+  assert mixed.ctrl == {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.25}}
   with pytest.raises(SystemExit, match="forward-walking recipe"):
     ppo.resolve(ppo.parse_args(["--recipe", "tuned", "--task", "lateral", "--out", str(tmp_path / "bad")]))
   assert not (tmp_path / "bad").exists()
@@ -129,12 +132,12 @@ def test_reward_overrides_reach_the_training_env_only(tmp_path):
     ppo.resolve(ppo.parse_args(["--ctrl", "t_extra_speed=[-1,0]", "--out", str(tmp_path / "bad")]))
   assert not (tmp_path / "bad").exists()
   lat = ppo.resolve(ppo.parse_args(["--task", "lateral", "--out", str(tmp_path / "lat")]))
-  assert lat["residual_law"] == [] and lat["components"] == ["x", "y", "yaw"] and lat["ctrl"] == {}
+  assert lat.residual_law == () and lat.components == ("x", "y", "yaw") and lat.ctrl == {}
   over = env_mod.dynamics_overrides(env_mod.make("forward", **train_envs.env_overrides(fwd)).config_dict())
   assert "residual_law" not in over and "action_components" not in over
   # --cmd-tilt reaches the training env's draw (its spec), not the evaluation's dynamics; a negative one is refused
   tilt = ppo.resolve(ppo.parse_args(["--cmd-tilt", "2", "--out", str(tmp_path / "t")]))
-  env = env_mod.make(tilt["task"], mode=tilt["mode"], **train_envs.env_overrides(tilt))
+  env = env_mod.make(tilt.task, mode=tilt.mode, **train_envs.env_overrides(tilt))
   assert float(env.spec()["tilt"]) == 2.0 and float(env_mod.make("forward").spec()["tilt"]) == 0.0
   assert "cmd_tilt" not in env_mod.dynamics_overrides(env.config_dict())
   with pytest.raises(SystemExit):

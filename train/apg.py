@@ -28,6 +28,7 @@ after compiling (no CPU used; docs/PERF.md, "A known CPU problem"): run it under
 """
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -40,14 +41,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_draco.config import make_out
-from train import arguments, envs, gradients, runner, shac
+from train import arguments, envs, gradients, run_config, runner, shac
 from train import config as tconfig
 from train import run_folder as rf
+from train.run_config import APGConfig, RunConfig
 
 CPU_DEMO = dict(envs=4, timesteps=1024, horizon=8)
-DEFAULTS = dict(horizon=32, learning_rate=1e-3, critic_learning_rate=5e-4, grad_clip=1.0, discounting=0.99,
-                td_lambda=0.95, critic_iterations=16, critic_minibatches=4, target_alpha=0.9, betas=(0.7, 0.95),
-                reward_scaling=1.0, clip_obs=60.0)
+DEFAULTS = APGConfig()  # the GPU defaults of the hyperparameters (train.run_config)
 
 
 def _err(msg):
@@ -64,7 +64,7 @@ def parse_args(argv=None):
                       "policy's own win over it; default %(default)s)")
   p.add_argument("--mode", default="high", help="high (114 Hz, one MPC call) or low (one footstep)")
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
-  p.add_argument("--horizon", type=int, default=None, help=f"RL steps per window (default {d['horizon']}; "
+  p.add_argument("--horizon", type=int, default=None, help=f"RL steps per window (default {d.horizon}; "
                  f"{CPU_DEMO['horizon']} on CPU); a footstep is about 31 high-frequency steps")
   p.add_argument("--timesteps", type=int, default=None, help="env steps in all (default 16M; 1024 on CPU)")
   p.add_argument("--seed", type=int, default=0)
@@ -80,14 +80,14 @@ def parse_args(argv=None):
   p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
   p.add_argument("--init", default="zero", help="zero (the MPC alone) or ppo:PATH (fine-tune a PPO policy.npz)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps per episode (0: 1120 high / 35 low)")
-  p.add_argument("--learning-rate", type=float, default=d["learning_rate"], help="actor Adam step")
-  p.add_argument("--critic-learning-rate", type=float, default=d["critic_learning_rate"])
-  p.add_argument("--grad-clip", type=float, default=d["grad_clip"], help="global-norm clip of both gradients")
-  p.add_argument("--discounting", type=float, default=d["discounting"])
-  p.add_argument("--td-lambda", type=float, default=d["td_lambda"])
-  p.add_argument("--critic-iterations", type=int, default=d["critic_iterations"], help="critic passes per window")
-  p.add_argument("--critic-minibatches", type=int, default=d["critic_minibatches"])
-  p.add_argument("--target-alpha", type=float, default=d["target_alpha"],
+  p.add_argument("--learning-rate", type=float, default=d.learning_rate, help="actor Adam step")
+  p.add_argument("--critic-learning-rate", type=float, default=d.critic_learning_rate)
+  p.add_argument("--grad-clip", type=float, default=d.grad_clip, help="global-norm clip of both gradients")
+  p.add_argument("--discounting", type=float, default=d.discounting)
+  p.add_argument("--td-lambda", type=float, default=d.td_lambda)
+  p.add_argument("--critic-iterations", type=int, default=d.critic_iterations, help="critic passes per window")
+  p.add_argument("--critic-minibatches", type=int, default=d.critic_minibatches)
+  p.add_argument("--target-alpha", type=float, default=d.target_alpha,
                  help="target critic <- alpha target + (1 - alpha) critic after each update")
   p.add_argument("--epoch-updates", type=int, default=0, help="updates per epoch (0: about 1/50 of the run)")
   p.add_argument("--stagger", action=argparse.BooleanOptionalAction, default=True,
@@ -126,26 +126,27 @@ def _ints(text: str, what: str) -> list:
   return vals
 
 
-def resolve(args):
-  """Validate the arguments and fill in the defaults; returns a plain dict (what config.json stores)."""
+def resolve(args) -> RunConfig:
+  """Validate the arguments and fill in the defaults; returns the run (train.run_config.RunConfig, algo 'apg')."""
   out = pathlib.Path(args.out) if args.out else None
   if args.resume:
     if out is None or not (out / "config.json").exists() or not (rf.has_checkpoints(out) or _members(out)):
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {out}/config.json, or seed*/ "
            "folders of --seeds)")
-    run = json.loads((out / "config.json").read_text())["run"]
-    if run.get("algo") != "apg":
+    try:
+      run = run_config.load(out)
+    except ValueError as e:
+      _err(f"--resume: {e}")
+    if run.algo != "apg":
       _err(f"--resume: {out} is not a train.apg run")
     if args.seeds is not None:
       _err("--resume continues the run's own seeds; drop --seeds")
-    run.update(out=str(out), resume=True)
-    arguments.resume_timesteps(run, args.timesteps, _err)
-    return run
+    return arguments.resume_timesteps(dataclasses.replace(run, out=str(out), resume=True), args.timesteps, _err)
   cpu = jax.default_backend() == "cpu"
   demo = cpu and args.envs is None and args.timesteps is None and args.grad_stats is None
   envs = args.envs if args.envs is not None else (CPU_DEMO["envs"] if cpu else 1024)
   steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else 16_000_000)
-  horizon = args.horizon if args.horizon is not None else (CPU_DEMO["horizon"] if cpu else DEFAULTS["horizon"])
+  horizon = args.horizon if args.horizon is not None else (CPU_DEMO["horizon"] if cpu else DEFAULTS.horizon)
   probe = args.probe_envs if args.probe_envs is not None else (0 if cpu else 64)
   if steps <= 0:
     _err(f"--timesteps must be > 0, got {steps}")
@@ -197,19 +198,18 @@ def resolve(args):
   if grad_stats is None:
     arguments.check_fresh(out, seeds, _err)
   make_out(out, _err)
-  apg = dict(DEFAULTS, num_envs=envs, horizon=horizon, learning_rate=args.learning_rate,
-             critic_learning_rate=args.critic_learning_rate, grad_clip=args.grad_clip, discounting=args.discounting,
-             td_lambda=args.td_lambda, critic_iterations=args.critic_iterations,
-             critic_minibatches=args.critic_minibatches, target_alpha=args.target_alpha, hidden=hidden,
-             value_hidden=value_hidden)
-  return dict(algo="apg", task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps),
-              seed=seeds[0], seeds=seeds, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,
-              epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
-              ckpt_envs=args.ckpt_envs,
-              apg=apg, init=args.init, demo=demo,
-              resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
-              solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches,
-              residual_law=law, components=comps)
+  apg = dataclasses.replace(
+      DEFAULTS, num_envs=envs, horizon=horizon, learning_rate=args.learning_rate,
+      critic_learning_rate=args.critic_learning_rate, grad_clip=args.grad_clip, discounting=args.discounting,
+      td_lambda=args.td_lambda, critic_iterations=args.critic_iterations, critic_minibatches=args.critic_minibatches,
+      target_alpha=args.target_alpha, hidden=hidden, value_hidden=value_hidden)
+  return RunConfig(**run_config.OUTSIDE["apg"], algo="apg", task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc),
+                   timesteps=int(steps), seed=seeds[0], seeds=seeds, probe_envs=int(probe), out=str(out),
+                   episode_length=args.episode_length, epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every,
+                   ckpt_seconds=args.ckpt_seconds, ckpt_envs=args.ckpt_envs, apg=apg, init=args.init, demo=demo,
+                   resume=False, stagger=bool(args.stagger), ctrl=ctrl, solver_iterations=1,
+                   solver_ls_iterations=args.mjx_ls_iterations, grad_stats=grad_stats, grad_batches=grad_batches,
+                   residual_law=law, components=comps)
 
 
 def _members(out: pathlib.Path) -> list:
@@ -221,7 +221,7 @@ def _members(out: pathlib.Path) -> list:
   return [out / pathlib.Path(m).name for m in members]
 
 
-def make_env(run: dict):
+def make_env(run: RunConfig):
   """The run's differentiable env (one MJX Newton iteration, each control step rematerialised)."""
   return envs.make_env(run, _err, differentiable=True)
 
@@ -266,23 +266,23 @@ class APG(runner.Algorithm):
 
   cli = "train.apg"
 
-  def __init__(self, learner, members: list, population: str | None = None, run: dict | None = None):
+  def __init__(self, learner, members: list, population: str | None = None, run: RunConfig | None = None):
     self.learner, self.members = learner, members
     self.run = members[0]
     self.population, self.top = population, run  # a --seeds run's own folder and run
     self.stacked = learner.population > 0
     self._split = jax.vmap(jax.random.split) if self.stacked else jax.random.split
-    n_updates = -(-self.run["timesteps"] // learner.steps_per_update)
-    self.epoch_updates = self.run["epoch_updates"] or max(1, -(-n_updates // 50))
+    n_updates = -(-self.run.timesteps // learner.steps_per_update)
+    self.epoch_updates = self.run.epoch_updates or max(1, -(-n_updates // 50))
 
-  def _start(self, m: dict, mgr):
+  def _start(self, m: RunConfig, mgr):
     """One member's starting point (training state, key, epoch, env states), fresh or from its newest checkpoint."""
-    lrn, out = self.learner, pathlib.Path(m["out"])
-    k_init, key = jax.random.split(jax.random.PRNGKey(m["seed"]))
-    init = None if m.get("resume") or m["init"] == "zero" else shac.init_params(lrn, m["init"][4:], k_init, _err)
+    lrn, out = self.learner, pathlib.Path(m.out)
+    k_init, key = jax.random.split(jax.random.PRNGKey(m.seed))
+    init = None if m.resume or m.init == "zero" else shac.init_params(lrn, m.init[4:], k_init, _err)
     ts = lrn.init_state(k_init, init)
     epoch0, env_state = 0, None
-    if m.get("resume"):
+    if m.resume:
       env_shape = jax.eval_shape(lrn.reset_envs, key)
       ts, key, epoch0, env_state = rf.restore_checkpoint(mgr, ts, key, env_shape)
       ts, key, env_state = _from_host((ts, key, env_state))
@@ -298,23 +298,23 @@ class APG(runner.Algorithm):
     steps0 = [rf.env_steps(s[0]) for s in starts]
     if len(set(steps0)) > 1:
       _err(f"the seeds are at different env steps ({', '.join(map(str, steps0))}) and train in one program; resume "
-           f"each alone with --out {pathlib.Path(self.members[0]['out']).parent}/seed<S>")
+           f"each alone with --out {pathlib.Path(self.members[0].out).parent}/seed<S>")
     ts, key, env_state = ((rf.stack([s[i] for s in starts]) for i in (0, 1, 3)) if self.stacked else
                           (starts[0][0], starts[0][1], starts[0][3]))
     return runner.State(ts=ts, host=ts, env=env_state, key=key), starts[0][2]
 
   def header(self, state) -> str:
-    run, lrn, c = self.run, self.learner, self.run["apg"]
-    law = run.get("residual_law")
+    run, lrn, c = self.run, self.learner, self.run.apg
+    law = run.residual_law
     prior = f" (on the scripted law {','.join(f'{x:g}' for x in law)})" if law else ""
-    if run.get("components") and len(run["components"]) < 3:
-      prior += f" (acting on {','.join(run['components'])} only)"
-    seeds = ",".join(str(m["seed"]) for m in self.members)
+    if run.components and len(run.components) < 3:
+      prior += f" (acting on {','.join(run.components)} only)"
+    seeds = ",".join(str(m.seed) for m in self.members)
     who = f"seeds {seeds} vmapped in one program, each " if self.stacked else ""
-    return (f"task {run['task']} mode {run['mode']}{prior}: APG (SHAC) {who}with {c['num_envs']} envs"
-            f"{f' + {2 * lrn.n_probe} probe envs' if lrn.n_probe else ''}, horizon {c['horizon']} "
-            f"({lrn.steps_per_update} env steps/update), {self.epoch_updates} updates/epoch, init {run['init']}; "
-            f"target {run['timesteps']} env steps -> {', '.join(m['out'] for m in self.members)}")
+    return (f"task {run.task} mode {run.mode}{prior}: APG (SHAC) {who}with {c.num_envs} envs"
+            f"{f' + {2 * lrn.n_probe} probe envs' if lrn.n_probe else ''}, horizon {c.horizon} "
+            f"({lrn.steps_per_update} env steps/update), {self.epoch_updates} updates/epoch, init {run.init}; "
+            f"target {run.timesteps} env steps -> {', '.join(m.out for m in self.members)}")
 
   def prepare(self, state):
     """The window's trace and compilation, ahead of the first update (times and memory printed)."""
@@ -323,7 +323,7 @@ class APG(runner.Algorithm):
     mem = (f"; memory {info['temp_mib']:.0f} MiB temporaries, {info['per_env_mib']:.2f} MiB per env"
            if "per_env_mib" in info else "")
     pols = f", {len(self.members)} policies" if self.stacked else ""
-    print(f"window (forward + reverse through {self.run['apg']['horizon']} steps{pols}) "
+    print(f"window (forward + reverse through {self.run.apg.horizon} steps{pols}) "
           f"{'reused: ' if reused else ''}traced in {info['trace_s']:.0f} s, compiled in {info['compile_s']:.0f} s"
           f"{mem}", flush=True)
 
@@ -355,18 +355,18 @@ class APG(runner.Algorithm):
              f"non-finite {row['grad/nonfinite_share']:.2f}, critic {row['loss/critic']:.3g}")
       if "probe/gain_per_step" in row:
         msg += f", gain/step {row['probe/gain_per_step']:+.4f}"
-      msgs.append(f"seed {m['seed']}: {msg}" if self.stacked else msg)
+      msgs.append(f"seed {m.seed}: {msg}" if self.stacked else msg)
     return (" | " if bar else "; ").join(msgs)
 
   def write_outputs(self, i: int, ts, history: list):
     """policy.npz (mjx_draco.policy's exporter), config.json, learning_curve.png (as PPO's) and gradients.png."""
     from mjx_draco import policy as pol
 
-    run, lrn, out = self.members[i], self.learner, pathlib.Path(self.members[i]["out"])
+    run, lrn, out = self.members[i], self.learner, pathlib.Path(self.members[i].out)
     info = lrn.env.config_dict()
     steps = rf.env_steps(ts)
-    pol.export_npz(out / "policy.npz", lrn.params(ts), info, clip_obs=run["apg"]["clip_obs"],
-                   extra=dict(env_steps=steps, run=run["out"], algo="apg"))
+    pol.export_npz(out / "policy.npz", lrn.params(ts), info, clip_obs=run.apg.clip_obs,
+                   extra=dict(env_steps=steps, run=run.out, algo="apg"))
     rf.write_config(out, run=run, env=info, env_steps=steps, skipped_updates=int(ts.skipped),
                     updates=int(ts.updates), compile=lrn.compile_info)
     rf.plot_curve(history, out / "learning_curve.png")
@@ -377,7 +377,7 @@ class APG(runner.Algorithm):
       rf.write_population(pathlib.Path(self.population), self.top, self.members, histories)
 
   def where(self) -> str:
-    out = pathlib.Path(self.members[0]["out"])
+    out = pathlib.Path(self.members[0].out)
     return str(out.parent) if self.stacked else str(out)
 
   def stopped(self, reason: str, steps: int) -> str:
@@ -392,27 +392,29 @@ class APG(runner.Algorithm):
             f"gradients.png, metrics.jsonl, checkpoints/")
 
 
-def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
+def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: float | None = None, trainer=None,
           clock_after_compile: bool = False):
   """Run (or resume) an APG training (train.runner's loop); returns (learner, training state, history). A learner
   built for the same settings may be passed in as `trainer` (its compiled window is reused). time_limit counts
   from the call, or with clock_after_compile from the end of the window's compilation."""
+  run = run_config.coerce(run)  # a dict: config.json's "run" layout (RunConfig.from_dict)
   trainer = trainer or shac.SHACLearner(run, env or make_env(run))
   state, histories = runner.train(APG(trainer, [run]), progress, time_limit, None, clock_after_compile)
   return trainer, state.host, histories[0]
 
 
-def train_seeds(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
+def train_seeds(run: RunConfig | dict, progress: bool = True, env=None, time_limit: float | None = None):
   """--seeds: every seed's run (train.run_folder.member_runs: <out>/seed<S>) vmapped in one program, so the window
   is traced and compiled once and the seeds share the device (as PPO's --seeds); each seed's folder is
   its own run (resumable alone); <out>/config.json names them (for --resume) and <out>/learning_curves.png
   shows their spread. time_limit counts from the end of the compilation. Returns (learner, [training state
   per seed], [history per seed])."""
-  out = pathlib.Path(run["out"])
-  members = rf.member_runs(dict(run, resume=False))
+  run = run_config.coerce(run)
+  out = pathlib.Path(run.out)
+  members = rf.member_runs(dataclasses.replace(run, resume=False))
   for m in members:
-    pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
-  members = [dict(m, resume=bool(run.get("resume")) and rf.has_checkpoints(pathlib.Path(m["out"]))) for m in members]
+    pathlib.Path(m.out).mkdir(parents=True, exist_ok=True)
+  members = [dataclasses.replace(m, resume=run.resume and rf.has_checkpoints(pathlib.Path(m.out))) for m in members]
   trainer = shac.SHACLearner(members[0], env or make_env(run), population=len(members))
   rf.write_population(out, run, members, [])
   algo = APG(trainer, members, population=str(out), run=run)
@@ -425,18 +427,18 @@ def main(argv=None):
   args = parse_args(argv)
   arguments.check_time_limit(args.time_limit, _err)
   run = resolve(args)
-  if run.get("grad_stats"):
-    trainer = shac.SHACLearner(dict(run, probe_envs=0), make_env(run))
-    k_init, key = jax.random.split(jax.random.PRNGKey(run["seed"]))
-    init = None if run["init"] == "zero" else shac.init_params(trainer, run["init"][4:], k_init, _err)
-    gradients.grad_stats(trainer, trainer.init_state(k_init, init), key, run["grad_stats"], run["grad_batches"],
-                         pathlib.Path(run["out"]))
+  if run.grad_stats:
+    trainer = shac.SHACLearner(dataclasses.replace(run, probe_envs=0), make_env(run))
+    k_init, key = jax.random.split(jax.random.PRNGKey(run.seed))
+    init = None if run.init == "zero" else shac.init_params(trainer, run.init[4:], k_init, _err)
+    gradients.grad_stats(trainer, trainer.init_state(k_init, init), key, run.grad_stats, run.grad_batches,
+                         pathlib.Path(run.out))
     return 0
-  if run.get("demo"):
+  if run.demo:
     print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
-          f"({run['apg']['num_envs']} envs, horizon {run['apg']['horizon']}, {run['timesteps']} env steps); "
+          f"({run.apg.num_envs} envs, horizon {run.apg.horizon}, {run.timesteps} env steps); "
           f"pass --envs/--timesteps for a real run", flush=True)
-  if len(run.get("seeds") or [run["seed"]]) > 1:
+  if len(run.seeds) > 1:
     train_seeds(run, progress=not args.no_progress, env=make_env(run), time_limit=args.time_limit)
   else:
     train(run, progress=not args.no_progress, env=make_env(run), time_limit=args.time_limit)

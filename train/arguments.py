@@ -2,6 +2,7 @@
 the device and batch checks and --time-limit. Each function reports a bad value through `err(msg)`, the calling
 CLI's one-line error (train.ppo's and train.apg's _err)."""
 
+import dataclasses
 import pathlib
 
 import jax
@@ -92,12 +93,14 @@ def check_task(task: str, mode: str, err):
     err(f"unknown mode '{mode}'; choose from {', '.join(tasks.MODES)}")
 
 
-def resume_timesteps(run: dict, timesteps, err):
-  """--timesteps with --resume: the run's new target (None: it keeps its own)."""
-  if timesteps is not None:
-    if timesteps <= 0:
-      err(f"--timesteps must be > 0, got {timesteps}")
-    run["timesteps"] = timesteps
+def resume_timesteps(run, timesteps, err):
+  """--timesteps with --resume: the run (a train.run_config.RunConfig) with its new target (None: it keeps its
+  own)."""
+  if timesteps is None:
+    return run
+  if timesteps <= 0:
+    err(f"--timesteps must be > 0, got {timesteps}")
+  return dataclasses.replace(run, timesteps=timesteps)
 
 
 def check_fresh(out: pathlib.Path, seeds: list, err):

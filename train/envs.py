@@ -3,33 +3,38 @@ the staggered first episodes (--stagger)."""
 
 import jax
 
+from train.run_config import coerce
 
-def env_overrides(run: dict) -> dict:
-  """env.make overrides of a run: episode length, RL-only prior, controller, reward and MJX solver (runs
-  written before --ctrl / --reward / --mjx-iterations existed give the defaults)."""
+
+def env_overrides(run) -> dict:
+  """env.make overrides of a run (a train.run_config.RunConfig, or config.json's dict of one): episode length,
+  RL-only prior, controller, reward and MJX solver (runs written before --ctrl / --reward / --mjx-iterations
+  existed give the defaults: run_config.LEGACY)."""
   from mjx_draco import controller  # pylint: disable=import-outside-toplevel
 
-  over = dict(episode_length=run["episode_length"], ctrl_cfg=controller.config_with(run.get("ctrl", {})),
-              solver_iterations=run.get("solver_iterations", 0),
-              solver_ls_iterations=run.get("solver_ls_iterations", 0))
-  over.update(run.get("reward", {}))  # RewardConfig fields (train.ppo --reward)
-  if run.get("residual_law"):
-    over["residual_law"] = tuple(run["residual_law"])
-  if run.get("components"):
-    over["action_components"] = tuple(run["components"])
-  if run.get("cmd_tilt"):
-    over["cmd_tilt"] = float(run["cmd_tilt"])
-  if run["no_mpc"]:
+  run = coerce(run)
+  over = dict(episode_length=run.episode_length, ctrl_cfg=controller.config_with(run.ctrl),
+              solver_iterations=run.solver_iterations,
+              solver_ls_iterations=run.solver_ls_iterations)
+  over.update(run.reward)  # RewardConfig fields (train.ppo --reward)
+  if run.residual_law:
+    over["residual_law"] = tuple(run.residual_law)
+  if run.components:
+    over["action_components"] = tuple(run.components)
+  if run.cmd_tilt:
+    over["cmd_tilt"] = float(run.cmd_tilt)
+  if run.no_mpc:
     over["prior"] = "none"
   return over
 
 
-def make_env(run: dict, err, **kw):
+def make_env(run, err, **kw):
   """The run's env (env.make with `env_overrides` and kw); `err(msg)` reports a task, mode or setting it refuses."""
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
+  run = coerce(run)
   try:
-    return env_mod.make(run["task"], mode=run["mode"], **kw, **env_overrides(run))
+    return env_mod.make(run.task, mode=run.mode, **kw, **env_overrides(run))
   except (ValueError, NotImplementedError) as e:
     err(str(e))
 

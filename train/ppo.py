@@ -40,8 +40,8 @@ import numpy as np
 
 from mjx_draco.config import make_out
 from train import config as tconfig
+from train import run_config, runner
 from train import run_folder as rf
-from train import runner
 from train.arguments import (
   action_space,
   adapt_batch,
@@ -54,10 +54,11 @@ from train.arguments import (
   resume_timesteps,
 )
 from train.envs import make_env
+from train.run_config import RunConfig
 from train.trainer import PPOLearner
 
 CPU_DEMO = dict(envs=16, timesteps=16384)
-SNAPSHOTS = 12
+SNAPSHOTS = run_config.SNAPSHOTS
 
 
 def _err(msg):
@@ -154,32 +155,42 @@ def parse_args(argv=None):
   return p.parse_args(glue_negative_lists(argv, ("--residual-law",)))
 
 
-def resolve(args):
-  """Validate the arguments and fill in the defaults; returns a plain dict (what config.json stores)."""
+def _resume(args, out) -> RunConfig:
+  """--resume: the run of `out`'s config.json (train.run_config.load), its folder now `out`, with the new target and
+  device count (runs before --devices trained on one: run_config.LEGACY)."""
+  cfg_path = out / "config.json"
+  if not cfg_path.exists():
+    _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
+  try:
+    run = run_config.load(out)
+  except ValueError as e:
+    _err(f"--resume: {e}")
+  if run.algo != "ppo":
+    _err(f"--resume: {out} is not a train.ppo run")
+  run = dataclasses.replace(run, out=str(out))  # the folder given now, wherever the run was made
+  if not all(rf.has_checkpoints(pathlib.Path(m.out)) for m in rf.member_runs(run)):
+    _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
+  run = resume_timesteps(run, args.timesteps, _err)
+  if args.devices is not None:  # the checkpoint is un-replicated: any count that splits the batch
+    run = dataclasses.replace(run, devices=args.devices)
+  elif run.devices > jax.local_device_count():
+    _err(f"--resume: {out} trained on {run.devices} devices, this host has {jax.local_device_count()}; "
+         f"pass --devices N to continue on N of them")
+  c = run.ppo
+  check_devices(run.devices, c.num_envs, _err, c.batch_size, c.num_minibatches)
+  return dataclasses.replace(run, resume=True)
+
+
+def resolve(args) -> RunConfig:
+  """Validate the arguments and fill in the defaults; returns the run (train.run_config.RunConfig, whose to_dict
+  config.json stores)."""
   from mjx_draco import tasks
 
   out = pathlib.Path(args.out) if args.out else None
   if args.resume:
     if out is None:
       _err("--resume needs --out RUN_FOLDER")
-    cfg_path = out / "config.json"
-    if not cfg_path.exists():
-      _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
-    run = json.loads(cfg_path.read_text())["run"]
-    run["out"] = str(out)  # the folder given now, wherever the run was made
-    if not all(rf.has_checkpoints(pathlib.Path(m["out"])) for m in rf.member_runs(run)):
-      _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
-    resume_timesteps(run, args.timesteps, _err)
-    run.setdefault("devices", 1)  # runs written before --devices existed
-    if args.devices is not None:  # the checkpoint is un-replicated: any count that splits the batch
-      run["devices"] = args.devices
-    elif run["devices"] > jax.local_device_count():
-      _err(f"--resume: {out} trained on {run['devices']} devices, this host has {jax.local_device_count()}; "
-           f"pass --devices N to continue on N of them")
-    c = run["ppo"]
-    check_devices(run["devices"], c["num_envs"], _err, c["batch_size"], c["num_minibatches"])
-    run["resume"] = True
-    return run
+    return _resume(args, out)
   cpu = jax.default_backend() == "cpu"
   why = tconfig.recipe_error(args.recipe, args.task)
   if why:
@@ -243,21 +254,20 @@ def resolve(args):
     out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   check_fresh(out, seeds, _err)
   make_out(out, _err)
-  ppo = tconfig.ppo_config().to_dict()
-  ppo.update(num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
-             num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
-             discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost,
-             init_noise_std=std, noise=args.noise, noise_schedule=schedule)
-  return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
-              seeds=seeds, probe_envs=int(probe),
-              out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
-              ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo,
-              resume=False,
-              devices=n_dev, stagger=bool(args.stagger),
-              ctrl=ctrl, reward=reward, residual_law=law, components=comps, cmd_tilt=float(args.cmd_tilt),
-              solver_iterations=args.mjx_iterations, solver_ls_iterations=args.mjx_ls_iterations,
-              recipe=recipe.to_dict(), snapshot_every=int(max(1, steps // args.snapshots)) if args.snapshots else 0,
-              select=bool(args.select if args.select is not None else not cpu))
+  ppo = dataclasses.replace(
+      tconfig.ppo_config(), num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
+      num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate, discounting=args.discounting,
+      gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost, init_noise_std=std, noise=args.noise,
+      noise_schedule=schedule)
+  return RunConfig(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
+                   seeds=seeds, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,
+                   epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
+                   ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo, resume=False, devices=n_dev,
+                   stagger=bool(args.stagger), ctrl=ctrl, reward=reward, residual_law=law, components=comps,
+                   cmd_tilt=float(args.cmd_tilt), solver_iterations=args.mjx_iterations,
+                   solver_ls_iterations=args.mjx_ls_iterations, recipe=recipe,
+                   snapshot_every=int(max(1, steps // args.snapshots)) if args.snapshots else 0,
+                   select=bool(args.select if args.select is not None else not cpu))
 
 
 # ----------------------------------------------------------------------------- main
@@ -269,7 +279,7 @@ class PPO(runner.Algorithm):
 
   cli = "train.ppo"
 
-  def __init__(self, run: dict, learner: PPOLearner):
+  def __init__(self, run: RunConfig, learner: PPOLearner):
     self.run, self.learner = run, learner
     self.members = rf.member_runs(run)
     self.stacked = len(self.members) > 1
@@ -282,11 +292,11 @@ class PPO(runner.Algorithm):
   def start(self, mgrs):
     lrn, members = self.learner, self.members
     stack = rf.stack if self.stacked else (lambda xs: xs[0])
-    keys = [jax.random.split(jax.random.PRNGKey(m["seed"])) for m in members]  # (init, loop) per policy
+    keys = [jax.random.split(jax.random.PRNGKey(m.seed)) for m in members]  # (init, loop) per policy
     ts = lrn.init_state(stack([k[0] for k in keys]))
     key = stack([k[1] for k in keys])
     epoch0, env_state = 0, None
-    if self.run.get("resume"):
+    if self.run.resume:
       env_shape = jax.eval_shape(lrn.reset_envs, key)  # the layout of this run's env states
       restored = [rf.restore_checkpoint(mgr, lrn.member(ts, i), lrn.member(key, i), lrn.member(env_shape, i))
                   for i, mgr in enumerate(mgrs)]
@@ -297,7 +307,7 @@ class PPO(runner.Algorithm):
       exact = all(r[3] is not None for r in restored)
       if exact:  # the env states and the key as the uninterrupted run had them: the same continuation
         env_state = lrn.place_envs(stack([r[3] for r in restored]))
-      print(f"resumed {self.run['out']} at {rf.env_steps(lrn.member(ts, 0))} env steps (epoch {epoch0})"
+      print(f"resumed {self.run.out} at {rf.env_steps(lrn.member(ts, 0))} env steps (epoch {epoch0})"
             f"{'' if exact else rf.NEW_EPISODES}", flush=True)
     if env_state is None:
       fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if self.stacked else jax.random.fold_in
@@ -306,25 +316,25 @@ class PPO(runner.Algorithm):
     return runner.State(ts=lrn.replicate(ts), host=ts, env=env_state, key=key), epoch0
 
   def header(self, state) -> str:
-    run, lrn, c, pop = self.run, self.learner, self.run["ppo"], len(self.members)
+    run, lrn, c, pop = self.run, self.learner, self.run.ppo, len(self.members)
     n_dev = lrn.n_devices
-    on_devices = f" ({c['num_envs'] // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
-    seeds = f"{pop} policies (seeds {', '.join(str(m['seed']) for m in self.members)}) of " if pop > 1 else ""
+    on_devices = f" ({c.num_envs // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
+    seeds = f"{pop} policies (seeds {', '.join(str(m.seed) for m in self.members)}) of " if pop > 1 else ""
     probes = f" + {2 * lrn.n_probe} probe envs" if lrn.n_probe else ""
-    prior = " (no MPC prior)" if run["no_mpc"] else ""
-    if run.get("residual_law"):
-      prior += f" (on the scripted law {','.join(f'{x:g}' for x in run['residual_law'])})"
-    if run.get("ctrl"):
-      prior += f" (controller {json.dumps(run['ctrl'], separators=(',', ':'))})"
-    if run.get("components") and len(run["components"]) < 3:  # (runs before --components act on all three)
-      prior += f" (acting on {','.join(run['components'])} only)"
-    if run.get("cmd_tilt"):
-      prior += f", commands tilted to the fast end (exp({run['cmd_tilt']:g} |x|))"
-    return (f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs{probes}{on_devices}, "
-            f"{lrn.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
-            f"unroll {c['unroll_length']}), {lrn.epoch_updates} updates/epoch, episode {lrn.episode_length} steps"
-            f"{' (staggered first episodes)' if run.get('stagger') else ''}; "
-            f"target {run['timesteps']} env steps{' each' if pop > 1 else ''} -> {run['out']}")
+    prior = " (no MPC prior)" if run.no_mpc else ""
+    if run.residual_law:
+      prior += f" (on the scripted law {','.join(f'{x:g}' for x in run.residual_law)})"
+    if run.ctrl:
+      prior += f" (controller {json.dumps(run.ctrl, separators=(',', ':'))})"
+    if run.components and len(run.components) < 3:  # (runs before --components act on all three)
+      prior += f" (acting on {','.join(run.components)} only)"
+    if run.cmd_tilt:
+      prior += f", commands tilted to the fast end (exp({run.cmd_tilt:g} |x|))"
+    return (f"task {run.task} mode {run.mode}{prior}: {seeds}{c.num_envs} envs{probes}{on_devices}, "
+            f"{lrn.steps_per_update} samples/update (batch {c.batch_size} x {c.num_minibatches} minibatches x "
+            f"unroll {c.unroll_length}), {lrn.epoch_updates} updates/epoch, episode {lrn.episode_length} steps"
+            f"{' (staggered first episodes)' if run.stagger else ''}; "
+            f"target {run.timesteps} env steps{' each' if pop > 1 else ''} -> {run.out}")
 
   def epoch(self, state):
     key, k_ep = self._two(state.key)
@@ -352,15 +362,15 @@ class PPO(runner.Algorithm):
             f"ep_len {mean('train/episode_length'):.1f}")
 
   def snapshot(self, i: int, ts):
-    rf.write_snapshot(pathlib.Path(self.members[i]["out"]), self.members[i], self.learner, ts)
+    rf.write_snapshot(pathlib.Path(self.members[i].out), self.members[i], self.learner, ts)
 
   def write_outputs(self, i: int, ts, history: list):
-    rf.write_outputs(pathlib.Path(self.members[i]["out"]), self.members[i], self.learner, ts, history)
+    rf.write_outputs(pathlib.Path(self.members[i].out), self.members[i], self.learner, ts, history)
 
   def saved(self, state, histories: list):
     """With several seeds also the run's own config.json (for --resume) and the learning curves with their spread."""
     if self.stacked:
-      rf.write_population(pathlib.Path(self.run["out"]), self.run, self.members, histories,
+      rf.write_population(pathlib.Path(self.run.out), self.run, self.members, histories,
                           env_steps=rf.env_steps(self.part(state.host, 0)))
 
   def finish(self, state):
@@ -370,26 +380,27 @@ class PPO(runner.Algorithm):
       pmap.assert_is_replicated(state.ts, "train.ppo: the devices' training states diverged")
 
   def stopped(self, reason: str, steps: int) -> str:
-    if steps >= self.run["timesteps"]:
+    if steps >= self.run.timesteps:
       return ""
-    return (f"stopped by {reason} at {steps} of {self.run['timesteps']} env steps (checkpointed); continue with: "
-            f"python -m train.ppo --resume --out {self.run['out']}")
+    return (f"stopped by {reason} at {steps} of {self.run.timesteps} env steps (checkpointed); continue with: "
+            f"python -m train.ppo --resume --out {self.run.out}")
 
   def done(self, state, steps: int, seconds: float) -> str:
-    pop, out = len(self.members), self.run["out"]
+    pop, out = len(self.members), self.run.out
     where = f"{out}/seed<S>/" if pop > 1 else f"{out}/"
     return (f"done: {steps} env steps{' per policy' if pop > 1 else ''} in {seconds:.0f} s; wrote {where}policy.npz, "
             f"config.json, learning_curve.png, metrics.jsonl, "
             f"checkpoints/{' and ' + str(out) + '/learning_curves.png' if pop > 1 else ''}")
 
 
-def train(run: dict, progress: bool = True, env=None, time_limit: float | None = None):
-  """Run (or resume) a training of one policy, or of one per seed of run["seeds"] in one program (train.runner's
+def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: float | None = None):
+  """Run (or resume) a training of one policy, or of one per seed of run.seeds in one program (train.runner's
   loop); returns (learner, un-replicated training state (stacked over seeds), history (a list per seed for
   several)). time_limit: seconds of wall time from the call, compilation included (train.runner.train)."""
   t_start = time.time()
+  run = run_config.coerce(run)  # a dict: config.json's "run" layout (RunConfig.from_dict)
   for m in rf.member_runs(run):
-    pathlib.Path(m["out"]).mkdir(parents=True, exist_ok=True)
+    pathlib.Path(m.out).mkdir(parents=True, exist_ok=True)
   learner = PPOLearner(run, env=env)
   mjx_draco.compat.warn_cpu_stall(learner.pop * (learner.n_envs + 2 * learner.n_probe), "train.ppo")
   state, histories = runner.train(PPO(run, learner), progress=progress, time_limit=time_limit, t_start=t_start)
@@ -400,25 +411,25 @@ def main(argv=None):
   args = parse_args(argv)
   check_time_limit(args.time_limit, _err)
   run = resolve(args)
-  if run.get("demo"):
+  if run.demo:
     print(f"CPU-only machine and no --envs/--timesteps: running a small complete demo training "
-          f"({run['ppo']['num_envs']} envs, {run['timesteps']} env steps); pass --envs/--timesteps for a real run",
+          f"({run.ppo.num_envs} envs, {run.timesteps} env steps); pass --envs/--timesteps for a real run",
           flush=True)
   env = make_env(run, _err)
   try:
     train(run, progress=not args.no_progress, env=env, time_limit=args.time_limit)
   except rf.CheckpointError as e:
     _err(str(e))
-  if run.get("select") and run.get("snapshot_every"):  # eval.select in its own process: train/ imports no eval/
+  if run.select and run.snapshot_every:  # eval.select in its own process: train/ imports no eval/
     import os  # pylint: disable=import-outside-toplevel
     import subprocess  # pylint: disable=import-outside-toplevel
 
-    cmd = [sys.executable, "-m", "eval.select", "--run", run["out"], "--episode-length", str(run["episode_length"])]
+    cmd = [sys.executable, "-m", "eval.select", "--run", run.out, "--episode-length", str(run.episode_length)]
     print(f"rating the snapshots on the select split: {' '.join(cmd[1:])}", flush=True)
     # this process keeps its device memory pool: the child takes what it needs rather than a preallocated share
     child_env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
     if subprocess.run(cmd, check=False, env=child_env).returncode:
-      _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {run['out']}")
+      _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {run.out}")
   return 0
 
 

@@ -3,6 +3,7 @@ metrics.jsonl and the learning curves, and the layout of a --seeds run (one fold
 a leading policy axis). Shared by train.ppo and train.apg; nothing here knows the algorithm beyond `trainer.env`,
 `trainer.params(ts)` and a training state with `env_steps`."""
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -13,15 +14,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from train.run_config import RunConfig
 
-def member_runs(run: dict) -> list:
+
+def member_runs(run: RunConfig) -> list:
   """The run of each policy: the run itself for one seed; for several (--seeds) one run per seed, in
-  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own)."""
-  seeds = run.get("seeds") or [run["seed"]]
+  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own): the run with
+  seed, seeds, out and population replaced."""
+  seeds = run.seeds or (run.seed,)
   if len(seeds) == 1:
     return [run]
-  out = pathlib.Path(run["out"])
-  return [dict(run, seed=k, seeds=[k], out=str(out / f"seed{k}"), population=str(out)) for k in seeds]
+  out = pathlib.Path(run.out)
+  return [dataclasses.replace(run, seed=k, seeds=(k,), out=str(out / f"seed{k}"), population=str(out))
+          for k in seeds]
 
 
 def stack(trees: list):
@@ -186,15 +191,15 @@ def add_checkpoint_args(p):
                       "--resume then continues the training state with new episodes")
 
 
-def checkpoint_due(run: dict, epoch: int, since_last: float) -> bool:
-  """Whether the epoch just ended is checkpointed: every run["ckpt_every"] epochs when that is > 0, else
-  once run["ckpt_seconds"] of wall time have passed since the last checkpoint (or the start). On a GPU an
+def checkpoint_due(run: RunConfig, epoch: int, since_last: float) -> bool:
+  """Whether the epoch just ended is checkpointed: every run.ckpt_every epochs when that is > 0, else
+  once run.ckpt_seconds of wall time have passed since the last checkpoint (or the start). On a GPU an
   epoch takes seconds and a checkpoint (env states included) about as long, so checkpointing by the clock
   keeps what an interruption can lose to a minute without doubling the wall time."""
-  every = int(run.get("ckpt_every", 1))
+  every = int(run.ckpt_every)
   if every > 0:
     return epoch % every == 0
-  return since_last >= float(run.get("ckpt_seconds", CKPT_SECONDS))
+  return since_last >= float(run.ckpt_seconds)
 
 
 def env_steps(ts) -> int:
@@ -202,28 +207,29 @@ def env_steps(ts) -> int:
 
 
 def write_config(out: pathlib.Path, **fields):
-  """out/config.json (atomic): the fields, then the time written."""
+  """out/config.json (atomic): the fields (a train.run_config.RunConfig as its to_dict), then the time written."""
+  fields = {k: v.to_dict() if isinstance(v, RunConfig) else v for k, v in fields.items()}
   tmp = out / "config.json.tmp"
   tmp.write_text(json.dumps(dict(fields, written=time.strftime("%Y-%m-%d %H:%M:%S")), indent=1, default=str))
   os.replace(tmp, out / "config.json")
 
 
-def write_population(out: pathlib.Path, run: dict, members: list, histories: list, **extra):
+def write_population(out: pathlib.Path, run: RunConfig, members: list, histories: list, **extra):
   """A --seeds run's own folder: config.json naming the seeds' folders (for --resume) and, once every seed so far
   has a history, learning_curves.png with their spread (histories: one per seed trained so far, in order)."""
-  write_config(out, run=run, members=[m["out"] for m in members], **extra)
+  write_config(out, run=run, members=[m.out for m in members], **extra)
   if histories and all(histories):
-    plot_population(histories, [m["seed"] for m in members[:len(histories)]], out / "learning_curves.png")
+    plot_population(histories, [m.seed for m in members[:len(histories)]], out / "learning_curves.png")
 
 
-def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
+def write_outputs(out: pathlib.Path, run: RunConfig, trainer, ts, history: list):
   """policy.npz, config.json and learning_curve.png (atomic writes)."""
   from mjx_draco import policy as pol
 
   info = trainer.env.config_dict()
   steps = env_steps(ts)
-  pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["ppo"]["clip_obs"],
-                 extra=dict(env_steps=steps, run=run["out"], recipe=run.get("recipe", {}).get("name")))
+  pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run.ppo.clip_obs,
+                 extra=dict(env_steps=steps, run=run.out, recipe=run.recipe.name if run.recipe else None))
   write_config(out, run=run, env=info, env_steps=steps)
   plot_curve(history, out / "learning_curve.png")
 
@@ -231,15 +237,15 @@ def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
 SNAPSHOTS = "snapshots"
 
 
-def write_snapshot(out: pathlib.Path, run: dict, trainer, ts) -> pathlib.Path:
+def write_snapshot(out: pathlib.Path, run: RunConfig, trainer, ts) -> pathlib.Path:
   """The policy as it is now, as snapshots/policy_<env steps>.npz (the candidates eval.select rates)."""
   from mjx_draco import policy as pol
 
   steps = env_steps(ts)
   path = out / SNAPSHOTS / f"policy_{steps:09d}.npz"
   path.parent.mkdir(parents=True, exist_ok=True)
-  pol.export_npz(path, trainer.params(ts), trainer.env.config_dict(), clip_obs=run["ppo"]["clip_obs"],
-                 extra=dict(env_steps=steps, run=run["out"], recipe=run.get("recipe", {}).get("name")))
+  pol.export_npz(path, trainer.params(ts), trainer.env.config_dict(), clip_obs=run.ppo.clip_obs,
+                 extra=dict(env_steps=steps, run=run.out, recipe=run.recipe.name if run.recipe else None))
   return path
 
 

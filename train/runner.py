@@ -41,7 +41,7 @@ class Algorithm:
     progress(rows, bar) -> str        the progress bar's text (bar) or the epoch line's after its step count
     write_outputs(i, ts, history)     policy i's outputs (policy.npz, config.json, curves)
     saved(state, histories)           after every policy's outputs (a --seeds run's own folder)
-    snapshot(i, ts)                   policy i's snapshot (only with run["snapshot_every"])
+    snapshot(i, ts)                   policy i's snapshot (only with run.snapshot_every)
     finish(state)                     checks once the loop has ended
     stopped(reason, steps) -> str     the line after a stop ("": none)
     done(state, steps, seconds) -> str  the last line
@@ -97,7 +97,7 @@ class StopRequest:
 
 def train(algo: Algorithm, progress: bool = True, time_limit: float | None = None, t_start: float | None = None,
           clock_after_compile: bool = False):
-  """Train (or resume) every policy of `algo` to run["timesteps"]; returns (State, [history per policy]).
+  """Train (or resume) every policy of `algo` to run.timesteps; returns (State, [history per policy]).
 
   time_limit (seconds of wall time from t_start, default the call; with clock_after_compile from the end of
   `algo.prepare`): the run stops, checkpointed and exported, after the last epoch expected to end inside it
@@ -107,7 +107,7 @@ def train(algo: Algorithm, progress: bool = True, time_limit: float | None = Non
 
   t_start = time.time() if t_start is None else t_start
   run = algo.run
-  outs = [pathlib.Path(m["out"]) for m in algo.members]
+  outs = [pathlib.Path(m.out) for m in algo.members]
   for out in outs:
     out.mkdir(parents=True, exist_ok=True)
   mgrs = [rf.manager(out) for out in outs]
@@ -120,15 +120,15 @@ def train(algo: Algorithm, progress: bool = True, time_limit: float | None = Non
   if progress:
     from tqdm import tqdm
 
-    bar = tqdm(total=run["timesteps"], initial=min(n, run["timesteps"]), unit="step", unit_scale=True,
+    bar = tqdm(total=run.timesteps, initial=min(n, run.timesteps), unit="step", unit_scale=True,
                dynamic_ncols=True)
-  if n < run["timesteps"]:
+  if n < run.timesteps:
     algo.prepare(state)
   if clock_after_compile:
     t_start = time.time()
   epoch, reason, t_saved = epoch0, "", time.time()
   stop = StopRequest()
-  while n < run["timesteps"] and not reason:
+  while n < run.timesteps and not reason:
     t0 = time.time()
     state, stats = algo.epoch(state)
     dt = time.time() - t0
@@ -144,14 +144,14 @@ def train(algo: Algorithm, progress: bool = True, time_limit: float | None = Non
           tb.add_scalar(k, v, n)
       tb.flush()
     if bar is not None:
-      bar.update(min(n, run["timesteps"]) - bar.n)
+      bar.update(min(n, run.timesteps) - bar.n)
       bar.set_postfix_str(algo.progress(rows, bar=True))
     else:
       print(f"epoch {epoch}: {n} steps, {algo.progress(rows, bar=False)}", flush=True)
     late = time_limit is not None and time.time() - t_start + dt > time_limit
     reason = stop.reason or (f"--time-limit {time_limit:g} s" if late else "")
-    final = n >= run["timesteps"] or bool(reason)
-    every = run.get("snapshot_every", 0)
+    final = n >= run.timesteps or bool(reason)
+    every = run.snapshot_every
     if every and (n // every > n_before // every or final):
       for i in range(len(outs)):
         algo.snapshot(i, algo.part(state.host, i))
@@ -174,9 +174,9 @@ def train(algo: Algorithm, progress: bool = True, time_limit: float | None = Non
 
 
 def _save(algo: Algorithm, state: State, mgrs: list, epoch: int, histories: list, checkpoint: bool = True):
-  """Every policy's checkpoint (training state, loop key and, unless run["ckpt_envs"] is off, env states) and
+  """Every policy's checkpoint (training state, loop key and, unless run.ckpt_envs is off, env states) and
   outputs, then `algo.saved`."""
-  envs = jax.device_get(state.env) if checkpoint and algo.run.get("ckpt_envs", True) else None
+  envs = jax.device_get(state.env) if checkpoint and algo.run.ckpt_envs else None
   for i, mgr in enumerate(mgrs):
     ts = algo.part(state.host, i)
     if checkpoint:

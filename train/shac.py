@@ -26,6 +26,7 @@ import optax
 from flax import struct
 
 from train.envs import stagger_reset
+from train.run_config import coerce
 
 # Floor of the observation std (brax's default is 1e-6): 1/std multiplies every gradient through an observation,
 # and in the first windows (the initial balance) many observations barely move. With 1e-3 the actor gradient of
@@ -66,11 +67,11 @@ class SHACLearner:
   """SHAC on a brax-wrapped differentiable env: `actor_grad` (the window, the expensive compile) and `learn`
   (actor step, critic fit, normaliser) as two jitted functions; the epoch loops over them on the host.
 
-  run["apg"] holds the hyperparameters (see train.apg's CLI); run["probe_envs"] adds, after the training
+  run.apg holds the hyperparameters (see train.apg's CLI); run.probe_envs adds, after the training
   envs, that many envs stepped with the zero residual and as many with the policy (same episodes,
   outside the loss), whose rewards give the gain over the MPC."""
 
-  def __init__(self, run: dict, env, population: int = 0):
+  def __init__(self, run, env, population: int = 0):
     from brax.envs.wrappers import training as wrappers
     from brax.training.acme import running_statistics
 
@@ -78,30 +79,31 @@ class SHACLearner:
 
     if not env.cfg.differentiable:
       raise ValueError("train.apg needs the differentiable env (env.make(..., differentiable=True))")
-    self.run, c = run, run["apg"]
+    run = coerce(run)  # a train.run_config.RunConfig (a dict: config.json's run)
+    self.run, c = run, run.apg
     self.env = env
     self.episode_length = env.episode_length
     self.wrapped = wrappers.wrap(env, episode_length=self.episode_length, action_repeat=1)
     self.rs = running_statistics
     self.nets = pol.make_networks(env.observation_size, env.action_size,
                                   preprocess_observations_fn=running_statistics.normalize,
-                                  hidden=tuple(c["hidden"]), value_hidden=tuple(c["value_hidden"]),
-                                  clip_obs=c["clip_obs"])
-    self.horizon, self.gamma, self.lam = int(c["horizon"]), float(c["discounting"]), float(c["td_lambda"])
-    self.n_envs, self.n_probe = int(c["num_envs"]), int(run.get("probe_envs", 0))
+                                  hidden=tuple(c.hidden), value_hidden=tuple(c.value_hidden),
+                                  clip_obs=c.clip_obs)
+    self.horizon, self.gamma, self.lam = int(c.horizon), float(c.discounting), float(c.td_lambda)
+    self.n_envs, self.n_probe = int(c.num_envs), int(run.probe_envs)
     self.steps_per_update = self.n_envs * self.horizon
-    self.grad_clip = float(c["grad_clip"])
-    self.actor_opt = optax.adam(c["learning_rate"], b1=c["betas"][0], b2=c["betas"][1])
+    self.grad_clip = float(c.grad_clip)
+    self.actor_opt = optax.adam(c.learning_rate, b1=c.betas[0], b2=c.betas[1])
     self.critic_opt = optax.chain(optax.clip_by_global_norm(self.grad_clip),
-                                  optax.adam(c["critic_learning_rate"], b1=c["betas"][0], b2=c["betas"][1]))
+                                  optax.adam(c.critic_learning_rate, b1=c.betas[0], b2=c.betas[1]))
     n_samples = self.steps_per_update
-    self.critic_mb = int(c["critic_minibatches"])
+    self.critic_mb = int(c.critic_minibatches)
     if n_samples % self.critic_mb:
       raise ValueError(f"--critic-minibatches {self.critic_mb} does not divide the {n_samples} samples of a window "
                        f"({self.n_envs} envs x horizon {self.horizon})")
     self.metric_keys = ("sum_reward", "length") + tuple(env.metric_names)
     reset = self.wrapped.reset
-    if run.get("stagger"):
+    if run.stagger:
       reset = lambda keys: stagger_reset(self.wrapped.reset, keys, episode_length=self.episode_length)  # noqa: E731
     self._reset_one = reset
     kind = np.repeat([0, 1, 2], [self.n_envs, self.n_probe, self.n_probe])  # train / zero residual / policy
@@ -194,7 +196,7 @@ class SHACLearner:
       if self.n_probe:  # probes: the zero residual and the policy outside the loss
         a = jnp.where(kind == 0, a, jnp.where(kind == 1, 0.0, jax.lax.stop_gradient(a)))
       nst, pre_obs = self.step(st, a)
-      r = nst.reward * self.run["apg"]["reward_scaling"]
+      r = nst.reward * self.run.apg.reward_scaling
       if until is not None:
         r = jnp.where(live, r, 0.0)
       done = nst.done
@@ -232,7 +234,7 @@ class SHACLearner:
 
   def _learn(self, ts, loss, grad, tr, key):
     """Actor step (clipped by global norm; skipped when non-finite), critic fit, target critic, normaliser."""
-    c, n = self.run["apg"], self.n_envs
+    c, n = self.run.apg, self.n_envs
     g_norm = optax.tree.norm(grad)
     ok = jnp.isfinite(g_norm) & jnp.isfinite(loss)
     scale = jnp.where(ok, jnp.minimum(1.0, self.grad_clip / jnp.maximum(g_norm, 1e-12)), 0.0)
@@ -263,9 +265,9 @@ class SHACLearner:
       carry, l = jax.lax.scan(minibatch, carry, mbs)
       return carry, jnp.mean(l)
 
-    keys = jax.random.split(key, c["critic_iterations"])
+    keys = jax.random.split(key, c.critic_iterations)
     (value, c_opt), c_loss = jax.lax.scan(sweep, (ts.value, ts.critic_opt), keys)
-    alpha = c["target_alpha"]
+    alpha = c.target_alpha
     target_value = jax.tree_util.tree_map(lambda t, v: alpha * t + (1.0 - alpha) * v, ts.target_value, value)
     norm = self.rs.update(ts.normalizer, obs, std_min_value=NORM_STD_MIN)
     ts = ts.replace(policy=policy, value=value, target_value=target_value, actor_opt=a_opt, critic_opt=c_opt,

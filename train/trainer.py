@@ -13,6 +13,7 @@ import numpy as np
 
 from train import config as tconfig
 from train.envs import env_overrides, stagger_reset
+from train.run_config import coerce
 from train.run_folder import member, member_runs
 
 AXIS = "i"  # the pmap axis (brax's _PMAP_AXIS_NAME)
@@ -20,13 +21,13 @@ AXIS = "i"  # the pmap axis (brax's _PMAP_AXIS_NAME)
 
 class PPOLearner:
   """brax PPO pieces with a compiled multi-update epoch: `jax.jit` on one device, `jax.pmap` over
-  run["devices"] local devices (envs split evenly, gradients and normaliser statistics averaged).
+  run.devices local devices (envs split evenly, gradients and normaliser statistics averaged).
 
   With several devices, `replicate` / `unreplicate` move a training state to / from the devices
   (leading axis of size devices), `reset_envs` returns env states sharded over them and `epoch`
   takes and returns the replicated training state (its stats come back un-replicated)."""
 
-  def __init__(self, run: dict, env=None):
+  def __init__(self, run, env=None):
     import optax
     from brax.envs.wrappers import training as wrappers
     from brax.training import gradients
@@ -38,44 +39,45 @@ class PPOLearner:
     from mjx_draco import env as env_mod
     from mjx_draco import policy as pol
 
-    self.run, c = run, run["ppo"]
-    self.env = env or env_mod.make(run["task"], mode=run["mode"], **env_overrides(run))
+    run = coerce(run)  # a train.run_config.RunConfig (a dict: config.json's run)
+    self.run, c = run, run.ppo
+    self.env = env or env_mod.make(run.task, mode=run.mode, **env_overrides(run))
     self.episode_length = self.env.episode_length
     self.wrapped = wrappers.wrap(NonFiniteGuard(self.env), episode_length=self.episode_length, action_repeat=1)
     self.nets = pol.make_networks(self.env.observation_size, self.env.action_size,
                                   preprocess_observations_fn=running_statistics.normalize,
-                                  init_noise_std=c["init_noise_std"], clip_obs=c["clip_obs"])
+                                  init_noise_std=c.init_noise_std, clip_obs=c.clip_obs)
     self.make_policy = ppo_networks.make_inference_fn(self.nets)
-    self.optimizer = optax.chain(optax.clip_by_global_norm(c["max_grad_norm"]), optax.adam(c["learning_rate"]))
+    self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
     loss_fn = functools.partial(
-        ppo_losses.compute_ppo_loss, ppo_network=self.nets, entropy_cost=c["entropy_cost"],
-        discounting=c["discounting"], reward_scaling=c["reward_scaling"], gae_lambda=c["gae_lambda"],
-        clipping_epsilon=c["clipping_epsilon"], normalize_advantage=c["normalize_advantage"],
-        vf_coefficient=c["vf_loss_coefficient"])
-    self.n_devices = int(run.get("devices", 1))
+        ppo_losses.compute_ppo_loss, ppo_network=self.nets, entropy_cost=c.entropy_cost,
+        discounting=c.discounting, reward_scaling=c.reward_scaling, gae_lambda=c.gae_lambda,
+        clipping_epsilon=c.clipping_epsilon, normalize_advantage=c.normalize_advantage,
+        vf_coefficient=c.vf_loss_coefficient)
+    self.n_devices = int(run.devices)
     self.axis = AXIS if self.n_devices > 1 else None  # None: the single-device (jit) path
     self.pop = len(member_runs(run))  # policies trained together (vmapped), --seeds
-    self.n_probe = int(run.get("probe_envs", 0))
-    self.noise = run["ppo"].get("noise", "step")  # runs written before --noise existed drew it every step
-    self.sigma = tconfig.noise_schedule(run["ppo"].get("noise_schedule", ""))  # None: a learned std
+    self.n_probe = int(run.probe_envs)
+    self.noise = c.noise  # runs written before --noise existed drew it every step (run_config.PPO_LEGACY)
+    self.sigma = tconfig.noise_schedule(c.noise_schedule)  # None: a learned std
     self.grad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=self.axis, has_aux=True)
     self.rs = running_statistics
     self.TrainingState, self.PPONetworkParams = brax_ppo.TrainingState, ppo_losses.PPONetworkParams
-    self.n_envs, self.unroll = c["num_envs"], c["unroll_length"]
-    self.bs, self.nmb, self.n_sgd = c["batch_size"], c["num_minibatches"], c["num_updates_per_batch"]
+    self.n_envs, self.unroll = c.num_envs, c.unroll_length
+    self.bs, self.nmb, self.n_sgd = c.batch_size, c.num_minibatches, c.num_updates_per_batch
     self.n_unrolls = self.bs * self.nmb // self.n_envs  # on every device: envs / devices envs each
     self.envs_local = self.n_envs // max(1, self.n_devices)  # training envs on each device
     msg = tconfig.device_error(self.n_devices, jax.local_device_count(), self.n_envs, self.bs, self.nmb)
     if msg:  # the CLI checks this first; a PPOLearner built from Python gets the same message
       raise ValueError(msg)
     self.steps_per_update = self.bs * self.nmb * self.unroll
-    n_updates = -(-run["timesteps"] // self.steps_per_update)
-    self.epoch_updates = run["epoch_updates"] or max(1, -(-n_updates // 50))
+    n_updates = -(-run.timesteps // self.steps_per_update)
+    self.epoch_updates = run.epoch_updates or max(1, -(-n_updates // 50))
     self.n_epochs = -(-n_updates // self.epoch_updates)
     self.metric_keys = ("sum_reward", "length") + tuple(self.env.metric_names)
     self.epoch_traces = 0
     reset = self.wrapped.reset
-    if run.get("stagger"):  # runs written before --stagger existed start in phase
+    if run.stagger:  # runs written before --stagger existed start in phase (run_config.LEGACY)
       reset = functools.partial(stagger_reset, self.wrapped.reset, episode_length=self.episode_length)
     self._reset_one = reset
     if self.axis is None:
@@ -156,7 +158,7 @@ class PPOLearner:
     if self.sigma is None:
       return ts
     steps = ts.env_steps.lo.astype(jnp.float32) + ts.env_steps.hi.astype(jnp.float32) * 4294967296.0
-    frac = jnp.clip(steps / max(1, self.run["timesteps"]), 0.0, 1.0)
+    frac = jnp.clip(steps / max(1, self.run.timesteps), 0.0, 1.0)
     log_std = jnp.log(self.sigma[0] + (self.sigma[1] - self.sigma[0]) * frac)
     pol = ts.params.policy
     std = pol["params"]["std_logparam"]

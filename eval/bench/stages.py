@@ -5,6 +5,7 @@ Controller stages (physics, physics_split, wbc, full, mpc): one jitted function,
 auto-reset wrappers (`measure_env`). ppo: one epoch of train.ppo's trainer (`measure_ppo`).
 """
 
+import dataclasses
 import pathlib
 import traceback
 
@@ -211,23 +212,23 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   update of n envs x the default unroll per epoch, the shipped minibatch size), data-parallel over `devices` local
   devices (n / devices envs each). The first epoch is the compile; each timed call is one more epoch."""
   # train.ppo's learner pulls in brax's PPO: imported only for this stage.
-  from train import arguments  # pylint: disable=import-outside-toplevel
+  from train import arguments, run_config  # pylint: disable=import-outside-toplevel
   from train import config as tconfig  # pylint: disable=import-outside-toplevel
   from train.trainer import PPOLearner  # pylint: disable=import-outside-toplevel
 
-  ppo = tconfig.ppo_config().to_dict()
-  unroll = ppo["unroll_length"]
+  unroll = tconfig.ppo_config().unroll_length
   steps = n * unroll * 8 * (repeats + 2)
   bs, nmb = arguments.adapt_batch(n, unroll, n * unroll * 8, devices)
-  ppo.update(num_envs=n, unroll_length=unroll, batch_size=bs, num_minibatches=nmb)
-  run = dict(task="forward", mode="high", no_mpc=False, timesteps=steps, seed=0, out="/tmp/mjx_draco_bench_ppo",
-             episode_length=0, epoch_updates=1, ckpt_every=1, ppo=ppo, demo=False, resume=False, devices=devices)
+  ppo = dataclasses.replace(tconfig.ppo_config(), num_envs=n, batch_size=bs, num_minibatches=nmb)
+  # brax's defaults (the learner's env is su's): no probe envs, envs in phase, a learned std from PPOConfig's 0.1
+  run = run_config.RunConfig(timesteps=steps, out="/tmp/mjx_draco_bench_ppo", epoch_updates=1, ckpt_every=1,
+                             ppo=ppo, devices=devices, probe_envs=0, stagger=False)
   trainer = PPOLearner(run, env=su.make_env("high"))
   key = jax.random.PRNGKey(0)
   t = time_epochs(trainer, key, trainer.replicate(trainer.init_state(key)), trainer.reset_envs(key), repeats)
   rate = trainer.steps_per_update / t.median_s
   rec = dict(status="ok", batch=n, samples_per_update=trainer.steps_per_update, unroll_length=unroll, batch_size=bs,
-             num_minibatches=nmb, updates_per_batch=ppo["num_updates_per_batch"], **timing_fields(t),
+             num_minibatches=nmb, updates_per_batch=ppo.num_updates_per_batch, **timing_fields(t),
              rl_steps_per_s=rate, ticks_per_s=rate * su.plan_every, finite=n, loadavg_1min=timing.loadavg())
   if devices > 1:  # the one-device record keeps its fields
     rec["devices"] = devices
