@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from mjx_draco import robot, tasks
+from mjx_draco import rewards, robot, tasks
 
 SLOPE_TABLE_DEG = 20.0  # initial states are tabulated for floor pitches in +-this
 SLOPE_TABLE_STEP_DEG = 0.5
@@ -22,10 +22,12 @@ SLOPE_TABLE_STEP_DEG = 0.5
 class EpisodeDraws:
   """The episode draws of DracoEnv (a mixin: see the module docstring for the attributes it reads)."""
 
-  def spec(self) -> dict:
-    """The task's draw ranges as arrays. They travel in `info` (not as trace-time constants), so every
-    task of a mode compiles to the same XLA program (one compile, then the persistent cache)."""
-    t, f32 = self.task, jnp.float32
+  def spec(self, task: tasks.Task | None = None, reward: tasks.RewardConfig | None = None) -> dict:
+    """The task's draw ranges and the reward's weights (`rewards.weights`) as arrays, of this env's task and
+    reward or of the given ones. They travel in `info` (not as trace-time constants), so every task of a mode
+    compiles to the same XLA program (one compile, then the persistent cache), and envs of different tasks can
+    share one batch (`DracoEnv.retask`)."""
+    t, f32 = task or self.task, jnp.float32
     gap = t.cmd_change or (jnp.inf, jnp.inf)
     p_right = {"random": 0.5, "right": 1.0, "left": 0.0}[self.cfg.stance]
     return dict(lo=jnp.array([t.vx[0], t.vy[0], t.yaw_rate[0]], f32),
@@ -34,7 +36,8 @@ class EpisodeDraws:
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
                 slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right),
                 init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32),
-                law=jnp.asarray(self.law), mask=jnp.asarray(self.action_mask))
+                law=jnp.asarray(self.law), mask=jnp.asarray(self.action_mask),
+                rew=rewards.weights(reward or self.rew))
 
   def model(self, pitch, mx=None):
     """The MJX model (this env's, or `mx`) with the floor pitched by `pitch` (rad) about the world y axis

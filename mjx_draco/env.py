@@ -59,7 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs import base as brax_base
 
-from mjx_draco import alip, config, controller, geometry, robot, tasks
+from mjx_draco import alip, config, controller, geometry, rewards, robot, tasks
 from mjx_draco.draws import SLOPE_TABLE_DEG, SLOPE_TABLE_STEP_DEG, EpisodeDraws  # noqa: F401  (re-exported)
 from mjx_draco.residual import COMPONENTS, component_mask, law_action, law_params, parse_law  # noqa: F401  (as above)
 
@@ -110,17 +110,6 @@ class EnvConfig:
 
 def _tree_where(c, a, b):
   return jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
-
-
-def _ker(w, e, s):
-  return w * jnp.exp(-jnp.square(e / s))
-
-
-def _norm_pow(v, p):
-  """||v||^p, with a gradient at v = 0 for p = 1."""
-  if p == 2.0:
-    return jnp.sum(jnp.square(v))
-  return jnp.power(jnp.sum(jnp.square(v)) + 1e-12, 0.5 * p)
 
 
 class DracoEnv(EpisodeDraws, brax_base.Env):
@@ -231,37 +220,11 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     tail = [meas["act"]] if self.high else []
     return jnp.concatenate(head + [meas["alpha"], meas["torso"], meas["swing"], meas["w"], meas["beta"]] + tail)
 
-  def reward_terms(self, meas, cmd, sigma_old, yaw_mpc_old, switched, a_prev, lx_prev, res, used) -> dict:
-    """Every reward term of docs/REFERENCE.md §6.4 (unmasked by termination), keyed by name."""
-    rc, ap = self.rew, self.ap
-    mzh, main = ap.mzh, alip.lx_main(ap)
-    lx_off = alip.lx_offset_from_speed(ap, cmd[1])
-    ly_des = alip.ly_from_speed(ap, cmd[0])
-    z_c, lx, ly = meas["alpha"][2], meas["alpha"][3], meas["alpha"][4]
-    end = dict(
-        alive=jnp.float32(rc.alive),
-        lx=_ker(rc.w_lx, (lx - (lx_off - sigma_old * main)) / mzh, rc.s_lx),
-        ly=_ker(rc.w_ly, (ly - ly_des) / mzh, rc.s_ly),
-        yaw=_ker(rc.w_yaw, geometry.wrap_angle(meas["yaw_world"] - yaw_mpc_old), rc.s_yaw),
-        z_h=-rc.w_zh * jnp.abs(z_c - ap.z_h),
-        roll_pitch=-rc.w_rp * jnp.sum(jnp.square(meas["torso"][:2])),
-        lx_sym=_ker(rc.w_lx_sym, (lx + lx_prev - 2.0 * lx_off) / mzh, rc.s_lx_sym),
-    )
-    e_lx = jnp.maximum(0.0, jnp.abs(lx - lx_off) - main) / mzh
-    da = jnp.sqrt(jnp.sum(jnp.square(meas["act"] - a_prev)) + 1e-12) / self.dt_plan
-    sw = dict(
-        lx_sw=rc.w_lx_sw * jnp.exp(-e_lx / rc.s_lx_sw),
-        ly_sw=_ker(rc.w_ly_sw, (ly - ly_des) / mzh, rc.s_ly_sw),
-        smooth=_ker(rc.w_pi, da, rc.s_pi),
-    )
-    scaled = res * self.residual_scale
-    stp = dict(res_xy=-rc.w_res_xy * _norm_pow(scaled[:2], rc.p_res_xy) * used,
-               res_yaw=-rc.w_res_yaw * _norm_pow(scaled[2:], rc.p_res_yaw) * used)
-    sw_on = jnp.where(switched, 0.0, 1.0)
-    out = {k: v * (1.0 - sw_on) for k, v in end.items()}
-    out.update({k: v * sw_on for k, v in sw.items()})
-    out.update(stp)
-    return {k: jnp.asarray(out[k], jnp.float32) for k in tasks.TERMS}
+  def reward_terms(self, meas, cmd, sigma_old, yaw_mpc_old, switched, a_prev, lx_prev, res, used, w=None) -> dict:
+    """Every reward term (mjx_draco.rewards.terms) with the weights `w` (default: this env's RewardConfig)."""
+    w = rewards.weights(self.rew) if w is None else w
+    return rewards.terms(w, self.ap, self.dt_plan, self.residual_scale, meas, cmd, sigma_old, yaw_mpc_old, switched,
+                         a_prev, lx_prev, res, used)
 
   def terminated(self, z_c, finite):
     """Termination set (`fallen`): CoM height above the stance sole outside [z_min, z_max], or non-finite."""
@@ -290,13 +253,12 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     constants."""
     return controller.clip_residual(self._own(action, mask) + self.law_action(obs, law))
 
-  def penalized_residual(self, action, residual, mask=None):
+  def penalized_residual(self, action, residual, mask=None, w=None):
     """What the residual penalties see (action units): the policy's clipped, masked action plus the share
-    RewardConfig.res_on_law of the rest of `residual` (env.residual's: the law's part, after the clip)."""
-    if self.rew.res_on_law == 1.0:  # the residual itself, bit for bit (the recipes trained so far)
-      return residual
-    own = self._own(action, mask)
-    return own + self.rew.res_on_law * (residual - own)
+    RewardConfig.res_on_law of the rest of `residual` (env.residual's: the law's part, after the clip);
+    rewards.penalized with the weights `w` (default: this env's)."""
+    w = rewards.weights(self.rew) if w is None else w
+    return rewards.penalized(w, self._own(action, mask), residual)
 
   def with_law(self, state: brax_base.State, on) -> brax_base.State:
     """`state` with its scripted law (EnvConfig.residual_law, carried in info["spec"]) kept where `on`, else the
@@ -304,16 +266,25 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     spec = dict(state.info["spec"], law=jnp.where(on, state.info["spec"]["law"], 0.0))
     return state.replace(info=dict(state.info, spec=spec))
 
-  def reset(self, rng: jax.Array) -> brax_base.State:
-    rng, k = jax.random.split(rng)
-    spec = self.spec()
+  def reset(self, rng: jax.Array, spec: dict | None = None) -> brax_base.State:
+    """A fresh episode of this env's task (`spec`: of another task's `spec()`, same mode)."""
+    zero = jnp.float32(0.0)
+    state = brax_base.State(pipeline_state=None, obs=None, reward=zero, done=zero,
+                            metrics={n: zero for n in self.metric_names}, info=dict(rng=rng))
+    return self.retask(state, self.spec() if spec is None else spec)
+
+  def retask(self, state: brax_base.State, spec: dict) -> brax_base.State:
+    """`state` (one env's, wrapped or not) restarted on a fresh episode drawn from `spec` (a `spec()` of any task
+    of this mode), which its later episodes keep: envs of several tasks in one batch. Wrapper entries of
+    `info` stay; brax's AutoResetWrapper's cached first state and observation become the new episode's."""
+    rng, k = jax.random.split(state.info["rng"])
     episode, d = self._draw_episode(k, spec)
     meas = self.measure(self.model(episode["pitch"]), d, episode["ctrl"], episode["cmd"])
-    info = dict(episode, spec=spec, rng=rng, k=jnp.int32(0), a_prev=meas["act"])
-    zero = jnp.float32(0.0)
-    metrics = {n: zero for n in self.metric_names}
-    return brax_base.State(pipeline_state=d, obs=self.observation(meas), reward=zero, done=zero, metrics=metrics,
-                           info=info)
+    obs = self.observation(meas)
+    info = dict(state.info, **episode, spec=spec, rng=rng, k=jnp.int32(0), a_prev=meas["act"])
+    if "first_pipeline_state" in info:
+      info.update(first_pipeline_state=d, first_obs=obs)
+    return state.replace(pipeline_state=d, obs=obs, info=info)
 
   def _control(self, mx, d, s, cmd, info, go, action, once_per_step):
     go = self._arm_push(d, s, go, info)
@@ -367,7 +338,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
 
     meas = self.measure(mx, d2, s2, cmd)
     terms = self.reward_terms(meas, cmd, s.stance, s.yaw_mpc, switched, info["a_prev"], info["lx_end"],
-                              self.penalized_residual(action, a, spec["mask"]), used)
+                              self.penalized_residual(action, a, spec["mask"], spec["rew"]), used, spec["rew"])
     obs_ok = jnp.isfinite(self.observation(meas)).all()
     finite = finite & obs_ok & jnp.all(jnp.stack([jnp.isfinite(v) for v in terms.values()]))
     done = self.terminated(meas["alpha"][2], finite)

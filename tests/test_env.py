@@ -659,3 +659,51 @@ def test_lf_steps_are_footsteps():
     np.testing.assert_allclose(np.asarray(cur.metrics["reward/lx_sym"])[live], want[live], rtol=1e-3, atol=1e-6)
     checked += int(live.sum())
   assert checked >= 6
+
+
+def test_reward_weights_travel_as_data(reward_env):
+  """The reward's weights are data of the compiled terms: a forward env's reward_terms given the turning task's
+  weights (rewards.weights(HF_TURNING), what info["spec"]["rew"] carries) equals the turning env's own, and differs
+  from its own forward weights where the two configs differ (alive, yaw, L_x, smoothness)."""
+  from mjx_draco import rewards
+
+  turn = env_mod.make("turning", w_lx_sym=0.7, p_res_xy=1.0, w_res_xy=2.0, p_res_yaw=1.5)
+  assert turn.rew != reward_env.rew
+  rng = np.random.default_rng(2)
+  n, ap = 64, reward_env.ap
+  f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+  alpha = np.stack([rng.normal(0, 0.05, n), rng.normal(0, 0.05, n), ap.z_h + rng.normal(0, 0.05, n),
+                    rng.normal(0, 2.0, n), rng.normal(0, 2.0, n), rng.normal(0, 1, n)], -1)
+  meas = dict(alpha=f32(alpha), yaw_world=f32(rng.normal(0, 0.1, n)), torso=f32(rng.normal(0, 0.1, (n, 3))),
+              act=f32(rng.normal(0, 0.05, (n, 3))))
+  args = (meas, f32(rng.uniform(-0.5, 0.5, (n, 3))), f32(rng.choice([-1.0, 1.0], n)), f32(rng.normal(0, 0.1, n)),
+          jnp.asarray(rng.random(n) < 0.5), f32(rng.normal(0, 0.05, (n, 3))), f32(rng.normal(0, 2.0, n)),
+          f32(rng.uniform(-1, 1, (n, 3))), f32(np.ones(n)))
+  terms = jax.jit(jax.vmap(reward_env.reward_terms, in_axes=(0,) * 9 + (None,)))
+  as_data = terms(*args, rewards.weights(turn.rew))
+  own = jax.jit(jax.vmap(turn.reward_terms))(*args)
+  fwd = terms(*args, rewards.weights(reward_env.rew))
+  for k in tasks.TERMS:
+    np.testing.assert_allclose(np.asarray(as_data[k]), np.asarray(own[k]), rtol=1e-6, atol=1e-7, err_msg=k)
+  differ = [k for k in tasks.TERMS if not np.allclose(np.asarray(as_data[k]), np.asarray(fwd[k]))]
+  assert set(differ) == {"alive", "yaw", "lx", "smooth"}
+
+
+def test_retask_draws_the_other_tasks_episode():
+  """DracoEnv.retask(state, spec): a forward env's state restarted on the lateral task's spec is, leaf for leaf,
+  the lateral env's own reset from the same key; wrapper entries of `info` stay."""
+  fwd, lat = env_mod.make("forward"), env_mod.make("lateral", cmd_onset=(0.0, 0.0))
+  keys = jax.random.split(jax.random.PRNGKey(4), 8)
+  st = jax.vmap(fwd.reset)(keys)
+  st = st.replace(info=dict(st.info, steps=jnp.arange(8)))  # as brax's EpisodeWrapper keeps it
+  re = jax.jit(jax.vmap(fwd.retask, in_axes=(0, None)))(st, lat.spec())
+  want = jax.vmap(lat.reset)(st.info["rng"])
+  np.testing.assert_array_equal(np.asarray(re.info["steps"]), np.arange(8))
+  for name, a, b in (("obs", re.obs, want.obs), ("qpos", re.pipeline_state.qpos, want.pipeline_state.qpos),
+                     ("qvel", re.pipeline_state.qvel, want.pipeline_state.qvel)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+  for k in want.info:
+    for a, b in zip(jax.tree_util.tree_leaves(re.info[k]), jax.tree_util.tree_leaves(want.info[k])):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=k)
+  cmd = np.asarray(re.info["cmd"])
+  assert (cmd[:, 0] == 0).all() and (np.abs(cmd[:, 1]) <= 0.83 + 1e-6).all() and cmd[:, 1].std() > 0.1
