@@ -173,10 +173,12 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
   def backend(self) -> str:
     return "mjx"
 
-  def config_dict(self) -> dict:
-    """Everything that defines this env (for config.json and policy export)."""
-    return dict(env=dataclasses.asdict(self.cfg), task=dataclasses.asdict(self.task),
-                reward=dataclasses.asdict(self.rew),
+  def config_dict(self, task: tasks.Task | None = None, reward: tasks.RewardConfig | None = None) -> dict:
+    """Everything that defines this env (for config.json and policy export); with `task` and `reward`, those of
+    an env of this mode that runs another task's spec (`retask`)."""
+    task, reward = task or self.task, reward or self.rew
+    env = dataclasses.asdict(self.cfg) if task is self.task else dict(dataclasses.asdict(self.cfg), task=task.name)
+    return dict(env=env, task=dataclasses.asdict(task), reward=dataclasses.asdict(reward),
                 ctrl=dict(controller.config_overrides(self.ctrl.cfg), residual_box=self.ctrl.cfg.residual_box),
                 obs_layout=list(self.obs_layout),
                 residual_scale=self.residual_scale.tolist(), episode_length=self.episode_length,
@@ -397,10 +399,8 @@ def dynamics_overrides(env_config: dict) -> dict:
   return out
 
 
-def make(task: str = "forward", mode: str = "high", **overrides) -> DracoEnv:
-  """The env for a named task and mode. Overrides may name fields of EnvConfig (e.g. z_min,
-  differentiable), of tasks.Task (e.g. vx=(0.3, 0.3), push=False, prior="none"), of
-  tasks.RewardConfig (e.g. alive=1.0), or `ctrl_cfg` (a controller.ControllerConfig)."""
+def configs(task: str = "forward", mode: str = "high", **overrides) -> tuple:
+  """(EnvConfig, tasks.Task, tasks.RewardConfig, controller.ControllerConfig) of `make`'s arguments."""
   t = tasks.get_task(task)
   if mode not in tasks.MODES:
     raise ValueError(f"unknown mode '{mode}'; choose from {', '.join(tasks.MODES)}")
@@ -419,4 +419,11 @@ def make(task: str = "forward", mode: str = "high", **overrides) -> DracoEnv:
   cfg = config.apply(EnvConfig(task=task, mode=mode), pick(env_f))
   t = tasks.check_task(config.apply(t, pick(task_f)))
   rew = config.apply(tasks.reward_config(t, mode), pick(rew_f))
-  return DracoEnv(cfg, t, rew, ctrl_cfg)
+  return cfg, t, rew, ctrl_cfg
+
+
+def make(task: str = "forward", mode: str = "high", **overrides) -> DracoEnv:
+  """The env for a named task and mode. Overrides may name fields of EnvConfig (e.g. z_min,
+  differentiable), of tasks.Task (e.g. vx=(0.3, 0.3), push=False, prior="none"), of
+  tasks.RewardConfig (e.g. alive=1.0), or `ctrl_cfg` (a controller.ControllerConfig)."""
+  return DracoEnv(*configs(task, mode, **overrides))

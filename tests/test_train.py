@@ -809,3 +809,45 @@ def test_compare_statistics():
   assert compare.frontier([-0.4, -0.2, 0.0, 0.2, 0.4, 0.6], [0.5, 1.0, 1.0, 1.0, 0.9, 1.0]) == dict(forward=0.2,
                                                                                                    backward=0.2)
   assert compare.frontier([-0.2, 0.0, 0.2], [1.0, 0.5, 1.0]) == dict(forward=None, backward=None)
+
+
+def test_tasks_train_in_one_program(tmp_path):
+  """--task lateral,turning --seeds 3: one compiled program, a folder per task and seed; each member's envs draw its
+  own task's commands and carry its own reward (turning's alive bonus 2.0, lateral's 0.3), its policy records them,
+  <out>/<task> is a --seeds run of its own, and --resume finds every member. Tasks that cannot share one env are
+  refused in one line."""
+  out = tmp_path / "tp"
+  argv = ["--envs", "2", "--unroll-length", "4", "--batch-size", "8", "--num-minibatches", "2", "--episode-length",
+          "20", "--epoch-updates", "1", "--no-progress", "--probe-envs", "1", "--task", "lateral,turning", "--seeds",
+          "3", "--timesteps", "64", "--out", str(out)]
+  run = ppo.resolve(ppo.parse_args(argv))
+  assert run["tasks"] == ["lateral", "turning"] and run["task"] == "lateral"
+  trainer, ts, hist = ppo.train(run, progress=False)
+  assert trainer.pop == 2 and trainer._epoch._cache_size() == 1 and len(hist) == 2
+  hi = np.asarray(trainer.specs["hi"])
+  np.testing.assert_allclose(hi, [[0.0, 0.83, 0.0], [0.0, 0.0, 1.27]], rtol=1e-6)
+  state = trainer.reset_envs(jax.vmap(jax.random.PRNGKey)(jnp.arange(2)))["st"]
+  alive = np.asarray(state.info["spec"]["rew"]["alive"])  # (members, envs + probes)
+  assert alive.shape == (2, 4) and (alive[0] == 0.3).all() and (alive[1] == 2.0).all()
+  cmd = np.asarray(trainer.env.spec()["hi"])
+  assert cmd.tolist() == pytest.approx([0.0, 0.83, 0.0])  # the program's env is the first task's
+  for task, alive_bonus in (("lateral", 0.3), ("turning", 2.0)):
+    member = out / task / "seed3"
+    cfg = json.loads((member / "config.json").read_text())
+    assert cfg["run"]["task"] == task and cfg["env"]["task"]["name"] == task and cfg["env"]["env"]["task"] == task
+    assert cfg["env"]["reward"]["alive"] == alive_bonus
+    from mjx_draco import policy as pol
+
+    assert pol.load_policy(member / "policy.npz").task == task
+    sub = json.loads((out / task / "config.json").read_text())
+    assert sub["run"]["task"] == task and sub["members"] == [str(member)]
+  top = json.loads((out / "config.json").read_text())
+  assert top["members"] == [str(out / "lateral" / "seed3"), str(out / "turning" / "seed3")]
+  resumed = ppo.resolve(ppo.parse_args(["--resume", "--out", str(out)]))
+  assert [m["out"] for m in run_folder.member_runs(resumed)] == top["members"]
+  for bad, msg in ((["--task", "lateral,lateral"], "distinct"), (["--task", "forward,no-mpc"], "priors"),
+                   (["--task", "forward,lateral", "--recipe", "tuned"], "forward-walking recipe"),
+                   (["--task", "lateral,flying"], "unknown task")):
+    with pytest.raises(SystemExit, match=msg):
+      ppo.resolve(ppo.parse_args(bad + ["--out", str(tmp_path / "bad")]))
+  assert not (tmp_path / "bad").exists()

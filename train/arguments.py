@@ -104,3 +104,32 @@ def check_fresh(out: pathlib.Path, seeds: list, err):
   """A new run's folder holds no run (of one policy, or of any of --seeds' seed<S>/)."""
   if rf.has_checkpoints(out) or any(rf.has_checkpoints(out / f"seed{k}") for k in seeds):
     err(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+
+
+def parse_tasks(text: str, err) -> list:
+  """--task's names: one task, or several comma-separated (a population over tasks, all of one mode)."""
+  names = [t.strip() for t in text.split(",") if t.strip()]
+  if not names or len(set(names)) != len(names):
+    err(f"--task needs one task or distinct comma-separated tasks, got '{text}'")
+  return names
+
+
+def check_task_population(names: list, recipe: str, law_arg, comp_arg, ctrl_items, no_mpc: bool, err):
+  """The tasks of a population share one compiled env: the recipe must train each, and each must get the same
+  controller, action space and prior (their commands, pushes, slopes and rewards are data and may differ)."""
+  from mjx_draco import controller, tasks  # pylint: disable=import-outside-toplevel
+
+  first = None
+  for t in names:
+    why = tconfig.recipe_error(recipe, t)
+    if why:
+      err(why)
+    space = action_space(t, law_arg, comp_arg, err, recipe=recipe)
+    ctrl = (controller.config_with(controller_overrides(t, ctrl_items, err, recipe=recipe)), tasks.TASKS[t].prior)
+    if first is None:
+      first = (t, space, ctrl)
+    elif (space, ctrl) != first[1:]:
+      err(f"--task: '{first[0]}' and '{t}' get different controllers, priors or action spaces from --recipe {recipe}; "
+          f"a population over tasks shares one (train them in separate runs)")
+  if no_mpc and len(names) > 1:
+    err("--no-mpc trains one task per run")

@@ -34,6 +34,20 @@ def make_env(run: dict, err, **kw):
     err(str(e))
 
 
+def task_and_reward(run: dict) -> tuple:
+  """(tasks.Task, tasks.RewardConfig) of a run's task with its overrides (env.configs of env_overrides)."""
+  from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
+
+  _, task, reward, _ = env_mod.configs(run["task"], run["mode"], **env_overrides(run))
+  return task, reward
+
+
+def env_info(env, run: dict) -> dict:
+  """What a policy of `run` records about its env (DracoEnv.config_dict): in a population over tasks (--task A,B)
+  the member's own task and reward, although every member steps the first task's env (DracoEnv.retask)."""
+  return env.config_dict(*task_and_reward(run)) if run.get("tasks") else env.config_dict()
+
+
 def stagger_reset(reset, keys, episode_length: int):
   """`reset(keys)` of a brax-wrapped env (EpisodeWrapper inside), with each env's step counter set to
   a draw in [0, episode_length) from its own key: brax's EpisodeWrapper then truncates that env's

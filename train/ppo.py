@@ -48,9 +48,11 @@ from train.arguments import (
   check_devices,
   check_fresh,
   check_task,
+  check_task_population,
   check_time_limit,
   controller_overrides,
   parse_seeds,
+  parse_tasks,
   resume_timesteps,
 )
 from train.envs import make_env
@@ -68,7 +70,9 @@ def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   d = tconfig.ppo_config()
   p.add_argument("--envs", type=int, default=None, help="parallel envs (default 4096; 16 on a CPU-only machine)")
-  p.add_argument("--task", default="forward")
+  p.add_argument("--task", default="forward", metavar="TASK[,TASK...]",
+                 help="the task (mjx_draco.tasks.TASKS), or several of one controller and action space: a population "
+                      "over tasks x --seeds in one program, each policy in <out>/<task>/seed<S> (default forward)")
   p.add_argument("--recipe", default=tconfig.DEFAULT_RECIPE, choices=tuple(tconfig.RECIPES),
                  help="named recipe (train.config.RECIPES): the controller, action components, exploration and "
                       "budget a run starts from; any flag given wins over it. 'paper' (default): "
@@ -181,10 +185,16 @@ def resolve(args):
     run["resume"] = True
     return run
   cpu = jax.default_backend() == "cpu"
-  why = tconfig.recipe_error(args.recipe, args.task)
+  names = parse_tasks(args.task, _err)
+  task = names[0]
+  for t in names:
+    check_task(t, args.mode, _err)
+  if len(names) > 1:
+    check_task_population(names, args.recipe, args.residual_law, args.components, args.ctrl, args.no_mpc, _err)
+  why = tconfig.recipe_error(args.recipe, task)
   if why:
     _err(why)
-  recipe = tconfig.get_recipe(args.recipe, args.task)
+  recipe = tconfig.get_recipe(args.recipe, task)
   demo = cpu and args.envs is None and args.timesteps is None
   envs = args.envs if args.envs is not None else (CPU_DEMO["envs"] if cpu else 4096)
   steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else recipe.timesteps)
@@ -194,7 +204,6 @@ def resolve(args):
     _err(f"--timesteps must be > 0, got {steps}")
   if envs < 1:
     _err(f"--envs must be >= 1, got {envs}")
-  check_task(args.task, args.mode, _err)
   if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 0 or args.epoch_updates < 0:
     _err("--unroll-length and --updates-per-batch must be >= 1, --ckpt-every and --epoch-updates >= 0")
   if not args.ckpt_seconds > 0:
@@ -231,16 +240,17 @@ def resolve(args):
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
   from mjx_draco import config  # pylint: disable=import-outside-toplevel
 
-  law, comps = action_space(args.task, args.residual_law, args.components, _err, recipe=args.recipe)
+  law, comps = action_space(task, args.residual_law, args.components, _err, recipe=args.recipe)
 
-  ctrl = controller_overrides(args.task, args.ctrl, _err, recipe=args.recipe)  # before the folder is made
+  ctrl = controller_overrides(task, args.ctrl, _err, recipe=args.recipe)  # before the folder is made
   try:
-    tasks.check_task(dataclasses.replace(tasks.get_task(args.task), cmd_tilt=args.cmd_tilt))
+    for t in names:
+      tasks.check_task(dataclasses.replace(tasks.get_task(t), cmd_tilt=args.cmd_tilt))
     reward = config.parse(args.reward, tasks.RewardConfig(), "--reward")
   except ValueError as e:
     _err(str(e))
   if out is None:
-    out = pathlib.Path("runs") / f"{args.task}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = pathlib.Path("runs") / f"{'_'.join(names)}-{args.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
   check_fresh(out, seeds, _err)
   make_out(out, _err)
   ppo = tconfig.ppo_config().to_dict()
@@ -248,7 +258,8 @@ def resolve(args):
              num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate,
              discounting=args.discounting, gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost,
              init_noise_std=std, noise=args.noise, noise_schedule=schedule)
-  return dict(task=args.task, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
+  population = {"tasks": names} if len(names) > 1 else {}  # (absent for one task: its config.json as before)
+  return dict(task=task, **population, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps), seed=seeds[0],
               seeds=seeds, probe_envs=int(probe),
               out=str(out), episode_length=args.episode_length, epoch_updates=args.epoch_updates,
               ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds, ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo,
@@ -320,7 +331,8 @@ class PPO(runner.Algorithm):
       prior += f" (acting on {','.join(run['components'])} only)"
     if run.get("cmd_tilt"):
       prior += f", commands tilted to the fast end (exp({run['cmd_tilt']:g} |x|))"
-    return (f"task {run['task']} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs{probes}{on_devices}, "
+    task = ",".join(run.get("tasks") or [run["task"]])
+    return (f"task {task} mode {run['mode']}{prior}: {seeds}{c['num_envs']} envs{probes}{on_devices}, "
             f"{lrn.steps_per_update} samples/update (batch {c['batch_size']} x {c['num_minibatches']} minibatches x "
             f"unroll {c['unroll_length']}), {lrn.epoch_updates} updates/epoch, episode {lrn.episode_length} steps"
             f"{' (staggered first episodes)' if run.get('stagger') else ''}; "
@@ -360,8 +372,11 @@ class PPO(runner.Algorithm):
   def saved(self, state, histories: list):
     """With several seeds also the run's own config.json (for --resume) and the learning curves with their spread."""
     if self.stacked:
-      rf.write_population(pathlib.Path(self.run["out"]), self.run, self.members, histories,
-                          env_steps=rf.env_steps(self.part(state.host, 0)))
+      steps = rf.env_steps(self.part(state.host, 0))
+      rf.write_population(pathlib.Path(self.run["out"]), self.run, self.members, histories, env_steps=steps)
+      for sub, idx in rf.task_groups(self.run):  # --task A,B: <out>/<task> as a --seeds run of its own
+        rf.write_population(pathlib.Path(sub["out"]), sub, [self.members[i] for i in idx],
+                            [histories[i] for i in idx if i < len(histories)], env_steps=steps)
 
   def finish(self, state):
     if self.learner.axis is not None:
@@ -377,7 +392,7 @@ class PPO(runner.Algorithm):
 
   def done(self, state, steps: int, seconds: float) -> str:
     pop, out = len(self.members), self.run["out"]
-    where = f"{out}/seed<S>/" if pop > 1 else f"{out}/"
+    where = f"{out}/<task>/seed<S>/" if rf.task_groups(self.run) else f"{out}/seed<S>/" if pop > 1 else f"{out}/"
     return (f"done: {steps} env steps{' per policy' if pop > 1 else ''} in {seconds:.0f} s; wrote {where}policy.npz, "
             f"config.json, learning_curve.png, metrics.jsonl, "
             f"checkpoints/{' and ' + str(out) + '/learning_curves.png' if pop > 1 else ''}")
@@ -413,12 +428,13 @@ def main(argv=None):
     import os  # pylint: disable=import-outside-toplevel
     import subprocess  # pylint: disable=import-outside-toplevel
 
-    cmd = [sys.executable, "-m", "eval.select", "--run", run["out"], "--episode-length", str(run["episode_length"])]
-    print(f"rating the snapshots on the select split: {' '.join(cmd[1:])}", flush=True)
-    # this process keeps its device memory pool: the child takes what it needs rather than a preallocated share
-    child_env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-    if subprocess.run(cmd, check=False, env=child_env).returncode:
-      _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {run['out']}")
+    for folder in [sub["out"] for sub, _ in rf.task_groups(run)] or [run["out"]]:
+      cmd = [sys.executable, "-m", "eval.select", "--run", folder, "--episode-length", str(run["episode_length"])]
+      print(f"rating the snapshots on the select split: {' '.join(cmd[1:])}", flush=True)
+      # this process keeps its device memory pool: the child takes what it needs rather than a preallocated share
+      child_env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+      if subprocess.run(cmd, check=False, env=child_env).returncode:
+        _err(f"eval.select failed; the run is complete; choose by hand with python -m eval.select --run {folder}")
   return 0
 
 

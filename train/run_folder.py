@@ -13,15 +13,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from train import envs
+
 
 def member_runs(run: dict) -> list:
   """The run of each policy: the run itself for one seed; for several (--seeds) one run per seed, in
-  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own)."""
+  <out>/seed<S> (what that policy's config.json records, so each can also be resumed on its own); for several tasks
+  (--task A,B: run["tasks"]) one per task and seed, in <out>/<task>/seed<S>, task-major."""
   seeds = run.get("seeds") or [run["seed"]]
+  out = pathlib.Path(run["out"])
+  if len(run.get("tasks") or ()) > 1:
+    return [dict(run, task=t, tasks=[t], seed=k, seeds=[k], out=str(out / t / f"seed{k}"), population=str(out))
+            for t in run["tasks"] for k in seeds]
   if len(seeds) == 1:
     return [run]
-  out = pathlib.Path(run["out"])
   return [dict(run, seed=k, seeds=[k], out=str(out / f"seed{k}"), population=str(out)) for k in seeds]
+
+
+def task_groups(run: dict) -> list:
+  """A population over tasks as one population over seeds per task: [(run of <out>/<task>, indices of its
+  members in member_runs)], which train.ppo --resume and eval.select take on their own; [] for one task."""
+  tasks = run.get("tasks") or ()
+  if len(tasks) < 2:
+    return []
+  n = len(run.get("seeds") or [run["seed"]])
+  out = pathlib.Path(run["out"])
+  return [(dict(run, task=t, tasks=[t], out=str(out / t), population=str(out)), list(range(i * n, (i + 1) * n)))
+          for i, t in enumerate(tasks)]
 
 
 def stack(trees: list):
@@ -220,7 +238,7 @@ def write_outputs(out: pathlib.Path, run: dict, trainer, ts, history: list):
   """policy.npz, config.json and learning_curve.png (atomic writes)."""
   from mjx_draco import policy as pol
 
-  info = trainer.env.config_dict()
+  info = envs.env_info(trainer.env, run)
   steps = env_steps(ts)
   pol.export_npz(out / "policy.npz", trainer.params(ts), info, clip_obs=run["ppo"]["clip_obs"],
                  extra=dict(env_steps=steps, run=run["out"], recipe=run.get("recipe", {}).get("name")))
@@ -238,7 +256,7 @@ def write_snapshot(out: pathlib.Path, run: dict, trainer, ts) -> pathlib.Path:
   steps = env_steps(ts)
   path = out / SNAPSHOTS / f"policy_{steps:09d}.npz"
   path.parent.mkdir(parents=True, exist_ok=True)
-  pol.export_npz(path, trainer.params(ts), trainer.env.config_dict(), clip_obs=run["ppo"]["clip_obs"],
+  pol.export_npz(path, trainer.params(ts), envs.env_info(trainer.env, run), clip_obs=run["ppo"]["clip_obs"],
                  extra=dict(env_steps=steps, run=run["out"], recipe=run.get("recipe", {}).get("name")))
   return path
 

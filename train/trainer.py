@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from train import config as tconfig
-from train.envs import env_overrides, stagger_reset
-from train.run_folder import member, member_runs
+from train.envs import env_overrides, stagger_reset, task_and_reward
+from train.run_folder import member, member_runs, stack
 
 AXIS = "i"  # the pmap axis (brax's _PMAP_AXIS_NAME)
 
@@ -54,7 +54,10 @@ class PPOLearner:
         vf_coefficient=c["vf_loss_coefficient"])
     self.n_devices = int(run.get("devices", 1))
     self.axis = AXIS if self.n_devices > 1 else None  # None: the single-device (jit) path
-    self.pop = len(member_runs(run))  # policies trained together (vmapped), --seeds
+    self.pop = len(member_runs(run))  # policies trained together (vmapped), --seeds (and --task A,B)
+    self.specs = None  # a population over tasks: each member's task and reward as data (DracoEnv.spec), stacked
+    if len(run.get("tasks") or ()) > 1:
+      self.specs = stack([self.env.spec(*task_and_reward(m)) for m in member_runs(run)])
     self.n_probe = int(run.get("probe_envs", 0))
     self.noise = run["ppo"].get("noise", "step")  # runs written before --noise existed drew it every step
     self.sigma = tconfig.noise_schedule(run["ppo"].get("noise_schedule", ""))  # None: a learned std
@@ -90,7 +93,7 @@ class PPOLearner:
       self._epoch = jax.pmap(self._epoch_fn, axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
       self._reset = jax.pmap(self._reset_all, axis_name=AXIS, devices=self.devices)
 
-  def _reset_all(self, keys):
+  def _reset_all(self, keys, spec=None):
     """Env states of one policy: the training envs (keys) and, with probes, n_probe envs stepped with the zero
     residual and n_probe with the deterministic policy (the same keys for both groups, drawn from the first
     training key), in one batch (training envs first), so that one compiled env step serves all of them."""
@@ -98,7 +101,10 @@ class PPOLearner:
       probe = jax.random.split(jax.random.fold_in(keys[0], 0x9B0E), self.n_probe)
       keys = jnp.concatenate([keys, probe, probe])
     eps = jax.random.normal(jax.random.fold_in(keys[0], 0xE95), (keys.shape[0], self.env.action_size))
-    return dict(st=self._reset_one(keys), eps=eps)
+    st = self._reset_one(keys)
+    if spec is not None:  # this member's task: every env (probes too) restarted on its spec, kept by later episodes
+      st = jax.vmap(self.env.retask, in_axes=(0, None))(st, spec)
+    return dict(st=st, eps=eps)
 
   def init_state(self, key):
     """A fresh training state; with several seeds `key` holds one key per policy and the state is stacked."""
@@ -133,7 +139,7 @@ class PPOLearner:
 
   def reset_envs(self, key):
     if self.pop > 1:  # one key per policy
-      return self._reset(jax.vmap(lambda k: jax.random.split(k, self.n_envs))(key))
+      return self._reset(jax.vmap(lambda k: jax.random.split(k, self.n_envs))(key), self.specs)
     keys = jax.random.split(key, self.n_envs)
     if self.axis is not None:  # the same env keys as one device, envs / devices per device
       keys = self._split_over_devices(jnp.reshape(keys, (self.n_devices, -1) + keys.shape[1:]))
