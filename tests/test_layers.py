@@ -23,7 +23,7 @@ FORBIDDEN = {
 FLOORS = (
     {"__init__", "compat", "config", "geometry", "tasks"},  # no mjx_draco imports
     {"alip", "qp", "robot"},  # models and solvers on geometry
-    {"mpc", "swing", "wbc"},  # the controller's stages
+    {"mpc", "rewards", "swing", "wbc"},  # the controller's stages; the reward terms
     {"controller", "draws", "residual"},  # FSM, plan and tick around the stages; the env's episode draws and actions
     {"env"},  # the RL environment around the controller
     {"policy"},  # the residual policy: networks, files, and its rollout in an env
