@@ -103,9 +103,10 @@ class RunConfig:
   grad_stats: tuple | None = None  # train.apg --grad-stats' horizons
   grad_batches: int = 8
   population: str | None = None  # a --seeds member's: the --seeds run's folder
+  tasks: tuple = ()  # --task A,B: a population over tasks (task == tasks[0]; a member's: its one task); (): one task
 
   def __post_init__(self):
-    _tuples(self, "seeds", "residual_law", "components", "grad_stats")
+    _tuples(self, "seeds", "residual_law", "components", "grad_stats", "tasks")
     if self.algo not in LAYOUTS:
       raise ValueError(f"run algo must be one of {', '.join(LAYOUTS)}, got '{self.algo}'")
     if (self.ppo is None) != (self.algo != "ppo") or (self.apg is None) != (self.algo != "apg"):
@@ -115,7 +116,8 @@ class RunConfig:
   def to_dict(self) -> dict:
     """config.json's "run": the keys of the algorithm's layout in its order (and `population` when set), JSON
     values (tuples as lists, the nested configs as dicts)."""
-    keys = LAYOUTS[self.algo] + (("population",) if self.population is not None else ())
+    keys = LAYOUTS[self.algo] + (("population",) if self.population is not None else ()) + (
+        ("tasks",) if self.tasks else ())
     return {k: _plain(getattr(self, k)) for k in keys}
 
   @classmethod
@@ -128,7 +130,7 @@ class RunConfig:
     if algo not in LAYOUTS:
       raise ValueError(f"{where}: unknown run algo '{algo}' (train.ppo's runs have none, train.apg's 'apg')")
     layout = LAYOUTS[algo]
-    bad = sorted(set(d) - set(layout) - {"algo", "population"})
+    bad = sorted(set(d) - set(layout) - {"algo", "population", "tasks"})
     if bad:
       raise ValueError(f"{where}: unknown run key(s) {', '.join(bad)} (a {algo} run has {', '.join(layout)})")
     missing = [k for k in layout if k not in d and k not in LEGACY]
