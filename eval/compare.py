@@ -86,6 +86,9 @@ DEFAULT_COMMANDS = {
     "slope": [-0.3, 0.0, 0.3],
     "lateral": [-0.6, -0.3, 0.3, 0.6],
     "turning": [-1.27, -0.6, 0.6, 1.27],
+    "lateral-wide": [-1.0, -0.83, -0.6, -0.3, 0.3, 0.6, 0.83, 1.0],
+    "turning-fast": [-2.5, -1.9, -1.27, -0.6, 0.6, 1.27, 1.9, 2.5],
+    "slope-steep": [-0.3, 0.0, 0.3],
 }
 # per episode (episodes.npz)
 EPISODE_FIELDS = ("return", "survived", "tracking_error", "stance", "tracking_bias", "tracking_rms")

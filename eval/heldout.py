@@ -15,7 +15,7 @@ from mjx_draco import controller, geometry
 from mjx_draco import env as env_mod
 from mjx_draco import policy as pol
 
-COMPONENT = {"lateral": 1, "turning": 2}  # index of the commanded component (default vx)
+COMPONENT = {"lateral": 1, "turning": 2, "lateral-wide": 1, "turning-fast": 2}  # the commanded component (default vx)
 ZERO = "zero_residual"
 SPLITS = {"select": 10_000, "report": 20_000}  # held-out episode seeds: choose on one, report on the other
 LAW = "law_alone"  # the scripted law a policy was trained on top of (train.ppo --residual-law), without the policy

@@ -114,6 +114,13 @@ TASKS = {
     "push": Task("push", vx=(-0.3, 0.3), push=True, **PERTURB),
     "slope": Task("slope", vx=(-0.3, 0.3), slope_deg=11.5, **PERTURB),
     "no-mpc": Task("no-mpc", vx=(-0.925, 0.925), cmd_levels=11, prior="none", **PERTURB),
+    # Beyond the paper, each drawn past where this MPC alone fails (docs/BASELINE.md; the paper's tasks above are the
+    # reference): lateral beyond its 0.39 m/s saturation to the 1.0 m/s goal, yaw rates to 2.5 rad/s (this MPC alone
+    # turns at 1.345), floors pitched to the initial-state table's 20 deg (this MPC alone walks 15-17.5). One
+    # controller and action space with the paper's tasks: `train.ppo --task lateral-wide,turning-fast,push,slope-steep`.
+    "lateral-wide": Task("lateral-wide", vy=(-1.0, 1.0), **PERTURB),
+    "turning-fast": Task("turning-fast", yaw_rate=(-2.5, 2.5), **PERTURB),
+    "slope-steep": Task("slope-steep", vx=(-0.3, 0.3), slope_deg=20.0, **PERTURB),
 }
 MODES = ("high", "low")
 MAX_LEVELS = 32  # the most command levels a task may have (a tilted draw picks among this many slots)
@@ -139,4 +146,4 @@ def reward_config(task: Task, mode: str) -> RewardConfig:
   """Reward variant of the authors' code for this task and mode."""
   if mode == "low":
     return LF
-  return HF_TURNING if task.name == "turning" else HF_FORWARD
+  return HF_TURNING if task.name.startswith("turning") else HF_FORWARD
