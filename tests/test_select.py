@@ -189,11 +189,12 @@ def test_select_commands_lie_in_each_tasks_range_and_reach_its_ends():
   """eval.select's default commands, per task: inside the range the task trains on (a select split outside it would
   rate snapshots on commands never trained), including the range's fast end; the forward-wide task (+-1.2 m/s) is
   rated past the forward task's 0.925 m/s. Without --commands the run's task chooses."""
-  from eval import select
+  from eval import heldout, select
   from mjx_draco import tasks
 
+  assert heldout.COMPONENT["lateral-wide"] == heldout.COMPONENT["lateral"] == 1
   for name, task in tasks.TASKS.items():
-    k = {"lateral": 1, "turning": 2}.get(name, 0)
+    k = heldout.COMPONENT.get(name, 0)
     lo, hi = (task.vx, task.vy, task.yaw_rate)[k]
     vals = select.COMMANDS[name]
     assert min(vals) >= lo - 1e-9 and max(vals) <= hi + 1e-9, name
