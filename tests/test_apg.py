@@ -190,6 +190,11 @@ def test_nonfinite_gradients_are_skipped_and_counted(tmp_path):
   assert np.isfinite(hist[-1]["loss/critic"])  # the critic still learns from the finite rewards
 
 
+def _alone(fn, *args):
+  """One policy's call of a SHACLearner function of the population (its inputs and outputs with the policy axis)."""
+  return run_folder.member(fn(*run_folder.stack([args])), 0)
+
+
 def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   """SHAC's actor step: a gradient of norm 10 x --grad-clip reaches Adam at exactly the clip norm (Adam's first
   moment after one step is (1 - beta1) g), one of 0.2 x the clip unchanged, a non-finite one not at all (the
@@ -213,7 +218,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
   b1 = run.apg.betas[0]
   for factor in (10.0, 0.2):
     g_f = jax.tree_util.tree_map(lambda x: x * (factor * 0.5 / norm), g)
-    ts2, stats = trainer.learn(ts, loss, g_f, tr, jax.random.PRNGKey(3))
+    ts2, stats = _alone(trainer.learn, ts, loss, g_f, tr, jax.random.PRNGKey(3))
     mu = ts2.actor_opt[0].mu
     got = float(jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(mu)))) / (1.0 - b1)
     assert got == pytest.approx(min(factor, 1.0) * 0.5, rel=1e-5), factor
@@ -233,7 +238,7 @@ def test_actor_gradient_is_clipped_to_the_clip_norm(tmp_path):
         np.testing.assert_allclose(np.asarray(a) / (1.0 - b1), np.asarray(b), rtol=1e-5, atol=1e-9)
   bad = jax.tree_util.tree_map(lambda x: x.at[(0,) * x.ndim].set(jnp.nan), g)
   for loss_k, g_k in ((loss, bad), (jnp.float32(jnp.nan), g)):  # a NaN in the gradient, or in the loss alone
-    ts3, stats = trainer.learn(ts, loss_k, g_k, tr, jax.random.PRNGKey(3))
+    ts3, stats = _alone(trainer.learn, ts, loss_k, g_k, tr, jax.random.PRNGKey(3))
     assert int(ts3.skipped) == 1 and float(stats["grad/nonfinite"]) == 1.0
     for a, b in zip(jax.tree_util.tree_leaves((ts3.policy, ts3.actor_opt)), jax.tree_util.tree_leaves(
         (ts.policy, ts.actor_opt))):
@@ -419,7 +424,7 @@ def test_actor_gradient_matches_finite_differences(draco_run):
   policy = jax.tree_util.tree_map_with_path(
       lambda path, x: x + 0.3 * jnp.asarray(rng.normal(size=x.shape), x.dtype) if head(path) else x, ts.policy)
   flat, unravel = ravel_pytree(policy)
-  f = lambda p: trainer.actor_grad(ts.replace(policy=unravel(p)), env)  # noqa: E731
+  f = lambda p: _alone(trainer.actor_grad, ts.replace(policy=unravel(p)), env)  # noqa: E731
   _, g, _ = f(flat)
   g = np.asarray(ravel_pytree(g)[0], np.float64)
   assert np.isfinite(g).all() and np.linalg.norm(g) > 0

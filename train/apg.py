@@ -260,8 +260,8 @@ def epoch_row(stats: list, trainer) -> dict:
 
 
 class APG(runner.Algorithm):
-  """train.apg's algorithm for train.runner: the SHAC updates of a train.shac.SHACLearner (one run, or the
-  seeds of --seeds vmapped in one program when learner.population), run on the host epoch_updates at a time;
+  """train.apg's algorithm for train.runner: the SHAC updates of a train.shac.SHACLearner (the members vmapped in
+  one program: one run, a population of one, or the seeds of --seeds), run on the host epoch_updates at a time;
   each member keeps its own folder, metrics, TensorBoard, checkpoints and outputs."""
 
   cli = "train.apg"
@@ -270,8 +270,7 @@ class APG(runner.Algorithm):
     self.learner, self.members = learner, members
     self.run = members[0]
     self.population, self.top = population, run  # a --seeds run's own folder and run
-    self.stacked = learner.population > 0
-    self._split = jax.vmap(jax.random.split) if self.stacked else jax.random.split
+    self.seeds = population is not None  # a --seeds run: <out>/seed<S> (its messages name the seeds)
     n_updates = -(-self.run.timesteps // learner.steps_per_update)
     self.epoch_updates = self.run.epoch_updates or max(1, -(-n_updates // 50))
 
@@ -299,8 +298,7 @@ class APG(runner.Algorithm):
     if len(set(steps0)) > 1:
       _err(f"the seeds are at different env steps ({', '.join(map(str, steps0))}) and train in one program; resume "
            f"each alone with --out {pathlib.Path(self.members[0].out).parent}/seed<S>")
-    ts, key, env_state = ((rf.stack([s[i] for s in starts]) for i in (0, 1, 3)) if self.stacked else
-                          (starts[0][0], starts[0][1], starts[0][3]))
+    ts, key, env_state = (rf.stack([s[i] for s in starts]) for i in (0, 1, 3))
     return runner.State(ts=ts, host=ts, env=env_state, key=key), starts[0][2]
 
   def header(self, state) -> str:
@@ -310,7 +308,7 @@ class APG(runner.Algorithm):
     if run.components and len(run.components) < 3:
       prior += f" (acting on {','.join(run.components)} only)"
     seeds = ",".join(str(m.seed) for m in self.members)
-    who = f"seeds {seeds} vmapped in one program, each " if self.stacked else ""
+    who = f"seeds {seeds} vmapped in one program, each " if self.seeds else ""
     return (f"task {run.task} mode {run.mode}{prior}: APG (SHAC) {who}with {c.num_envs} envs"
             f"{f' + {2 * lrn.n_probe} probe envs' if lrn.n_probe else ''}, horizon {c.horizon} "
             f"({lrn.steps_per_update} env steps/update), {self.epoch_updates} updates/epoch, init {run.init}; "
@@ -322,7 +320,7 @@ class APG(runner.Algorithm):
     info = self.learner.compile(_strong(state.ts), state.env)
     mem = (f"; memory {info['temp_mib']:.0f} MiB temporaries, {info['per_env_mib']:.2f} MiB per env"
            if "per_env_mib" in info else "")
-    pols = f", {len(self.members)} policies" if self.stacked else ""
+    pols = f", {len(self.members)} policies" if self.seeds else ""
     print(f"window (forward + reverse through {self.run.apg.horizon} steps{pols}) "
           f"{'reused: ' if reused else ''}traced in {info['trace_s']:.0f} s, compiled in {info['compile_s']:.0f} s"
           f"{mem}", flush=True)
@@ -330,8 +328,8 @@ class APG(runner.Algorithm):
   def epoch(self, state):
     ts, env_state, key, stats = state.ts, state.env, state.key, []
     for _ in range(self.epoch_updates):
-      ks = self._split(key)
-      key, k = (ks[:, 0], ks[:, 1]) if self.stacked else (ks[0], ks[1])
+      ks = jax.vmap(jax.random.split)(key)
+      key, k = ks[:, 0], ks[:, 1]
       ts, env_state, s = self.learner.update(_strong(ts), env_state, k)
       stats.append(s)
     return runner.State(ts=ts, host=ts, env=env_state, key=key), jax.device_get(stats)
@@ -355,7 +353,7 @@ class APG(runner.Algorithm):
              f"non-finite {row['grad/nonfinite_share']:.2f}, critic {row['loss/critic']:.3g}")
       if "probe/gain_per_step" in row:
         msg += f", gain/step {row['probe/gain_per_step']:+.4f}"
-      msgs.append(f"seed {m.seed}: {msg}" if self.stacked else msg)
+      msgs.append(f"seed {m.seed}: {msg}" if self.seeds else msg)
     return (" | " if bar else "; ").join(msgs)
 
   def write_outputs(self, i: int, ts, history: list):
@@ -378,7 +376,7 @@ class APG(runner.Algorithm):
 
   def where(self) -> str:
     out = pathlib.Path(self.members[0].out)
-    return str(out.parent) if self.stacked else str(out)
+    return str(out.parent) if self.seeds else str(out)
 
   def stopped(self, reason: str, steps: int) -> str:
     return f"stopped by {reason} at {steps} env steps; continue with: python -m train.apg --resume --out {self.where()}"
@@ -386,9 +384,9 @@ class APG(runner.Algorithm):
   def done(self, state, steps: int, seconds: float) -> str:
     states = [self.part(state.host, i) for i in range(len(self.members))]
     skipped = ", ".join(f"{int(t.skipped)}" for t in states)
-    return (f"done: {steps} env steps{' per policy' if self.stacked else ''} in {seconds:.0f} s ({skipped} of "
+    return (f"done: {steps} env steps{' per policy' if self.seeds else ''} in {seconds:.0f} s ({skipped} of "
             f"{int(states[0].updates)} updates skipped for non-finite gradients); wrote "
-            f"{self.where()}{'/seed<S>' if self.stacked else ''}/policy.npz, config.json, learning_curve.png, "
+            f"{self.where()}{'/seed<S>' if self.seeds else ''}/policy.npz, config.json, learning_curve.png, "
             f"gradients.png, metrics.jsonl, checkpoints/")
 
 
@@ -400,7 +398,7 @@ def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: fl
   run = run_config.coerce(run)  # a dict: config.json's "run" layout (RunConfig.from_dict)
   trainer = trainer or shac.SHACLearner(run, env or make_env(run))
   state, histories = runner.train(APG(trainer, [run]), progress, time_limit, None, clock_after_compile)
-  return trainer, state.host, histories[0]
+  return trainer, rf.member(state.host, 0), histories[0]  # a population of one: its state without the axis
 
 
 def train_seeds(run: RunConfig | dict, progress: bool = True, env=None, time_limit: float | None = None):

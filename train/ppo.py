@@ -293,36 +293,37 @@ class PPO(runner.Algorithm):
   def __init__(self, run: RunConfig, learner: PPOLearner):
     self.run, self.learner = run, learner
     self.members = rf.member_runs(run)
-    self.stacked = len(self.members) > 1
-    self._split = jax.vmap(jax.random.split) if self.stacked else jax.random.split
 
-  def _two(self, key):
-    ks = self._split(key)
-    return (ks[:, 0], ks[:, 1]) if self.stacked else (ks[0], ks[1])
+  @staticmethod
+  def _two(key):
+    ks = jax.vmap(jax.random.split)(key)
+    return ks[:, 0], ks[:, 1]
+
+  def part_env(self, env, i: int):
+    return self.learner.env_member(env, i)
 
   def start(self, mgrs):
+    """Every tree with the policy axis; each policy's checkpoint holds its slice (the layout of a run before it)."""
     lrn, members = self.learner, self.members
-    stack = rf.stack if self.stacked else (lambda xs: xs[0])
     keys = [jax.random.split(jax.random.PRNGKey(m.seed)) for m in members]  # (init, loop) per policy
-    ts = lrn.init_state(stack([k[0] for k in keys]))
-    key = stack([k[1] for k in keys])
+    ts = lrn.init_state(rf.stack([k[0] for k in keys]))
+    key = rf.stack([k[1] for k in keys])
     epoch0, env_state = 0, None
     if self.run.resume:
       env_shape = jax.eval_shape(lrn.reset_envs, key)  # the layout of this run's env states
-      restored = [rf.restore_checkpoint(mgr, lrn.member(ts, i), lrn.member(key, i), lrn.member(env_shape, i))
+      restored = [rf.restore_checkpoint(mgr, rf.member(ts, i), rf.member(key, i), lrn.env_member(env_shape, i))
                   for i, mgr in enumerate(mgrs)]
       epochs = {r[2] for r in restored}
       if len(epochs) > 1:
         _err(f"--resume: the seeds' checkpoints are at different epochs {sorted(epochs)}")
-      ts, key, epoch0 = stack([r[0] for r in restored]), stack([r[1] for r in restored]), restored[0][2]
+      ts, key, epoch0 = rf.stack([r[0] for r in restored]), rf.stack([r[1] for r in restored]), restored[0][2]
       exact = all(r[3] is not None for r in restored)
       if exact:  # the env states and the key as the uninterrupted run had them: the same continuation
-        env_state = lrn.place_envs(stack([r[3] for r in restored]))
-      print(f"resumed {self.run.out} at {rf.env_steps(lrn.member(ts, 0))} env steps (epoch {epoch0})"
+        env_state = lrn.place_envs([r[3] for r in restored])
+      print(f"resumed {self.run.out} at {rf.env_steps(rf.member(ts, 0))} env steps (epoch {epoch0})"
             f"{'' if exact else rf.NEW_EPISODES}", flush=True)
     if env_state is None:
-      fold = jax.vmap(jax.random.fold_in, in_axes=(0, None)) if self.stacked else jax.random.fold_in
-      key, k_env = self._two(fold(key, epoch0))
+      key, k_env = self._two(jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, epoch0))
       env_state = lrn.reset_envs(k_env)
     return runner.State(ts=lrn.replicate(ts), host=ts, env=env_state, key=key), epoch0
 
@@ -358,7 +359,7 @@ class PPO(runner.Algorithm):
     lrn, n = self.learner, rf.env_steps(self.part(state.host, 0))
     rows = []
     for i in range(len(self.members)):
-      row = runner.epoch_metrics(lrn.member(stats, i))
+      row = runner.epoch_metrics(rf.member(stats, i))
       row.update(env_steps=n, epoch=epoch, sps=len(self.members) * lrn.epoch_updates * lrn.steps_per_update / dt,
                  wall_s=dt)
       rows.append(row)
@@ -381,7 +382,7 @@ class PPO(runner.Algorithm):
 
   def saved(self, state, histories: list):
     """With several seeds also the run's own config.json (for --resume) and the learning curves with their spread."""
-    if self.stacked:
+    if len(self.members) > 1:  # a --seeds (or --task A,B) run's own folder
       steps = rf.env_steps(self.part(state.host, 0))
       rf.write_population(pathlib.Path(self.run.out), self.run, self.members, histories, env_steps=steps)
       for sub, idx in rf.task_groups(self.run):  # --task A,B: <out>/<task> as a --seeds run of its own
@@ -410,8 +411,9 @@ class PPO(runner.Algorithm):
 
 def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: float | None = None):
   """Run (or resume) a training of one policy, or of one per seed of run.seeds in one program (train.runner's
-  loop); returns (learner, un-replicated training state (stacked over seeds), history (a list per seed for
-  several)). time_limit: seconds of wall time from the call, compilation included (train.runner.train)."""
+  loop); returns (learner, un-replicated training state, history): for several policies the state stacked on the
+  policy axis and a history per policy, for one its state and history alone. time_limit: seconds of wall time from
+  the call, compilation included (train.runner.train)."""
   t_start = time.time()
   run = run_config.coerce(run)  # a dict: config.json's "run" layout (RunConfig.from_dict)
   for m in rf.member_runs(run):
@@ -419,7 +421,9 @@ def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: fl
   learner = PPOLearner(run, env=env)
   mjx_draco.compat.warn_cpu_stall(learner.pop * (learner.n_envs + 2 * learner.n_probe), "train.ppo")
   state, histories = runner.train(PPO(run, learner), progress=progress, time_limit=time_limit, t_start=t_start)
-  return learner, state.host, (histories if len(histories) > 1 else histories[0])
+  if len(histories) == 1:  # one policy: its state without the policy axis, as callers take it
+    return learner, rf.member(state.host, 0), histories[0]
+  return learner, state.host, histories
 
 
 def main(argv=None):

@@ -1,7 +1,8 @@
 """A training run's folder: orbax checkpoints (training state, loop key, env states), policy.npz, config.json,
-metrics.jsonl and the learning curves, and the layout of a --seeds run (one folder per seed, their states stacked on
-a leading policy axis). Shared by train.ppo and train.apg; nothing here knows the algorithm beyond `trainer.env`,
-`trainer.params(ts)` and a training state with `env_steps`."""
+metrics.jsonl and the learning curves, and the layout of a --seeds run (one folder per seed). In training every
+run's states carry a leading policy axis (of size 1 for one policy); each policy's checkpoint holds its slice.
+Shared by train.ppo and train.apg; nothing here knows the algorithm beyond `trainer.env`, `trainer.params(ts)` and
+a training state with `env_steps`."""
 
 import dataclasses
 import json
@@ -44,15 +45,19 @@ def task_groups(run: RunConfig) -> list:
            list(range(i * n, (i + 1) * n))) for i, t in enumerate(run.tasks)]
 
 
-def stack(trees: list):
-  """Pytrees of one layout stacked on a new leading (policy) axis."""
-  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+def stack(trees: list, axis: int = 0):
+  """Pytrees of one layout stacked on a new (policy) axis, the leading one unless `axis`."""
+  return jax.tree_util.tree_map(lambda *x: jnp.stack(x, axis), *trees)
 
 
-def member(tree, k: int):
-  """Slice k of the leading (policy) axis of a pytree (of arrays or of jax.ShapeDtypeStructs)."""
-  return jax.tree_util.tree_map(
-      lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x[k], tree)
+def member(tree, k: int, axis: int = 0):
+  """Slice k of the (policy) axis of a pytree (of arrays or of jax.ShapeDtypeStructs), the leading one unless
+  `axis` (train.trainer's env states on several devices: (device, policy, env, ...))."""
+  def take(x):
+    if isinstance(x, jax.ShapeDtypeStruct):
+      return jax.ShapeDtypeStruct(x.shape[:axis] + x.shape[axis + 1:], x.dtype)
+    return x[(slice(None),) * axis + (k,)]
+  return jax.tree_util.tree_map(take, tree)
 
 
 class CheckpointError(Exception):

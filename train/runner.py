@@ -3,7 +3,7 @@ log line an epoch), a metrics.jsonl row and TensorBoard scalars per policy and e
 SIGINT (stop after the epoch in flight), the checkpoint cadence, snapshots and the outputs of every policy at each
 checkpoint and at the end. What it trains is an `Algorithm` (train.ppo.PPO, train.apg.APG): the loop knows its
 epochs, rows and outputs only through it. Every run is a list of policies (train.run_folder.member_runs: the run
-itself, or one run per seed of --seeds, their states stacked on a leading policy axis)."""
+itself, or one run per seed of --seeds), their states stacked on a leading policy axis, of size 1 for one policy."""
 
 import dataclasses
 import json
@@ -20,7 +20,7 @@ from train import run_folder as rf
 class State:
   """The loop's state: the training state as the epoch takes it (`ts`: for train.ppo on several devices one
   copy per device), its un-replicated copy (`host`: steps, checkpoints, outputs), the env states and the loop
-  key; with several policies each holds them stacked on a leading axis."""
+  key, each with the policy axis (leading, but for train.ppo's env states on several devices: `part_env`)."""
 
   ts: object
   host: object
@@ -30,8 +30,8 @@ class State:
 
 class Algorithm:
   """What `train` runs. A subclass sets `cli` (the module of its command line, for the resume hint), `run` (the
-  resolved run: timesteps, the checkpoint settings, snapshot_every), `members` (the run of each policy, in
-  order) and `stacked` (whether the policies' trees carry a leading axis), and gives:
+  resolved run: timesteps, the checkpoint settings, snapshot_every) and `members` (the run of each policy, in
+  order; their trees carry a leading policy axis, of size 1 for one policy), and gives:
 
     start(mgrs) -> (State, epoch)     fresh, or restored from each policy's checkpoint manager (`mgrs`)
     header(state) -> str              the line printed before training
@@ -47,11 +47,15 @@ class Algorithm:
     done(state, steps, seconds) -> str  the last line
   """
 
-  cli, run, members, stacked = "", None, (), False
+  cli, run, members = "", None, ()
 
   def part(self, tree, i: int):
     """Policy i's slice of a tree of every policy."""
-    return rf.member(tree, i) if self.stacked else tree
+    return rf.member(tree, i)
+
+  def part_env(self, env, i: int):
+    """Policy i's env states (as its checkpoint holds them)."""
+    return rf.member(env, i)
 
   def prepare(self, state):
     pass
@@ -180,7 +184,7 @@ def _save(algo: Algorithm, state: State, mgrs: list, epoch: int, histories: list
   for i, mgr in enumerate(mgrs):
     ts = algo.part(state.host, i)
     if checkpoint:
-      rf.save_checkpoint(mgr, epoch, ts, algo.part(state.key, i), None if envs is None else algo.part(envs, i))
+      rf.save_checkpoint(mgr, epoch, ts, algo.part(state.key, i), None if envs is None else algo.part_env(envs, i))
     algo.write_outputs(i, ts, histories[i])
   algo.saved(state, histories)
 

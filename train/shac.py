@@ -71,7 +71,7 @@ class SHACLearner:
   envs, that many envs stepped with the zero residual and as many with the policy (same episodes,
   outside the loss), whose rewards give the gain over the MPC."""
 
-  def __init__(self, run, env, population: int = 0):
+  def __init__(self, run, env, population: int = 1):
     from brax.envs.wrappers import training as wrappers
     from brax.training.acme import running_statistics
 
@@ -111,13 +111,12 @@ class SHACLearner:
     self.grad_traces = 0  # traces of the window's gradient (more than 1: a recompile)
     self.compile_info = {}
     self.reset_envs = jax.jit(self._reset_all)
-    # population > 0: that many policies (train.apg --seeds) vmapped in one program; every input of
-    # actor_grad, learn and update then has a leading axis of that size
+    # the policies trained together (1, or train.apg --seeds), vmapped in one program always: every input of
+    # actor_grad, learn, update and compile has a leading policy axis of that size (1 for one run)
     self.population = int(population)
-    vm = jax.vmap if self.population else (lambda f: f)
-    self.actor_grad = jax.jit(vm(self._actor_grad))
+    self.actor_grad = jax.jit(jax.vmap(self._actor_grad))
     self.warm_up = jax.jit(self._warm_up, static_argnums=(2, 3))
-    self.learn = jax.jit(vm(self._learn))
+    self.learn = jax.jit(jax.vmap(self._learn))
 
   # ------------------------------------------------------------------ state
 

@@ -1,6 +1,7 @@
 """The PPO learner of train.ppo (PPOLearner): brax's PPO pieces (losses, unrolls, running observation statistics,
-`envs.training.wrap`) in one compiled multi-update epoch, for one policy, several vmapped policies
-(--seeds) or one policy data-parallel over local devices (pmap over the axis `i`).
+`envs.training.wrap`) in one compiled multi-update epoch of a population of policies, vmapped over a leading policy
+axis always (one run: a population of one; --seeds, --task A,B: several), or of one policy data-parallel over local
+devices (pmap over the axis `i`, the policy axis inside the pmapped function).
 
 Nothing here touches the file system: train.ppo drives the epochs and train.run_folder keeps the run folder.
 """
@@ -23,9 +24,13 @@ class PPOLearner:
   """brax PPO pieces with a compiled multi-update epoch: `jax.jit` on one device, `jax.pmap` over
   run.devices local devices (envs split evenly, gradients and normaliser statistics averaged).
 
-  With several devices, `replicate` / `unreplicate` move a training state to / from the devices
-  (leading axis of size devices), `reset_envs` returns env states sharded over them and `epoch`
-  takes and returns the replicated training state (its stats come back un-replicated)."""
+  Every tree carries the policy axis (size `pop`): training states, keys and stats lead with it, env states too on
+  one device. With several devices, `replicate` / `unreplicate` move a training state to / from the devices
+  (a leading axis of size devices before the policy axis), `reset_envs` returns env states sharded over them,
+  (device, policy, env, ...), and `epoch` takes and returns the replicated training state (its stats come back
+  un-replicated); `env_axis` is the policy axis of env states. A key without the policy axis (one policy's, as
+  eval.bench and the tests pass it) makes `init_state`, `reset_envs` and `epoch` take and give that policy's trees
+  without it."""
 
   def __init__(self, run, env=None):
     import optax
@@ -83,17 +88,17 @@ class PPOLearner:
     if run.stagger:  # runs written before --stagger existed start in phase (run_config.LEGACY)
       reset = functools.partial(stagger_reset, self.wrapped.reset, episode_length=self.episode_length)
     self._reset_one = reset
+    self.env_axis = 0 if self.axis is None else 1  # the policy axis of env states (and of a replicated state)
     if self.axis is None:
       self.devices = jax.local_devices()[:1]
-      vm = jax.vmap if self.pop > 1 else (lambda f: f)
-      self._epoch = jax.jit(vm(self._epoch_fn), donate_argnums=(0, 1))
-      self._reset = jax.jit(vm(self._reset_all))
+      self._epoch = jax.jit(jax.vmap(self._epoch_fn), donate_argnums=(0, 1))
+      self._reset = jax.jit(jax.vmap(self._reset_all))
     else:
       self.devices = jax.local_devices()[:self.n_devices]
       self._per_device = jax.sharding.NamedSharding(jax.sharding.Mesh(np.asarray(self.devices), (AXIS,)),
                                                     jax.sharding.PartitionSpec(AXIS))
-      self._epoch = jax.pmap(self._epoch_fn, axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
-      self._reset = jax.pmap(self._reset_all, axis_name=AXIS, devices=self.devices)
+      self._epoch = jax.pmap(jax.vmap(self._epoch_fn), axis_name=AXIS, devices=self.devices, donate_argnums=(0, 1))
+      self._reset = jax.pmap(jax.vmap(self._reset_all), axis_name=AXIS, devices=self.devices)
 
   def _reset_all(self, keys, spec=None):
     """Env states of one policy: the training envs (keys) and, with probes, n_probe envs stepped with the zero
@@ -109,10 +114,11 @@ class PPOLearner:
     return dict(st=st, eps=eps)
 
   def init_state(self, key):
-    """A fresh training state; with several seeds `key` holds one key per policy and the state is stacked."""
-    if self.pop > 1:
-      return jax.vmap(self._init_one)(key)
-    return self._init_one(key)
+    """A fresh training state of every policy from one key each, stacked on the policy axis (a key alone: that
+    policy's state alone)."""
+    lone = _lone(key)
+    ts = jax.vmap(self._init_one)(key[None] if lone else key)
+    return member(ts, 0) if lone else ts
 
   def _init_one(self, key):
     from brax.training import types
@@ -140,18 +146,29 @@ class PPOLearner:
     return jax.tree_util.tree_map(lambda x: x.addressable_shards[0].data.squeeze(0), tree)
 
   def reset_envs(self, key):
-    if self.pop > 1:  # one key per policy
-      return self._reset(jax.vmap(lambda k: jax.random.split(k, self.n_envs))(key), self.specs)
-    keys = jax.random.split(key, self.n_envs)
+    """Every policy's env states from one key each (a key alone: that policy's env states alone)."""
+    lone = _lone(key)
+    keys = jax.vmap(lambda k: jax.random.split(k, self.n_envs))(key[None] if lone else key)
     if self.axis is not None:  # the same env keys as one device, envs / devices per device
-      keys = self._split_over_devices(jnp.reshape(keys, (self.n_devices, -1) + keys.shape[1:]))
-    return self._reset(keys)
+      keys = jnp.reshape(keys, (keys.shape[0], self.n_devices, -1) + keys.shape[2:])
+      keys = self._split_over_devices(jnp.swapaxes(keys, 0, 1))
+    env = self._reset(keys, self.specs)
+    return self._placed(self.env_member(env, 0)) if lone else env
 
-  def place_envs(self, env):
-    """Env states restored on the host, laid out as `reset_envs` lays them out (sharded over the devices)."""
+  def env_member(self, env, k: int):
+    """Policy k's env states (on several devices still sharded over them, as one policy's were before the axis)."""
+    return member(env, k, self.env_axis)
+
+  def place_envs(self, envs: list):
+    """Each policy's env states (`env_member`'s layout, restored on the host) stacked and laid out as `reset_envs`
+    lays them out (sharded over the devices)."""
+    return self._placed(stack(envs, self.env_axis))
+
+  def _placed(self, tree):
+    """A tree of device arrays (leading axis: devices) sharded over the devices (identity on one device)."""
     if self.axis is None:
-      return jax.tree_util.tree_map(jnp.asarray, env)
-    return jax.tree_util.tree_map(self._split_over_devices, env)
+      return tree
+    return jax.tree_util.tree_map(self._split_over_devices, tree)
 
   def _split_over_devices(self, x):
     """Slice i of x's leading axis onto device i (pmap refuses an input committed to one device, e.g. a
@@ -274,18 +291,27 @@ class PPOLearner:
     return ts, env_state, summed
 
   def member(self, tree, k: int):
-    """Policy k's slice of a population pytree (the tree itself for one seed)."""
+    """Policy k's slice of a host tree (training state, key, stats) of every policy. eval.bench holds one policy's
+    trees without the axis (from a key alone): with one policy (pop 1) they are their own member."""
     return tree if self.pop == 1 else member(tree, k)
 
   def epoch(self, ts, env_state, key):
-    """One compiled epoch; (training state, env states, stats), stats un-replicated (with several seeds every
-    input and output carries a leading policy axis, key included)."""
+    """One compiled epoch of every policy; (training state, env states, stats), stats un-replicated, each with
+    the policy axis (one key per policy; a key alone: one policy's trees without the axis, in and out)."""
+    lone, ax = _lone(key), self.env_axis
+    if lone:
+      ts, env_state = self._placed(jax.tree_util.tree_map(lambda x: jnp.expand_dims(x, ax), (ts, env_state)))
+      key = key[None]
     ts, env_state = _strip_weak_type((ts, env_state))  # one compile whatever the arrays' origin
     if self.axis is None:
-      return self._epoch(ts, env_state, key)
-    keys = self._split_over_devices(jax.random.split(key, self.n_devices))
-    ts, env_state, stats = self._epoch(ts, env_state, keys)
-    return ts, env_state, self.unreplicate(stats)
+      ts, env_state, stats = self._epoch(ts, env_state, key)
+    else:  # device d's key of policy p: split(key[p], devices)[d], as one policy's before the axis
+      keys = self._split_over_devices(jax.vmap(lambda k: jax.random.split(k, self.n_devices), out_axes=1)(key))
+      ts, env_state, stats = self._epoch(ts, env_state, keys)
+      stats = self.unreplicate(stats)
+    if lone:
+      return (*self._placed(member((ts, env_state), 0, ax)), member(stats, 0))
+    return ts, env_state, stats
 
   def params(self, ts):
     return (ts.normalizer_params, ts.params.policy, ts.params.value)
@@ -311,6 +337,11 @@ class NonFiniteGuard:
     bad = ~(jnp.isfinite(nst.obs).all() & jnp.isfinite(nst.reward))
     return nst.replace(obs=jnp.where(bad, 0.0, nst.obs), reward=jnp.where(bad, 0.0, nst.reward),
                        done=jnp.where(bad, 1.0, nst.done), info={**nst.info, "nonfinite": bad.astype(jnp.float32)})
+
+
+def _lone(key) -> bool:
+  """Whether `key` is one policy's key alone, without the policy axis (a raw key's shape is (2,), a typed one's ())."""
+  return jnp.ndim(key) == (0 if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else 1)
 
 
 def _strip_weak_type(tree):
