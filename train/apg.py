@@ -328,8 +328,7 @@ class APG(runner.Algorithm):
   def epoch(self, state):
     ts, env_state, key, stats = state.ts, state.env, state.key, []
     for _ in range(self.epoch_updates):
-      ks = jax.vmap(jax.random.split)(key)
-      key, k = ks[:, 0], ks[:, 1]
+      key, k = runner.split(key)
       ts, env_state, s = self.learner.update(_strong(ts), env_state, k)
       stats.append(s)
     return runner.State(ts=ts, host=ts, env=env_state, key=key), jax.device_get(stats)

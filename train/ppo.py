@@ -292,15 +292,7 @@ class PPO(runner.Algorithm):
 
   def __init__(self, run: RunConfig, learner: PPOLearner):
     self.run, self.learner = run, learner
-    self.members = rf.member_runs(run)
-
-  @staticmethod
-  def _two(key):
-    ks = jax.vmap(jax.random.split)(key)
-    return ks[:, 0], ks[:, 1]
-
-  def part_env(self, env, i: int):
-    return self.learner.env_member(env, i)
+    self.members, self.env_axis = rf.member_runs(run), learner.env_axis
 
   def start(self, mgrs):
     """Every tree with the policy axis; each policy's checkpoint holds its slice (the layout of a run before it)."""
@@ -323,7 +315,7 @@ class PPO(runner.Algorithm):
       print(f"resumed {self.run.out} at {rf.env_steps(rf.member(ts, 0))} env steps (epoch {epoch0})"
             f"{'' if exact else rf.NEW_EPISODES}", flush=True)
     if env_state is None:
-      key, k_env = self._two(jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, epoch0))
+      key, k_env = runner.split(jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, epoch0))
       env_state = lrn.reset_envs(k_env)
     return runner.State(ts=lrn.replicate(ts), host=ts, env=env_state, key=key), epoch0
 
@@ -350,7 +342,7 @@ class PPO(runner.Algorithm):
             f"target {run.timesteps} env steps{' each' if pop > 1 else ''} -> {run.out}")
 
   def epoch(self, state):
-    key, k_ep = self._two(state.key)
+    key, k_ep = runner.split(state.key)
     ts, env_state, stats = self.learner.epoch(state.ts, state.env, k_ep)
     stats = jax.device_get(stats)
     return runner.State(ts=ts, host=self.learner.unreplicate(ts), env=env_state, key=key), stats
@@ -411,9 +403,8 @@ class PPO(runner.Algorithm):
 
 def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: float | None = None):
   """Run (or resume) a training of one policy, or of one per seed of run.seeds in one program (train.runner's
-  loop); returns (learner, un-replicated training state, history): for several policies the state stacked on the
-  policy axis and a history per policy, for one its state and history alone. time_limit: seconds of wall time from
-  the call, compilation included (train.runner.train)."""
+  loop); returns (learner, un-replicated training state (stacked over seeds; one policy's alone), history (a list
+  per seed for several)). time_limit: seconds of wall time from the call, compilation included (runner.train)."""
   t_start = time.time()
   run = run_config.coerce(run)  # a dict: config.json's "run" layout (RunConfig.from_dict)
   for m in rf.member_runs(run):
@@ -421,9 +412,8 @@ def train(run: RunConfig | dict, progress: bool = True, env=None, time_limit: fl
   learner = PPOLearner(run, env=env)
   mjx_draco.compat.warn_cpu_stall(learner.pop * (learner.n_envs + 2 * learner.n_probe), "train.ppo")
   state, histories = runner.train(PPO(run, learner), progress=progress, time_limit=time_limit, t_start=t_start)
-  if len(histories) == 1:  # one policy: its state without the policy axis, as callers take it
-    return learner, rf.member(state.host, 0), histories[0]
-  return learner, state.host, histories
+  one = len(histories) == 1  # one policy: its state without the policy axis, as before the axis
+  return learner, (rf.member(state.host, 0) if one else state.host), (histories[0] if one else histories)
 
 
 def main(argv=None):

@@ -3,7 +3,7 @@ log line an epoch), a metrics.jsonl row and TensorBoard scalars per policy and e
 SIGINT (stop after the epoch in flight), the checkpoint cadence, snapshots and the outputs of every policy at each
 checkpoint and at the end. What it trains is an `Algorithm` (train.ppo.PPO, train.apg.APG): the loop knows its
 epochs, rows and outputs only through it. Every run is a list of policies (train.run_folder.member_runs: the run
-itself, or one run per seed of --seeds), their states stacked on a leading policy axis, of size 1 for one policy."""
+itself, or one run per seed of --seeds), their states stacked on a policy axis (of size 1 for one policy)."""
 
 import dataclasses
 import json
@@ -20,7 +20,7 @@ from train import run_folder as rf
 class State:
   """The loop's state: the training state as the epoch takes it (`ts`: for train.ppo on several devices one
   copy per device), its un-replicated copy (`host`: steps, checkpoints, outputs), the env states and the loop
-  key, each with the policy axis (leading, but for train.ppo's env states on several devices: `part_env`)."""
+  key, each with the policy axis (leading, but train.ppo's env states on several devices: `env_axis`)."""
 
   ts: object
   host: object
@@ -47,7 +47,7 @@ class Algorithm:
     done(state, steps, seconds) -> str  the last line
   """
 
-  cli, run, members = "", None, ()
+  cli, run, members, env_axis = "", None, (), 0  # env_axis: the policy axis of the env states
 
   def part(self, tree, i: int):
     """Policy i's slice of a tree of every policy."""
@@ -55,7 +55,7 @@ class Algorithm:
 
   def part_env(self, env, i: int):
     """Policy i's env states (as its checkpoint holds them)."""
-    return rf.member(env, i)
+    return rf.member(env, i, self.env_axis)
 
   def prepare(self, state):
     pass
@@ -187,6 +187,12 @@ def _save(algo: Algorithm, state: State, mgrs: list, epoch: int, histories: list
       rf.save_checkpoint(mgr, epoch, ts, algo.part(state.key, i), None if envs is None else algo.part_env(envs, i))
     algo.write_outputs(i, ts, histories[i])
   algo.saved(state, histories)
+
+
+def split(key):
+  """Every policy's key (a leading policy axis) split in two: (keys, subkeys)."""
+  ks = jax.vmap(jax.random.split)(key)
+  return ks[:, 0], ks[:, 1]
 
 
 def epoch_metrics(stats: dict) -> dict:
