@@ -273,6 +273,24 @@ def _trainer(tmp_path, env, *extra):
   return PPOLearner(ppo.resolve(args), env=env)
 
 
+def test_one_policy_is_a_population_of_one(tmp_path):
+  """The policy axis is always there: one policy's keys stacked give its trees with a leading axis of 1, and one
+  compiled (vmapped) epoch; its key alone gives the same trees without the axis (eval.bench's and these tests'
+  calls), bit for bit, through the same program; train.ppo's loop holds the axis and returns the state without."""
+  from train import run_folder as rf
+
+  trainer = _trainer(tmp_path, _Tick())
+  k0, k1, k2 = (jax.random.PRNGKey(i) for i in range(3))
+  ts, st = trainer.init_state(k0[None]), trainer.reset_envs(k1[None])
+  assert {np.shape(x)[0] for x in jax.tree_util.tree_leaves((ts, st))} == {1}
+  ts, st, stats = trainer.epoch(ts, st, k2[None])
+  assert {np.shape(x)[0] for x in jax.tree_util.tree_leaves((ts, st, stats))} == {1}
+  alone = trainer.epoch(trainer.init_state(k0), trainer.reset_envs(k1), k2)
+  for a, b in zip(jax.tree_util.tree_leaves(alone), jax.tree_util.tree_leaves(rf.member((ts, st, stats), 0))):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert trainer._epoch._cache_size() == 1 and trainer.epoch_traces == 1
+
+
 def test_footstep_noise_is_redrawn_at_an_episode_reset(tmp_path):
   """--noise footstep in a toy env whose footsteps never end but whose episodes do (every 4 steps, brax's time
   limit): the training envs' draw changes right after each reset and only then."""
