@@ -862,6 +862,7 @@ def test_tasks_train_in_one_program(tmp_path):
     assert pol.load_policy(member / "policy.npz").task == task
     sub = json.loads((out / task / "config.json").read_text())
     assert sub["run"]["task"] == task and sub["members"] == [str(member)]
+  assert (out / "lateral" / "learning_curves.png").exists() and not (out / "learning_curves.png").exists()
   top = json.loads((out / "config.json").read_text())
   assert top["members"] == [str(out / "lateral" / "seed3"), str(out / "turning" / "seed3")]
   resumed = ppo.resolve(ppo.parse_args(["--resume", "--out", str(out)]))

@@ -323,7 +323,8 @@ class PPO(runner.Algorithm):
     run, lrn, c, pop = self.run, self.learner, self.run.ppo, len(self.members)
     n_dev = lrn.n_devices
     on_devices = f" ({c.num_envs // n_dev} on each of {n_dev} devices)" if n_dev > 1 else ""
-    seeds = f"{pop} policies (seeds {', '.join(str(m.seed) for m in self.members)}) of " if pop > 1 else ""
+    who = ", ".join(f"{m.task} {m.seed}" if run.tasks else str(m.seed) for m in self.members)
+    seeds = f"{pop} policies ({'' if run.tasks else 'seeds '}{who}) of " if pop > 1 else ""
     probes = f" + {2 * lrn.n_probe} probe envs" if lrn.n_probe else ""
     prior = " (no MPC prior)" if run.no_mpc else ""
     if run.residual_law:
@@ -376,8 +377,10 @@ class PPO(runner.Algorithm):
     """With several seeds also the run's own config.json (for --resume) and the learning curves with their spread."""
     if len(self.members) > 1:  # a --seeds (or --task A,B) run's own folder
       steps = rf.env_steps(self.part(state.host, 0))
-      rf.write_population(pathlib.Path(self.run.out), self.run, self.members, histories, env_steps=steps)
-      for sub, idx in rf.task_groups(self.run):  # --task A,B: <out>/<task> as a --seeds run of its own
+      groups = rf.task_groups(self.run)  # --task A,B: curves per task only (a band over tasks would mean nothing)
+      rf.write_population(pathlib.Path(self.run.out), self.run, self.members, [] if groups else histories,
+                          env_steps=steps)
+      for sub, idx in groups:  # <out>/<task> as a --seeds run of its own
         rf.write_population(pathlib.Path(sub.out), sub, [self.members[i] for i in idx],
                             [histories[i] for i in idx if i < len(histories)], env_steps=steps)
 
