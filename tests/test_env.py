@@ -712,12 +712,11 @@ def test_retask_draws_the_other_tasks_episode():
 def test_tasks_and_rewards_lower_to_one_program():
   """Task draws and reward weights are data of the step, not constants: the forward env and the fast turning task
   with other reward weights (the turning ones, and train.ppo --reward's) lower to the same XLA program, so one
-  compilation (and the persistent cache) serves both; another controller does not."""
+  compilation (and the persistent cache) serves both."""
   def text(env):
     st = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     return jax.jit(env.step).lower(st, jax.ShapeDtypeStruct((3,), jnp.float32)).as_text()
 
   base = text(env_mod.make("forward"))
+  assert len(base) > 10**6 and "while" in base  # the whole step (MPC, WBC, MJX's solver loop), not a stub
   assert text(env_mod.make("turning-fast", w_res_xy=10.0, s_pi=0.1)) == base
-  other = controller.config_with({"mpc_cfg": {"u_x_max": 0.3}})
-  assert text(env_mod.make("forward", ctrl_cfg=other)) != base
