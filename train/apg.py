@@ -134,11 +134,9 @@ def resolve(args) -> RunConfig:
       _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {out}/config.json, or seed*/ "
            "folders of --seeds)")
     try:
-      run = run_config.load(out)
+      run = run_config.load(out, algo="apg")
     except ValueError as e:
       _err(f"--resume: {e}")
-    if run.algo != "apg":
-      _err(f"--resume: {out} is not a train.apg run")
     if args.seeds is not None:
       _err("--resume continues the run's own seeds; drop --seeds")
     return arguments.resume_timesteps(dataclasses.replace(run, out=str(out), resume=True), args.timesteps, _err)

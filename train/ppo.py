@@ -166,11 +166,9 @@ def _resume(args, out) -> RunConfig:
   if not cfg_path.exists():
     _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")
   try:
-    run = run_config.load(out)
+    run = run_config.load(out, algo="ppo")
   except ValueError as e:
     _err(f"--resume: {e}")
-  if run.algo != "ppo":
-    _err(f"--resume: {out} is not a train.ppo run")
   run = dataclasses.replace(run, out=str(out))  # the folder given now, wherever the run was made
   if not all(rf.has_checkpoints(pathlib.Path(m.out)) for m in rf.member_runs(run)):
     _err(f"--resume: no checkpoint in {out} (expected {out}/checkpoints and {cfg_path})")

@@ -218,8 +218,9 @@ def coerce(run) -> RunConfig:
   return run if isinstance(run, RunConfig) else RunConfig.from_dict(run)
 
 
-def load(folder) -> RunConfig:
-  """The run of a run folder's config.json; ValueError (one line, naming the folder) when it cannot be read."""
+def load(folder, algo: str | None = None) -> RunConfig:
+  """The run of a run folder's config.json; ValueError (one line, naming the folder) when it cannot be read, or when
+  `algo` is given and the run is another algorithm's."""
   path = pathlib.Path(folder) / "config.json"
   try:
     d = json.loads(path.read_text())
@@ -227,7 +228,10 @@ def load(folder) -> RunConfig:
     raise ValueError(f"{folder}: cannot read {path}: {e}") from None
   if not isinstance(d, dict) or "run" not in d:
     raise ValueError(f"{folder}: {path} holds no run")
-  return RunConfig.from_dict(d["run"], where=str(folder))
+  run = RunConfig.from_dict(d["run"], where=str(folder))
+  if algo is not None and run.algo != algo:
+    raise ValueError(f"{folder} is not a train.{algo} run")
+  return run
 
 
 def from_overrides(items, base: RunConfig | None = None) -> RunConfig:
