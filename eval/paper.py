@@ -3,10 +3,12 @@
   python -m eval.paper                        # every experiment, both frequencies, report split (GPU: minutes)
   python -m eval.paper --reduced              # a CPU-sized set (high frequency, few episodes and cases)
   python -m eval.paper --only lateral,turning --out out/paper
+  python -m eval.paper --policy lateral=runs/sec5/lateral-wide --modes high   # a run folder's seeds in place of one
 
 Each experiment (eval.lateral, eval.turning, eval.pushes, eval.slopes) runs once per frequency (high: *_hf, low:
-*_lf) with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope),
-against the MPC alone on the same episodes; where none is shipped it runs the MPC alone of that frequency, and MPC+RL
+*_lf) with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope) or a
+folder --policies/<task>_<hf|lf>/ of seeds (seed*/policy.npz), or with `--policy EXPERIMENT=PATH` (a policy.npz or a
+run folder of seeds, for the frequency it was trained at), against the MPC alone on the same episodes; where none is shipped it runs the MPC alone of that frequency, and MPC+RL
 reads "not measured". Every experiment writes its own JSON and PNG under --out/<experiment>_<high|low>/, and
 paper.json gathers the headline numbers: per experiment and metric the paper's baseline and MPC+RL numbers (as the
 paper states them) beside this MPC alone and this MPC+RL (a CI: over episodes for one policy, the t interval of the
@@ -48,6 +50,9 @@ def parse_args(argv=None):
   p.add_argument("--modes", default=None, help="high,low (default both; high with --reduced)")
   p.add_argument("--split", choices=("select", "report"), default="report", help="held-out episodes (default report)")
   p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
+  p.add_argument("--policy", action="append", default=[], metavar="EXPERIMENT=PATH",
+                 help="in place of the shipped policy of EXPERIMENT at PATH's frequency: a policy.npz or a run folder of "
+                      "seeds (seed*/policy.npz); repeatable")
   args = p.parse_args(argv)
   make_out(args.out, _err)
   args.experiments = [x for x in args.only.split(",") if x]
@@ -60,7 +65,38 @@ def parse_args(argv=None):
     _err(f"--policies {args.policies} is not a folder")
   if args.bootstrap < 100:
     _err("--bootstrap must be >= 100")
+  args.given = {}
+  for item in args.policy:
+    exp, sep, path = item.partition("=")
+    if not sep or exp not in MODULES or not path:
+      _err(f"--policy takes EXPERIMENT=PATH with EXPERIMENT one of {','.join(MODULES)}, got '{item}'")
+    if not pathlib.Path(path).exists():
+      _err(f"--policy {item}: {path} does not exist")
+    args.given[(exp, _mode_of(pathlib.Path(path)))] = pathlib.Path(path)
   return args
+
+
+def _mode_of(path: pathlib.Path) -> str:
+  """The frequency a policy file (or the first seed of a run folder) was trained at."""
+  from mjx_draco import policy as pol  # pylint: disable=import-outside-toplevel
+
+  if path.is_dir():
+    seeds = sorted(path.glob("seed*/policy.npz"))
+    if not seeds:
+      _err(f"--policy: {path} holds no seed*/policy.npz")
+    path = seeds[0]
+  return pol.load_policy(str(path)).mode
+
+
+def policy_for(args, exp: str, mode: str) -> pathlib.Path | None:
+  """The policy of `exp` at `mode`: --policy's, else the shipped file or folder of seeds, else None."""
+  if (exp, mode) in args.given:
+    return args.given[(exp, mode)]
+  stem = pathlib.Path(args.policies) / f"{MODULES[exp][1]}_{SUFFIX[mode]}"
+  for cand in (stem.with_suffix(".npz"), stem):
+    if cand.exists():
+      return cand
+  return None
 
 
 def _value(v, ci=None, seeds=None) -> dict | None:
@@ -133,12 +169,12 @@ def rows_of(exp: str, mode: str, res: dict, file: str) -> list[dict]:
 
 def run_one(args, exp: str, mode: str) -> tuple:
   mod, task = MODULES[exp]
-  pol = pathlib.Path(args.policies) / f"{task}_{SUFFIX[mode]}.npz"
+  pol = policy_for(args, exp, mode)
   sub = pathlib.Path(args.out) / f"{exp}_{mode}"
   argv = (REDUCED[exp] if args.reduced else []) + ["--split", args.split, "--bootstrap", str(args.bootstrap),
                                                     "--out", str(sub)]
-  argv += ["--policy", str(pol)] if pol.exists() else ["--mpc-only", "--mode", mode]
-  what = f"policy {pol}" if pol.exists() else f"the MPC alone (no {pol.name})"
+  argv += ["--policy", str(pol)] if pol else ["--mpc-only", "--mode", mode]
+  what = f"policy {pol}" if pol else f"the MPC alone (no {task}_{SUFFIX[mode]} in {args.policies})"
   print(f"eval.paper: {exp} ({mode}): {what}", flush=True)
   margs = mod.parse_args(argv)
   res = mod.run(margs)

@@ -6,8 +6,10 @@
 train.ppo writes `snapshots/policy_<env steps>.npz` a --snapshots number of times over a run. Here every snapshot of
 every seed, and the zero residual (the MPC alone), run the same held-out episodes of the select split (eval.compare's
 `--split select` seed, never the report split's), in one batch: --episodes distinct episodes at each of --commands
-(default: the grid's slow and fast ends and its middle). A snapshot's score is its mean return over those episodes;
-each seed keeps its best (ties: the earlier). With --apply (default) the best becomes the seed's `policy.npz` (the
+(default: the grid's slow and fast ends and its middle). Each seed keeps its best snapshot (ties: the earlier), by
+--rule: `survival` (default) ranks by the worst command's survival first and the mean return over all the episodes
+among equals, so a snapshot that falls at one command never wins on return earned at the others; `return` by the
+mean return alone. With --apply (default) the best becomes the seed's `policy.npz` (the
 last one is still the newest snapshot) and the seed's `selected.json` records its scores. Also written: `select.png`,
 the held-out learning curve (the return over the MPC alone's against env steps, per seed), and `select.json` at the
 run's root.
@@ -54,6 +56,9 @@ def parse_args(argv=None):
   p.add_argument("--apply", action=argparse.BooleanOptionalAction, default=True,
                  help="make each seed's best snapshot its policy.npz (default on)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's)")
+  p.add_argument("--rule", choices=RULES, default="survival",
+                 help="survival (default): the worst command's survival first, then the mean return; return: the mean "
+                      "return alone")
   args = p.parse_args(glue_negative_lists(argv))
   if args.episodes < 1 or args.last < 0 or args.episode_length < 0:
     _err("--episodes must be >= 1, --last and --episode-length >= 0")
@@ -79,16 +84,24 @@ def steps_of(path: pathlib.Path) -> int:
   return int(path.stem.split("_")[-1])
 
 
-def best_index(scores) -> int:
-  """The index of the highest score, the earliest among equals (NaN counts as the lowest)."""
+RULES = ("survival", "return")
+
+
+def best_index(scores, worst_survival=None) -> int:
+  """The index of the highest score, the earliest among equals (NaN counts as the lowest); with `worst_survival` (per
+  snapshot, the lowest survival over the commands) the best of those that survive best, by score."""
   s = np.where(np.isfinite(scores), np.asarray(scores, np.float64), -np.inf)
+  if worst_survival is not None:
+    w = np.asarray(worst_survival, np.float64)
+    s = np.where(np.isclose(w, w.max()), s, -np.inf)
   return int(np.argmax(s))
 
 
-def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length: int = 0) -> dict:
+def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length: int = 0,
+         rule: str = "survival") -> dict:
   """Every snapshot of `run` and the zero residual on the select split's episodes (at `values`; None: the task's
-  COMMANDS): {'members': [{'folder',
-  'snapshots': [{'path', 'env_steps', 'mean_return', 'diff_vs_zero', 'survival'}], 'best'}], 'zero_residual': ...}."""
+  COMMANDS), each member's best by `rule`: {'members': [{'folder', 'snapshots': [{'path', 'env_steps', 'mean_return',
+  'diff_vs_zero', 'survival', 'worst_survival'}], 'best'}], 'zero_residual': ..., 'rule'}."""
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
 
@@ -109,6 +122,7 @@ def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length
   res = compare.evaluate(env, base_env, params, names, values, episodes, heldout.SPLITS["select"], False, 200)
   per = res["per_episode"]
   zero = per[heldout.ZERO]
+  by_command = lambda surv: float(np.asarray(surv, np.float64).reshape(len(values), episodes).mean(1).min())  # noqa: E731
   out, k = [], 0
   for f, ps in zip(folders, paths):
     rows = []
@@ -116,12 +130,13 @@ def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length
       e = per[names[k]]
       rows.append(dict(path=str(p), env_steps=steps_of(p), mean_return=float(e["return"].mean()),
                        diff_vs_zero=float((e["return"] - zero["return"]).mean()),
-                       survival=float(np.mean(e["survived"]))))
+                       survival=float(np.mean(e["survived"])), worst_survival=by_command(e["survived"])))
       k += 1
-    b = best_index([r["mean_return"] for r in rows])
+    b = best_index([r["mean_return"] for r in rows],
+                   [r["worst_survival"] for r in rows] if rule == "survival" else None)
     out.append(dict(folder=str(f), snapshots=rows, best=b, best_env_steps=rows[b]["env_steps"]))
   return dict(split="select", seed=heldout.SPLITS["select"], commands=list(values), episodes_per_command=episodes,
-              task=res["task"], mode=res["mode"], wall_s=res["wall_s"], members=out,
+              task=res["task"], mode=res["mode"], wall_s=res["wall_s"], members=out, rule=rule,
               zero_residual=dict(mean_return=float(zero["return"].mean()), survival=float(np.mean(zero["survived"]))))
 
 
@@ -152,7 +167,7 @@ def plot(res: dict, path: pathlib.Path) -> None:
   ax.set_xlabel("env steps per policy [M]")
   ax.set_ylabel("held-out return - MPC alone (per episode)")
   ax.set_title(f"select split ({len(res['commands'])} commands x {res['episodes_per_command']} episodes); "
-               "star: kept", fontsize=9)
+               f"star: kept (by {res.get('rule', 'return')})", fontsize=9)
   ax.legend(fontsize=7)
   fig.tight_layout()
   fig.savefig(path, dpi=120)
@@ -164,7 +179,7 @@ def main(argv=None):
   run = pathlib.Path(args.run)
   if not run.is_dir():
     _err(f"--run {run} is not a folder")
-  res = rate(run, args.values, args.episodes, args.last, args.episode_length)
+  res = rate(run, args.values, args.episodes, args.last, args.episode_length, args.rule)
   (run / "select.json").write_text(json.dumps(res, indent=1) + "\n")
   plot(res, run / "select.png")
   if args.apply:
@@ -172,7 +187,7 @@ def main(argv=None):
   for m in res["members"]:
     b = m["snapshots"][m["best"]]
     print(f"{m['folder']}: best {b['env_steps']} env steps, {b['diff_vs_zero']:+.2f} over the MPC alone, survival "
-          f"{b['survival']:.2f} (of {len(m['snapshots'])} snapshots){'; now policy.npz' if args.apply else ''}")
+          f"{b['survival']:.2f}, worst command {b['worst_survival']:.2f} (of {len(m['snapshots'])} snapshots){'; now policy.npz' if args.apply else ''}")
   print(f"wrote {run}/select.json, select.png")
   return 0
 

@@ -1,6 +1,8 @@
 """The Section V experiments' metrics (eval.lateral, eval.turning, eval.pushes, eval.slopes) on small synthetic rollouts
 whose answers are known by construction, and their command lines' one-line errors. No MJX program is compiled."""
 
+import pathlib
+
 import numpy as np
 import pytest
 
@@ -218,13 +220,37 @@ def test_incremental_push_schedule_ramps_the_force_and_stops_after_the_last():
 
 @pytest.mark.parametrize("argv, msg", [(["--only", "lateral,dance"], "--only takes names"),
                                        (["--modes", "medium"], "--modes takes high and/or low"),
-                                       (["--policies", "/nonexistent"], "is not a folder")])
+                                       (["--policies", "/nonexistent"], "is not a folder"),
+                                       (["--policy", "dance=policies"], "--policy takes EXPERIMENT=PATH"),
+                                       (["--policy", "lateral"], "--policy takes EXPERIMENT=PATH"),
+                                       (["--policy", "lateral=/nonexistent"], "does not exist")])
 def test_paper_bad_input_is_a_one_line_error(tmp_path, argv, msg):
   from eval import paper
 
   with pytest.raises(SystemExit) as e:
     paper.parse_args(["--out", str(tmp_path / "o")] + argv)
   assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_paper_finds_a_file_a_folder_of_seeds_or_the_given_run(tmp_path):
+  """Per experiment and frequency: --policy's run first, then <task>_<hf|lf>.npz, then the folder <task>_<hf|lf>/."""
+  import shutil
+
+  from eval import paper
+
+  pols = tmp_path / "policies"
+  (pols / "turning_hf" / "seed0").mkdir(parents=True)
+  src = pathlib.Path(__file__).parent / "data" / "forward_hf_h100_e1024.npz"
+  shutil.copy(src, pols / "lateral_hf.npz")
+  shutil.copy(src, pols / "turning_hf" / "seed0" / "policy.npz")
+  args = paper.parse_args(["--out", str(tmp_path / "o"), "--policies", str(pols)])
+  assert paper.policy_for(args, "lateral", "high") == pols / "lateral_hf.npz"
+  assert paper.policy_for(args, "turning", "high") == pols / "turning_hf"
+  assert paper.policy_for(args, "pushes", "high") is None and paper.policy_for(args, "lateral", "low") is None
+  args = paper.parse_args(["--out", str(tmp_path / "o"), "--policies", str(pols),
+                           "--policy", f"pushes={pols / 'turning_hf'}"])
+  assert paper.policy_for(args, "pushes", "high") == pols / "turning_hf"  # a high-frequency run: its mode
+  assert paper.policy_for(args, "pushes", "low") is None
 
 
 def test_paper_rows_of_turning_pushes_and_slopes():

@@ -90,6 +90,10 @@ def test_select_keeps_each_seeds_best_snapshot(tmp_path):
   makes the best snapshot policy.npz (byte for byte) and records the scores beside it."""
   assert select.best_index([1.0, 3.0, 3.0, 2.0]) == 1
   assert select.best_index([np.nan, -5.0, np.nan]) == 1
+  # survival first: the return-best snapshot falls at one command more often than two others; of those, the better
+  assert select.best_index([5.0, 9.0, 4.0, 3.0], worst_survival=[1.0, 5 / 6, 1.0, 1.0]) == 0
+  assert select.best_index([5.0, 9.0, 4.0], worst_survival=[0.5, 0.5, 0.5]) == 1  # all alike: the return decides
+  assert select.best_index([5.0, 9.0], worst_survival=[2 / 3, (1 / 3) * 2]) == 1  # equal up to rounding
   run = tmp_path / "run"
   for s in (10, 2):
     snaps = run / f"seed{s}" / "snapshots"
