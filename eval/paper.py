@@ -4,16 +4,17 @@
   python -m eval.paper --reduced              # a CPU-sized set (high frequency, few episodes and cases)
   python -m eval.paper --only lateral,turning --out out/paper
   python -m eval.paper --policy lateral=runs/sec5/lateral-wide --modes high   # a run folder's seeds in place of one
+  python -m eval.paper --jobs 4               # the experiments in 4 processes at once (their compilations overlap)
 
-Each experiment (eval.lateral, eval.turning, eval.pushes, eval.slopes) runs once per frequency (high: *_hf, low:
-*_lf) with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope) or a
-folder --policies/<task>_<hf|lf>/ of seeds (seed*/policy.npz), or with `--policy EXPERIMENT=PATH` (a policy.npz or a
-run folder of seeds, for the frequency it was trained at), against the MPC alone on the same episodes; where none is shipped it runs the MPC alone of that frequency, and MPC+RL
-reads "not measured". Every experiment writes its own JSON and PNG under --out/<experiment>_<high|low>/, and
-paper.json gathers the headline numbers: per experiment and metric the paper's baseline and MPC+RL numbers (as the
-paper states them) beside this MPC alone and this MPC+RL (a CI: over episodes for one policy, the t interval of the
-seeds' values for several), with the seeds, the card and the date. docs/RESULTS.md shows it through a manifest entry
-of kind "paper" (eval.results).
+Each experiment (eval.lateral, eval.turning, eval.pushes, eval.slopes) runs once per frequency (high: *_hf, low: *_lf)
+with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope) or a folder
+--policies/<task>_<hf|lf>/ of seeds (seed*/policy.npz), or with `--policy EXPERIMENT=PATH` (a policy.npz or a run folder
+of seeds, for the frequency it was trained at), against the MPC alone on the same episodes; where none is shipped it
+runs the MPC alone of that frequency, and MPC+RL reads "not measured". Every experiment writes its own JSON and PNG
+under --out/<experiment>_<high|low>/, and paper.json gathers the headline numbers: per experiment and metric the paper's
+baseline and MPC+RL numbers (as the paper states them) beside this MPC alone and this MPC+RL (a CI: over episodes for
+one policy, the t interval of the seeds' values for several), with the seeds, the card and the date. docs/RESULTS.md
+shows it through a manifest entry of kind "paper" (eval.results).
 """
 
 import argparse
@@ -21,6 +22,7 @@ import datetime
 import json
 import pathlib
 import sys
+import time
 
 from eval import lateral, protocols, pushes, slopes, turning
 from mjx_draco.config import make_out
@@ -50,9 +52,11 @@ def parse_args(argv=None):
   p.add_argument("--modes", default=None, help="high,low (default both; high with --reduced)")
   p.add_argument("--split", choices=("select", "report"), default="report", help="held-out episodes (default report)")
   p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
+  p.add_argument("--jobs", type=int, default=1,
+                 help="experiments run at once, each in its own process (default 1: one after another in this one)")
   p.add_argument("--policy", action="append", default=[], metavar="EXPERIMENT=PATH",
-                 help="in place of the shipped policy of EXPERIMENT at PATH's frequency: a policy.npz or a run folder of "
-                      "seeds (seed*/policy.npz); repeatable")
+                 help="in place of the shipped policy of EXPERIMENT at PATH's frequency: a policy.npz or a run "
+                      "folder of seeds (seed*/policy.npz); repeatable")
   args = p.parse_args(argv)
   make_out(args.out, _err)
   args.experiments = [x for x in args.only.split(",") if x]
@@ -65,6 +69,8 @@ def parse_args(argv=None):
     _err(f"--policies {args.policies} is not a folder")
   if args.bootstrap < 100:
     _err("--bootstrap must be >= 100")
+  if args.jobs < 1:
+    _err(f"--jobs must be >= 1, got {args.jobs}")
   args.given = {}
   for item in args.policy:
     exp, sep, path = item.partition("=")
@@ -167,7 +173,8 @@ def rows_of(exp: str, mode: str, res: dict, file: str) -> list[dict]:
   return rows
 
 
-def run_one(args, exp: str, mode: str) -> tuple:
+def plan(args, exp: str, mode: str) -> tuple:
+  """(module, argv, output folder) of one experiment at one frequency."""
   mod, task = MODULES[exp]
   pol = policy_for(args, exp, mode)
   sub = pathlib.Path(args.out) / f"{exp}_{mode}"
@@ -176,21 +183,61 @@ def run_one(args, exp: str, mode: str) -> tuple:
   argv += ["--policy", str(pol)] if pol else ["--mpc-only", "--mode", mode]
   what = f"policy {pol}" if pol else f"the MPC alone (no {task}_{SUFFIX[mode]} in {args.policies})"
   print(f"eval.paper: {exp} ({mode}): {what}", flush=True)
-  margs = mod.parse_args(argv)
-  res = mod.run(margs)
+  return mod, argv, sub
+
+
+def run_one(mod, exp: str, argv: list, sub: pathlib.Path) -> dict:
+  """One experiment in this process."""
+  res = mod.run(mod.parse_args(argv))
   protocols.write(sub, exp, res, mod.markdown(res), mod.plot, table=False)  # docs/results/ keeps JSON and PNG only
-  return res, f"python -m eval.{exp} " + " ".join(argv), f"{exp}_{mode}/{exp}.json"
+  return res
+
+
+def run_parallel(jobs: int, plans: list) -> list[dict]:
+  """The experiments of `plans` [(exp, argv, out folder)] as `python -m eval.<exp>` processes, `jobs` at a time;
+  their results read back from the JSON each writes. A failed one stops the others: a one-line error naming it and
+  its log."""
+  import subprocess  # pylint: disable=import-outside-toplevel
+
+  pending, running, done = list(range(len(plans))), {}, {}
+  while pending or running:
+    while pending and len(running) < jobs:
+      k = pending.pop(0)
+      exp, argv, sub = plans[k]
+      log = open(sub / f"{exp}.log", "w")  # noqa: SIM115  (closed when its process ends)
+      running[k] = (subprocess.Popen([sys.executable, "-m", f"eval.{exp}"] + argv, stdout=log,
+                                     stderr=subprocess.STDOUT), log)
+    for k, (proc, log) in list(running.items()):
+      if proc.poll() is None:
+        continue
+      log.close()
+      del running[k]
+      exp, _, sub = plans[k]
+      if proc.returncode:
+        for other, _ in running.values():
+          other.terminate()
+        _err(f"eval.{exp} failed (exit {proc.returncode}); its log: {sub / (exp + '.log')}")
+      (sub / f"{exp}.md").unlink(missing_ok=True)  # docs/results/ keeps JSON and PNG only
+      (sub / f"{exp}.log").unlink()
+      done[k] = json.loads((sub / f"{exp}.json").read_text())
+      print(f"eval.paper: {sub.name} done", flush=True)
+    time.sleep(1.0)
+  return [done[k] for k in range(len(plans))]
 
 
 def main(argv=None):
   args = parse_args(argv)
-  rows, commands, card = [], [], None
-  for exp in args.experiments:
-    for mode in args.mode_list:
-      res, cmd, file = run_one(args, exp, mode)
-      commands.append(cmd)
-      card = res["card"]
-      rows += rows_of(exp, mode, res, file)
+  cases = [(exp, mode) for exp in args.experiments for mode in args.mode_list]
+  plans = [plan(args, exp, mode) for exp, mode in cases]
+  if args.jobs > 1:
+    results = run_parallel(args.jobs, [(exp, argv, sub) for (exp, _), (_, argv, sub) in zip(cases, plans)])
+  else:
+    results = [run_one(mod, exp, argv, sub) for (exp, _), (mod, argv, sub) in zip(cases, plans)]
+  rows, card = [], None
+  commands = [f"python -m eval.{exp} " + " ".join(argv) for (exp, _), (_, argv, _) in zip(cases, plans)]
+  for (exp, mode), res in zip(cases, results):
+    card = res["card"]
+    rows += rows_of(exp, mode, res, f"{exp}_{mode}/{exp}.json")
   out = dict(date=datetime.date.today().isoformat(), card=card, reduced=args.reduced, split=args.split,
              commands=["python -m eval.paper " + " ".join(sys.argv[1:] if argv is None else argv)] + commands,
              rows=rows)

@@ -223,7 +223,8 @@ def test_incremental_push_schedule_ramps_the_force_and_stops_after_the_last():
                                        (["--policies", "/nonexistent"], "is not a folder"),
                                        (["--policy", "dance=policies"], "--policy takes EXPERIMENT=PATH"),
                                        (["--policy", "lateral"], "--policy takes EXPERIMENT=PATH"),
-                                       (["--policy", "lateral=/nonexistent"], "does not exist")])
+                                       (["--policy", "lateral=/nonexistent"], "does not exist"),
+                                       (["--jobs", "0"], "--jobs must be >= 1")])
 def test_paper_bad_input_is_a_one_line_error(tmp_path, argv, msg):
   from eval import paper
 
@@ -251,6 +252,19 @@ def test_paper_finds_a_file_a_folder_of_seeds_or_the_given_run(tmp_path):
                            "--policy", f"pushes={pols / 'turning_hf'}"])
   assert paper.policy_for(args, "pushes", "high") == pols / "turning_hf"  # a high-frequency run: its mode
   assert paper.policy_for(args, "pushes", "low") is None
+
+
+def test_paper_jobs_a_failed_experiment_stops_with_its_log(tmp_path):
+  """--jobs runs each experiment as its own process; one that fails (here on its own bad input) is one line naming
+  it and the log that holds its error."""
+  from eval import paper
+
+  sub = tmp_path / "lateral_high"
+  sub.mkdir()
+  with pytest.raises(SystemExit) as e:
+    paper.run_parallel(2, [("lateral", ["--mpc-only", "--episodes", "0", "--out", str(sub)], sub)])
+  assert "eval.lateral failed" in str(e.value) and "\n" not in str(e.value)
+  assert "--episodes must be >= 1" in (sub / "lateral.log").read_text()
 
 
 def test_paper_rows_of_turning_pushes_and_slopes():
