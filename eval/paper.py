@@ -204,6 +204,7 @@ def run_parallel(jobs: int, plans: list) -> list[dict]:
     while pending and len(running) < jobs:
       k = pending.pop(0)
       exp, argv, sub = plans[k]
+      sub.mkdir(parents=True, exist_ok=True)
       log = open(sub / f"{exp}.log", "w")  # noqa: SIM115  (closed when its process ends)
       running[k] = (subprocess.Popen([sys.executable, "-m", f"eval.{exp}"] + argv, stdout=log,
                                      stderr=subprocess.STDOUT), log)

@@ -259,8 +259,7 @@ def test_paper_jobs_a_failed_experiment_stops_with_its_log(tmp_path):
   it and the log that holds its error."""
   from eval import paper
 
-  sub = tmp_path / "lateral_high"
-  sub.mkdir()
+  sub = tmp_path / "lateral_high"  # not there yet: made before the process starts, for its log
   with pytest.raises(SystemExit) as e:
     paper.run_parallel(2, [("lateral", ["--mpc-only", "--episodes", "0", "--out", str(sub)], sub)])
   assert "eval.lateral failed" in str(e.value) and "\n" not in str(e.value)
