@@ -187,7 +187,8 @@ def main(argv=None):
   for m in res["members"]:
     b = m["snapshots"][m["best"]]
     print(f"{m['folder']}: best {b['env_steps']} env steps, {b['diff_vs_zero']:+.2f} over the MPC alone, survival "
-          f"{b['survival']:.2f}, worst command {b['worst_survival']:.2f} (of {len(m['snapshots'])} snapshots){'; now policy.npz' if args.apply else ''}")
+          f"{b['survival']:.2f}, worst command {b['worst_survival']:.2f} (of {len(m['snapshots'])} snapshots)"
+          f"{'; now policy.npz' if args.apply else ''}")
   print(f"wrote {run}/select.json, select.png")
   return 0
 
