@@ -24,7 +24,7 @@ import pathlib
 import sys
 import time
 
-from eval import lateral, protocols, pushes, slopes, turning
+from eval import compare, lateral, protocols, pushes, slopes, turning
 from mjx_draco.config import make_out
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -83,15 +83,10 @@ def parse_args(argv=None):
 
 
 def _mode_of(path: pathlib.Path) -> str:
-  """The frequency a policy file (or the first seed of a run folder) was trained at."""
+  """The frequency a policy file (or the first policy of a run folder, as eval.compare finds them) was trained at."""
   from mjx_draco import policy as pol  # pylint: disable=import-outside-toplevel
 
-  if path.is_dir():
-    seeds = sorted(path.glob("seed*/policy.npz"))
-    if not seeds:
-      _err(f"--policy: {path} holds no seed*/policy.npz")
-    path = seeds[0]
-  return pol.load_policy(str(path)).mode
+  return pol.load_policy(str(compare.policy_paths([str(path)])[0])).mode
 
 
 def policy_for(args, exp: str, mode: str) -> pathlib.Path | None:

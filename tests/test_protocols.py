@@ -242,7 +242,9 @@ def test_paper_finds_a_file_a_folder_of_seeds_or_the_given_run(tmp_path):
   pols = tmp_path / "policies"
   (pols / "turning_hf" / "seed0").mkdir(parents=True)
   src = pathlib.Path(__file__).parent / "data" / "forward_hf_h100_e1024.npz"
+  (pols / "lateral_hf" / "seed0").mkdir(parents=True)
   shutil.copy(src, pols / "lateral_hf.npz")
+  shutil.copy(src, pols / "lateral_hf" / "seed0" / "policy.npz")  # beside the file: the file wins
   shutil.copy(src, pols / "turning_hf" / "seed0" / "policy.npz")
   args = paper.parse_args(["--out", str(tmp_path / "o"), "--policies", str(pols)])
   assert paper.policy_for(args, "lateral", "high") == pols / "lateral_hf.npz"
