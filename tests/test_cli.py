@@ -172,6 +172,62 @@ def test_budget_rejects_bad_arguments_and_projects_a_run(tmp_path):
   assert budget.projection(100.0, 2.0, 131072, 1000, 1, 12, None)["total_s"] == pytest.approx(100.0)
 
 
+def _budget_json(**over):
+  meta = dict(device_kind="NVIDIA H100 80GB HBM3", backend="gpu", jax_version="0.11.2", date="2026-12-24",
+              time_utc="2026-12-24T22:38:49Z",
+              args=dict(envs=4096, pops=[1, 3, 5], repeats=3, ticks=50, steps=16e6, snapshots=12))
+  phys = dict(status="ok", rl_steps_per_s=218948.6, compile_s=21.2, measured_utc="t0")
+  env = dict(status="ok", rl_steps_per_s=85078.6, of_physics=85078.6 / 218948.6, compile_s=38.8)
+  ppo1 = dict(status="ok", pop=1, envs=4096, first_epoch_s=50.1, median_s=1.965, steps_per_epoch=131072,
+              env_steps_per_s=66706.8, env_steps_per_s_per_policy=66706.8)
+  return dict(dict(meta=meta, results=dict(physics=phys, env_high=env), ppo={"1": ppo1}, projection={}), **over)
+
+
+def test_budget_continues_a_call_cut_short_on_the_same_card_only():
+  """eval.bench.budget keeps an earlier call's finished records only from the same card, backend, envs, ticks and
+  repeats (steps and snapshots only change the projection); a failed record is measured again."""
+  from eval.bench import budget
+
+  prev = _budget_json()
+  meta = dict(prev["meta"], time_utc="later", args=dict(prev["meta"]["args"], steps=32e6, pops=[1, 5]))
+  k = budget.kept(prev, meta)
+  assert set(k["results"]) == {"physics", "env_high"} and set(k["ppo"]) == {"1"}
+  for change in (dict(device_kind="NVIDIA H200"), dict(backend="cpu"), dict(args=dict(meta["args"], envs=2048)),
+                 dict(args=dict(meta["args"], ticks=10)), dict(args=dict(meta["args"], repeats=1))):
+    assert budget.kept(prev, dict(meta, **change)) == dict(results={}, ppo={}), change
+  failed = _budget_json(results=dict(physics=dict(status="error: OOM")))
+  assert budget.kept(failed, meta)["results"] == {}
+  assert budget.kept(None, meta) == dict(results={}, ppo={}) and budget.kept({}, meta) == dict(results={}, ppo={})
+
+
+def test_budget_report_says_what_a_cut_short_call_did_not_measure(tmp_path):
+  """A budget JSON with physics, the env and one population (the H100 call that ran out of time) renders those
+  numbers and names every missing measurement "not measured"; no projection is shown without the checkpoint time."""
+  import json
+
+  from eval import results
+  from eval.bench import budget_report
+
+  data = _budget_json()
+  assert budget_report.missing(data) == ["ppo 3", "ppo 5", "checkpoint", "ppo_no_probes"]
+  head = budget_report.headline(data)
+  assert head.startswith("physics 218.9 k RL steps/s; default env 85.1 k (0.39 of physics); PPO 1 × 4096 envs "
+                         "66.7 k env steps/s, first epoch 50 s; not measured: ppo 3, ppo 5")
+  md = budget_report.markdown(data)
+  assert "| the default RL env (high frequency) | 85.1 k | 0.389 | 38.8 |" in md
+  assert "| 1 policy × 4096 envs | 50.1 | 1.97 | 66.7 k | 66.7 k |" in md
+  assert "| 5 policies × 4096 envs | not measured | | | |" in md and "Checkpoint time: not measured." in md
+  assert "| policies | total [s]" not in md
+  (tmp_path / "b").mkdir()
+  (tmp_path / "b" / "budget.json").write_text(json.dumps(data))
+  man = dict(summary=[dict(label="Budget", entry="bud")],
+             entries=[dict(name="bud", kind="budget", file="b/budget.json", title="Budget", card="H100",
+                           date="2026-12-24", commands=["python -m eval.bench.budget --out b.json"])])
+  (tmp_path / "manifest.json").write_text(json.dumps(man))
+  doc, table = results.render(results.load_manifest(tmp_path / "manifest.json"), tmp_path)
+  assert "| 3 policies × 4096 envs | not measured | | | |" in doc and "not measured: ppo 3" in table
+
+
 def test_bench_qp_rejects_bad_arguments(tmp_path):
   from eval import bench_qp
 

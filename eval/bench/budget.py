@@ -18,10 +18,13 @@ From these, per population, the projected wall time of P policies x --steps env 
 (`projection`): first epoch + the remaining updates at the median epoch + one checkpoint per --snapshots.
 
 The JSON (--out, rewritten after every measurement) holds meta (card, date, versions), the records and the
-projections; docs/RESULTS.md's throughput rows come from it (eval.results kind "bench").
+projections; docs/RESULTS.md's throughput rows come from it (eval.results kind "budget"). A call cut short (a GPU
+call's time limit) leaves what it finished; the same command again on the same card continues: the measurements
+already in --out are kept (each record says when it was made) and only the rest run (--fresh: all again).
 """
 
 import argparse
+import json
 import math
 import pathlib
 import shutil
@@ -51,6 +54,8 @@ def parse_args(argv=None):
   p.add_argument("--steps", type=float, default=16e6, help="env steps per policy to project (default 16e6)")
   p.add_argument("--snapshots", type=int, default=12, help="checkpoints in the projected run (default 12)")
   p.add_argument("--out", default=None, help="JSON file to write")
+  p.add_argument("--fresh", action="store_true",
+                 help="measure everything again, even what an earlier call on this card left in --out")
   args = p.parse_args(argv)
   try:
     args.pop_list = sorted({int(x) for x in args.pops.split(",") if x.strip()})
@@ -84,6 +89,35 @@ def projection(first_epoch_s: float, epoch_s: float, steps_per_epoch: int, steps
   return dict(pop=pop, steps_per_policy=int(epochs * steps_per_epoch), epochs=epochs, first_epoch_s=first_epoch_s,
               epochs_s=train_s, checkpoints_s=ckpt, total_s=total,
               env_steps_per_s=pop * epochs * steps_per_epoch / total)
+
+
+KEPT_ARGS = ("envs", "ticks", "repeats")  # what makes an earlier call's records comparable; steps, snapshots, pops: not
+
+
+def _ok(rec) -> bool:
+  return isinstance(rec, dict) and rec.get("status") == "ok"
+
+
+def kept(previous: dict | None, meta: dict) -> dict:
+  """The records of an earlier call's JSON (`previous`) that this call keeps: {"results": {...}, "ppo": {...}},
+  only "ok" ones, and nothing unless it ran on the same card and backend with the same envs, ticks and repeats."""
+  empty = dict(results={}, ppo={})
+  if not previous or "meta" not in previous:
+    return empty
+  pm = previous["meta"]
+  same = (pm.get("device_kind"), pm.get("backend")) == (meta["device_kind"], meta["backend"]) and all(
+      pm.get("args", {}).get(k) == meta["args"][k] for k in KEPT_ARGS)
+  if not same:
+    return empty
+  return dict(results={k: v for k, v in previous.get("results", {}).items() if _ok(v)},
+              ppo={k: v for k, v in previous.get("ppo", {}).items() if _ok(v)})
+
+
+def _load(path) -> dict | None:
+  try:
+    return json.loads(pathlib.Path(path).read_text())
+  except (OSError, ValueError):
+    return None
 
 
 def _ppo_run(envs: int, pop: int, out: pathlib.Path, probe: bool) -> dict:
@@ -138,61 +172,92 @@ def measure_checkpoint(trainer, ts, env_state, key, folder: pathlib.Path, repeat
 
 def main(argv=None):
   args = parse_args(argv)
+  now = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
   res = dict(meta=dict(device_kind=jax.devices()[0].device_kind, backend=jax.default_backend(),
                        jax_version=jax.__version__, date=time.strftime("%Y-%m-%d"),
-                       time_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), loadavg_1min_start=timing.loadavg(),
+                       time_utc=now, loadavg_1min_start=timing.loadavg(),
                        args=dict(envs=args.envs, pops=args.pop_list, repeats=args.repeats, ticks=args.ticks,
                                  steps=args.steps, snapshots=args.snapshots)),
              results={}, ppo={}, projection={})
+  if args.out and not args.fresh:
+    old = kept(_load(args.out), res["meta"])
+    res["results"], res["ppo"] = old["results"], old["ppo"]
+    if old["results"] or old["ppo"]:
+      res["meta"]["continues"] = _load(args.out)["meta"].get("time_utc")
 
   def save():
     if args.out:
       report.write_json(args.out, res)
+
+  def record(rec):
+    return dict(rec, measured_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+
+  def have(rec, what):
+    if _ok(rec):
+      print(f"  {what}: kept from {rec.get('measured_utc', res['meta'].get('continues'))}", flush=True)
+      return True
+    return False
 
   print(f"budget: {res['meta']['device_kind']} ({res['meta']['backend']}), {args.envs} envs per policy, "
         f"populations {args.pop_list}", flush=True)
   su = Setup((0.0, 0.0, 0.0))
   donate = jax.default_backend() != "cpu"
   n = args.envs
-  print("  physics ...", end="", flush=True)
-  phys = stages.measure(su, "physics", n, args.ticks, args.repeats, 1, donate, None)
-  res["results"]["physics"] = phys
-  print(f" {report.fmt_rate(phys['rl_steps_per_s'])} RL steps/s", flush=True)
-  print("  env_high ...", end="", flush=True)
-  env = stages.measure_env(su, "env_high", n, args.ticks, args.repeats, 1)
-  env["of_physics"] = env["rl_steps_per_s"] / phys["rl_steps_per_s"]
-  res["results"]["env_high"] = env
-  print(f" {report.fmt_rate(env['rl_steps_per_s'])} RL steps/s ({env['of_physics']:.3f} of physics)", flush=True)
-  save()
+  if not have(res["results"].get("physics"), "physics"):
+    print("  physics ...", end="", flush=True)
+    res["results"]["physics"] = record(stages.measure(su, "physics", n, args.ticks, args.repeats, 1, donate, None))
+    print(f" {report.fmt_rate(res['results']['physics']['rl_steps_per_s'])} RL steps/s", flush=True)
+    save()
+  phys = res["results"]["physics"]
+  if not have(res["results"].get("env_high"), "env_high"):
+    print("  env_high ...", end="", flush=True)
+    env = stages.measure_env(su, "env_high", n, args.ticks, args.repeats, 1)
+    env["of_physics"] = env["rl_steps_per_s"] / phys["rl_steps_per_s"]
+    res["results"]["env_high"] = record(env)
+    print(f" {report.fmt_rate(env['rl_steps_per_s'])} RL steps/s ({env['of_physics']:.3f} of physics)", flush=True)
+    save()
   tmp = pathlib.Path(tempfile.mkdtemp(prefix="mjx_draco_budget_"))
+  big, small = args.pop_list[-1], args.pop_list[0]
   try:
+    last = None  # the largest population's learner and state, for the checkpoint measurement
     for pop in args.pop_list:
+      name = f"ppo, {pop} polic{'y' if pop == 1 else 'ies'}"
+      if have(res["ppo"].get(str(pop)), name):
+        continue
       last = None  # the previous population's learner and state go before the next one is built
-      print(f"  ppo, {pop} polic{'y' if pop == 1 else 'ies'} ...", end="", flush=True)
-      rec, last = measure_update(_ppo_run(n, pop, tmp / f"pop{pop}", probe=True), args.repeats)
-      res["ppo"][str(pop)] = rec
+      print(f"  {name} ...", end="", flush=True)
+      rec, state = measure_update(_ppo_run(n, pop, tmp / f"pop{pop}", probe=True), args.repeats)
+      last = state if pop == big else None
+      res["ppo"][str(pop)] = record(rec)
       print(f"; first epoch {rec['first_epoch_s']:.1f} s, median {rec['median_s']:.2f} s -> "
             f"{report.fmt_rate(rec['env_steps_per_s'])} env steps/s", flush=True)
       save()
-    print("  checkpoint ...", end="", flush=True)
-    ck = measure_checkpoint(*last, tmp / "ckpt", args.repeats)  # the largest population, after its epochs
-    ck["pop"] = pop
-    res["results"]["checkpoint"] = ck
-    print(f" {ck['without_env_s']:.2f} s ({ck['with_env_s']:.2f} s with env states) for {pop} policies", flush=True)
+    if not have(res["results"].get("checkpoint"), "checkpoint"):
+      if last is None:  # its population was kept from an earlier call: built again (not timed) for its state
+        print(f"  ({big} policies built again for the checkpoint)", end="", flush=True)
+        _, last = measure_update(_ppo_run(n, big, tmp / f"pop{big}b", probe=True), 1)
+      print("  checkpoint ...", end="", flush=True)
+      ck = measure_checkpoint(*last, tmp / "ckpt", args.repeats)  # the largest population, after its epochs
+      ck["pop"] = big
+      res["results"]["checkpoint"] = record(dict(ck, status="ok"))
+      print(f" {ck['without_env_s']:.2f} s ({ck['with_env_s']:.2f} s with env states) for {big} policies", flush=True)
+      save()
     del last
-    small = args.pop_list[0]  # the cheapest program to compile once more
-    print(f"  ppo without probes, {small} polic{'y' if small == 1 else 'ies'} ...", end="", flush=True)
-    nop, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", probe=False), args.repeats)
-    nop["probe_share"] = 1.0 - nop["median_s"] / res["ppo"][str(small)]["median_s"]
-    res["results"]["ppo_no_probes"] = nop
-    print(f"; median {nop['median_s']:.2f} s: the probes take {100 * nop['probe_share']:.1f} % of an update",
-          flush=True)
+    if not have(res["results"].get("ppo_no_probes"), "ppo without probes"):
+      print(f"  ppo without probes, {small} polic{'y' if small == 1 else 'ies'} ...", end="", flush=True)
+      nop, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", probe=False), args.repeats)
+      nop["probe_share"] = 1.0 - nop["median_s"] / res["ppo"][str(small)]["median_s"]
+      res["results"]["ppo_no_probes"] = record(nop)
+      print(f"; median {nop['median_s']:.2f} s: the probes take {100 * nop['probe_share']:.1f} % of an update",
+            flush=True)
   finally:
     shutil.rmtree(tmp, ignore_errors=True)
-  for p, rec in res["ppo"].items():
-    ck = res["results"]["checkpoint"]["without_env_s"] * int(p) / res["results"]["checkpoint"]["pop"]
-    res["projection"][p] = projection(rec["first_epoch_s"], rec["median_s"], rec["steps_per_epoch"], args.steps,
-                                      int(p), args.snapshots, ck)
+  ck_all = res["results"]["checkpoint"]
+  for p in args.pop_list:
+    rec = res["ppo"][str(p)]
+    ck = ck_all["without_env_s"] * p / ck_all["pop"]
+    res["projection"][str(p)] = projection(rec["first_epoch_s"], rec["median_s"], rec["steps_per_epoch"], args.steps,
+                                           p, args.snapshots, ck)
   save()
   print(f"\nprojected wall time of P policies x {args.steps / 1e6:g} M env steps in one program "
         f"({args.snapshots} checkpoints):")
