@@ -5,6 +5,7 @@
   python -m eval.paper --only lateral,turning --out out/paper
   python -m eval.paper --policy lateral=runs/sec5/lateral-wide --modes high   # a run folder's seeds in place of one
   python -m eval.paper --jobs 4               # the experiments in 4 processes at once (their compilations overlap)
+  python -m eval.paper --gather --reduced --out docs/results/paper   # paper.json from the results already there
 
 Each experiment (eval.lateral, eval.turning, eval.pushes, eval.slopes) runs once per frequency (high: *_hf, low: *_lf)
 with the policy shipped for its task, --policies/<task>_<hf|lf>.npz (tasks lateral, turning, push, slope) or a folder
@@ -14,7 +15,8 @@ runs the MPC alone of that frequency, and MPC+RL reads "not measured". Every exp
 under --out/<experiment>_<high|low>/, and paper.json gathers the headline numbers: per experiment and metric the paper's
 baseline and MPC+RL numbers (as the paper states them) beside this MPC alone and this MPC+RL (a CI: over episodes for
 one policy, the t interval of the seeds' values for several), with the seeds, the card and the date. docs/RESULTS.md
-shows it through a manifest entry of kind "paper" (eval.results).
+shows it through a manifest entry of kind "paper" (eval.results). `--gather` runs nothing: it writes paper.json from
+the experiment results already under --out (e.g. experiments run one at a time, or on different machines).
 """
 
 import argparse
@@ -54,6 +56,8 @@ def parse_args(argv=None):
   p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
   p.add_argument("--jobs", type=int, default=1,
                  help="experiments run at once, each in its own process (default 1: one after another in this one)")
+  p.add_argument("--gather", action="store_true",
+                 help="run nothing: write paper.json from every --out/<experiment>_<mode>/<experiment>.json there")
   p.add_argument("--policy", action="append", default=[], metavar="EXPERIMENT=PATH",
                  help="in place of the shipped policy of EXPERIMENT at PATH's frequency: a policy.npz or a run "
                       "folder of seeds (seed*/policy.npz); repeatable")
@@ -221,20 +225,44 @@ def run_parallel(jobs: int, plans: list) -> list[dict]:
   return [done[k] for k in range(len(plans))]
 
 
+def gathered(out: pathlib.Path, split: str) -> tuple[list, list]:
+  """(cases [(experiment, mode)], results) of every <experiment>_<mode>/<experiment>.json under `out`, in
+  MODULES' order; SystemExit when there is none or one was evaluated on another split."""
+  cases, results = [], []
+  for exp in MODULES:
+    for mode in SUFFIX:
+      path = out / f"{exp}_{mode}" / f"{exp}.json"
+      if not path.exists():
+        continue
+      res = json.loads(path.read_text())
+      if res.get("split") != split:
+        _err(f"--gather: {path} was evaluated on the {res.get('split')} split, not --split {split}")
+      cases.append((exp, mode))
+      results.append(res)
+  if not cases:
+    _err(f"--gather: no <experiment>_<mode>/<experiment>.json under {out}")
+  return cases, results
+
+
 def main(argv=None):
   args = parse_args(argv)
-  cases = [(exp, mode) for exp in args.experiments for mode in args.mode_list]
-  plans = [plan(args, exp, mode) for exp, mode in cases]
-  if args.jobs > 1:
-    results = run_parallel(args.jobs, [(exp, argv, sub) for (exp, _), (_, argv, sub) in zip(cases, plans)])
+  if args.gather:
+    cases, results = gathered(pathlib.Path(args.out), args.split)
+    commands = [res["command"] for res in results]
   else:
-    results = [run_one(mod, exp, argv, sub) for (exp, _), (mod, argv, sub) in zip(cases, plans)]
-  rows, card = [], None
-  commands = [f"python -m eval.{exp} " + " ".join(argv) for (exp, _), (_, argv, _) in zip(cases, plans)]
+    cases = [(exp, mode) for exp in args.experiments for mode in args.mode_list]
+    plans = [plan(args, exp, mode) for exp, mode in cases]
+    if args.jobs > 1:
+      results = run_parallel(args.jobs, [(exp, argv, sub) for (exp, _), (_, argv, sub) in zip(cases, plans)])
+    else:
+      results = [run_one(mod, exp, argv, sub) for (exp, _), (mod, argv, sub) in zip(cases, plans)]
+    commands = [f"python -m eval.{exp} " + " ".join(argv) for (exp, _), (_, argv, _) in zip(cases, plans)]
+  rows = []
   for (exp, mode), res in zip(cases, results):
-    card = res["card"]
     rows += rows_of(exp, mode, res, f"{exp}_{mode}/{exp}.json")
-  out = dict(date=datetime.date.today().isoformat(), card=card, reduced=args.reduced, split=args.split,
+  cards = sorted({res["card"] for res in results})
+  date = max(res["date"] for res in results) if args.gather else datetime.date.today().isoformat()
+  out = dict(date=date, card=", ".join(cards), reduced=args.reduced, split=args.split,
              commands=["python -m eval.paper " + " ".join(sys.argv[1:] if argv is None else argv)] + commands,
              rows=rows)
   path = pathlib.Path(args.out) / "paper.json"

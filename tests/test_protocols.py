@@ -163,6 +163,36 @@ def test_paper_rows_put_the_mpc_alone_beside_the_seeds():
   assert alone["rl"] is None and "not measured" in paper.markdown(dict(reduced=True, split="report", rows=[alone]))
 
 
+def test_paper_gather_writes_paper_json_from_the_results_already_there(tmp_path):
+  """eval.paper --gather runs nothing: paper.json gets the rows and commands of each experiment JSON under --out
+  (here a lateral result on the CPU and one on a GPU), and refuses a result of another split or an empty folder."""
+  import json
+
+  from eval import paper
+
+  def put(exp, mode, res):
+    (tmp_path / f"{exp}_{mode}").mkdir(exist_ok=True)
+    (tmp_path / f"{exp}_{mode}" / f"{exp}.json").write_text(json.dumps(res))
+
+  put("lateral", "high", dict(_lateral_res(["seed0"], [0.4, 0.7]), split="report", card="cpu", date="2026-12-23",
+                              command="python -m eval.lateral --policy a"))
+  put("lateral", "low", dict(_lateral_res([], [0.3]), split="report", card="NVIDIA H100", date="2026-12-24",
+                             command="python -m eval.lateral --mpc-only --mode low"))
+  assert paper.main(["--gather", "--reduced", "--out", str(tmp_path)]) == 0
+  out = json.loads((tmp_path / "paper.json").read_text())
+  assert [(r["experiment"], r["mode"], r["file"]) for r in out["rows"]] == [
+      ("lateral", "high", "lateral_high/lateral.json")] * 2 + [("lateral", "low", "lateral_low/lateral.json")] * 2
+  assert out["rows"][0]["rl"]["value"] == pytest.approx(0.7) and out["rows"][2]["rl"] is None
+  assert out["commands"][1:] == ["python -m eval.lateral --policy a", "python -m eval.lateral --mpc-only --mode low"]
+  assert (out["card"], out["date"], out["reduced"]) == ("NVIDIA H100, cpu", "2026-12-24", True)
+  put("slopes", "high", dict(split="select", card="cpu", date="d", command="c"))
+  with pytest.raises(SystemExit, match="evaluated on the select split"):
+    paper.main(["--gather", "--out", str(tmp_path)])
+  (tmp_path / "empty").mkdir()
+  with pytest.raises(SystemExit, match="no <experiment>_<mode>/<experiment>.json"):
+    paper.main(["--gather", "--out", str(tmp_path / "empty")])
+
+
 def test_results_renders_a_paper_entry(tmp_path):
   """A manifest entry of kind "paper" becomes a section with the paper table, and its README cell a headline."""
   import json
