@@ -49,6 +49,7 @@ def add_args(p, episodes: int, seconds: float | None):
 def parse(p, argv, err, lists=("--commands",)):
   """Parsed and checked arguments; --out is created first, so that an unwritable one fails before anything runs."""
   args = p.parse_args(glue_negative_lists(argv, lists))
+  args.argv = list(sys.argv[1:] if argv is None else argv)  # the result's command: what was parsed, in-process too
   make_out(args.out, err)
   if bool(args.policy) == bool(args.mpc_only):
     err("pass either --policy P (a policy.npz or a run folder of seeds) or --mpc-only")
@@ -166,7 +167,7 @@ def meta(args, runs: Runs, experiment: str) -> dict:
               mode=runs.env.cfg.mode, task=runs.env.task.name, split=args.split, seed=heldout.episode_seed(args),
               episodes=args.episodes, seconds=args.seconds, episode_steps=runs.env.episode_length,
               card=jax.devices()[0].device_kind, date=datetime.date.today().isoformat(),
-              command="python -m eval." + experiment + " " + " ".join(sys.argv[1:]))
+              command="python -m eval." + experiment + " " + " ".join(getattr(args, "argv", sys.argv[1:])))
 
 
 def write(out, stem: str, res: dict, md: str, plot, table: bool = True) -> None:

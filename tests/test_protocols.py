@@ -2,6 +2,8 @@
 whose answers are known by construction, and their command lines' one-line errors. No MJX program is compiled."""
 
 import pathlib
+import sys
+import types
 
 import numpy as np
 import pytest
@@ -319,3 +321,17 @@ def test_paper_rows_of_turning_pushes_and_slopes():
                runs={z: {"uphill": dict(steepest_survived=15.0, steepest_tracked=12.5)}})
   rows = paper.rows_of("slopes", "high", slope, "s.json")
   assert [r["mpc"]["value"] for r in rows] == [15.0, 12.5] and all(r["rl"] is None for r in rows)
+
+
+def test_an_experiment_records_the_arguments_it_parsed_not_its_callers(tmp_path, monkeypatch):
+  """eval.paper runs an experiment in-process: the command its result records is the experiment's own argv, not the
+  eval.paper command line in sys.argv."""
+  from eval import protocols, pushes
+
+  monkeypatch.setattr(sys, "argv", ["eval.paper", "--reduced", "--only", "pushes"])
+  argv = ["--mpc-only", "--episodes", "1", "--out", str(tmp_path / "p")]
+  args = pushes.parse_args(argv)
+  assert args.argv == argv
+  runs = types.SimpleNamespace(names=[], paths=[], env=types.SimpleNamespace(
+      cfg=types.SimpleNamespace(mode="high"), task=types.SimpleNamespace(name="push"), episode_length=1120))
+  assert protocols.meta(args, runs, "pushes")["command"] == "python -m eval.pushes " + " ".join(argv)
