@@ -873,3 +873,30 @@ def test_tasks_train_in_one_program(tmp_path):
     with pytest.raises(SystemExit, match=msg):
       ppo.resolve(ppo.parse_args(bad + ["--out", str(tmp_path / "bad")]))
   assert not (tmp_path / "bad").exists()
+
+
+def test_lr_end_scales_each_step_by_the_share_the_run_has_reached(tmp_path):
+  """--lr-end 0.2 over 192 env steps: an update made at env step 96 moves the params by 0.6 of the constant rate's
+  move from the same state (one Adam step per update, whose step is linear in the rate), at step 0 by the same, and
+  at or past the target by 0.2; the flag refuses shares outside [0, 1]."""
+  from brax.training import types as btypes
+
+  def delta(extra, at):
+    args = ppo.parse_args(["--envs", "8", "--unroll-length", "6", "--batch-size", "8", "--num-minibatches", "1",
+                           "--updates-per-batch", "1", "--timesteps", "192", "--epoch-updates", "1",
+                           "--probe-envs", "0", "--no-stagger", "--out", str(tmp_path / "run")] + extra)
+    trainer = PPOLearner(ppo.resolve(args), env=_Tick())
+    ts = trainer.init_state(jax.random.PRNGKey(0))
+    ts = ts.replace(env_steps=btypes.UInt64(hi=jnp.uint32(0), lo=jnp.uint32(at)))
+    new, _, _ = trainer.epoch(ts, trainer.reset_envs(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    return jax.tree_util.tree_map(lambda a, b: np.asarray(a) - np.asarray(b), new.params.policy, ts.params.policy)
+
+  for at, share in ((0, 1.0), (96, 0.6), (192, 0.2), (400, 0.2)):
+    const, sched = delta([], at), delta(["--lr-end", "0.2"], at)
+    leaves = list(zip(jax.tree_util.tree_leaves(const), jax.tree_util.tree_leaves(sched)))
+    assert max(np.abs(c).max() for c, _ in leaves) > 1e-5  # the update moved the params
+    for c, s in leaves:
+      np.testing.assert_allclose(s, share * c, rtol=1e-3, atol=1e-7)  # float32 rounding of params - params
+  for bad in ("-0.1", "1.5"):
+    with pytest.raises(SystemExit, match="--lr-end is a share"):
+      ppo.resolve(ppo.parse_args(["--lr-end", bad, "--out", str(tmp_path / "bad")]))

@@ -47,6 +47,7 @@ class PPOConfig:
   init_noise_std: float = 0.1
   noise: str = "footstep"
   noise_schedule: str = ""  # "START:END": exploration std annealed over the run and not learned; "": learned
+  lr_end: float = 1.0  # the learning rate at the run's last env step, a share of learning_rate (linear; 1: constant)
   clip_obs: float = 60.0
 
   def to_dict(self) -> dict:

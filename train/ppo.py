@@ -100,6 +100,8 @@ def parse_args(argv=None):
   p.add_argument("--num-minibatches", type=int, default=None)
   p.add_argument("--updates-per-batch", type=int, default=d.num_updates_per_batch)
   p.add_argument("--learning-rate", type=float, default=d.learning_rate)
+  p.add_argument("--lr-end", type=float, default=d.lr_end, metavar="F",
+                 help="learning rate linear in env steps to F x --learning-rate at --timesteps (default 1: constant)")
   p.add_argument("--discounting", type=float, default=d.discounting)
   p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
@@ -223,6 +225,8 @@ def resolve(args) -> RunConfig:
     _err(f"--init-noise-std must be > 0, got {std}")
   if args.snapshots < 0:
     _err(f"--snapshots must be >= 0, got {args.snapshots}")
+  if not 0.0 <= args.lr_end <= 1.0:
+    _err(f"--lr-end is a share of --learning-rate in [0, 1], got {args.lr_end}")
   try:
     tconfig.noise_schedule(schedule)
   except ValueError as e:
@@ -266,7 +270,7 @@ def resolve(args) -> RunConfig:
       tconfig.ppo_config(), num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
       num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate, discounting=args.discounting,
       gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost, init_noise_std=std, noise=args.noise,
-      noise_schedule=schedule)
+      noise_schedule=schedule, lr_end=float(args.lr_end))
   population = tuple(names) if len(names) > 1 else ()  # --task A,B
   return RunConfig(task=task, tasks=population, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps),
                    seed=seeds[0], seeds=seeds, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,

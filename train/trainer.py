@@ -189,8 +189,16 @@ class PPOLearner:
         std["log_value"], log_std)}}}
     return ts.replace(params=ts.params.replace(policy=pol))
 
+  def _lr_factor(self, ts):
+    """--lr-end: the learning rate's share at ts's env-step count, linear from 1 at the first step to lr_end at the
+    run's target (--timesteps) and lr_end after it (Adam's step is linear in its rate, so its update is scaled)."""
+    steps = ts.env_steps.lo.astype(jnp.float32) + ts.env_steps.hi.astype(jnp.float32) * 4294967296.0
+    frac = jnp.clip(steps / max(1, self.run.timesteps), 0.0, 1.0)
+    return 1.0 + (self.run.ppo.lr_end - 1.0) * frac
+
   def _update(self, ts, env_state, key):
     ts = self._scheduled_std(ts)
+    lr_factor = self._lr_factor(ts)
     k_unroll, k_sgd = jax.random.split(key)
     extra = ("truncation", "episode_metrics", "episode_done")
     step = functools.partial(self._actor_step, ts.normalizer_params, ts.params.policy, extra=extra)
@@ -221,6 +229,8 @@ class PPOLearner:
         g = g.replace(policy=jax.tree_util.tree_map_with_path(
             lambda p, x: jnp.zeros_like(x) if "std_logparam" in jax.tree_util.keystr(p) else x, g.policy))
       upd, opt = self.optimizer.update(g, opt)
+      if self.run.ppo.lr_end != 1.0:
+        upd = jax.tree_util.tree_map(lambda u: u * lr_factor, upd)
       import optax
 
       return (opt, optax.apply_updates(params, upd), k), m
