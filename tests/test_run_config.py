@@ -62,13 +62,16 @@ def test_resume_of_a_moved_folder_resolves_the_same_run_as_before(name, tmp_path
 
 @pytest.mark.parametrize("name", ["forward_hf", "forward_hf_tuned"])
 def test_shipped_run_records_load(name):
-  """The shipped policies' config.json (a --seeds member, with population): forward_hf's round-trips key for key;
-  forward_hf_tuned's, written before --no-ckpt-envs, the recipes, --snapshots and --select, gains exactly those keys
-  with the values that code used."""
+  """The shipped policies' config.json (a --seeds member, with population), both written before --lr-end (their
+  learning rate constant: lr_end 1): forward_hf's round-trips key for key but for that one; forward_hf_tuned's, written
+  also before --no-ckpt-envs, the recipes, --snapshots and --select, gains exactly those keys with the values that
+  code used."""
   d = json.loads((POLICIES / f"{name}.config.json").read_text())["run"]
   run = rc.RunConfig.from_dict(d, where=name)
   assert run.population == d["population"] and run.ppo.num_envs == 4096 and run.components == tuple(d["components"])
+  assert "lr_end" not in d["ppo"] and run.ppo.lr_end == 1.0
   back = run.to_dict()
+  back["ppo"] = {k: v for k, v in back["ppo"].items() if k != "lr_end"}
   if name == "forward_hf":
     assert json.dumps(back, indent=1) == json.dumps(d, indent=1)
     assert run.recipe.name == "paper" and run.recipe == ppo.tconfig.PAPER
@@ -76,7 +79,7 @@ def test_shipped_run_records_load(name):
     assert {k: v for k, v in back.items() if k in d} == d
     assert {k: back[k] for k in set(back) - set(d)} == dict(ckpt_envs=True, recipe=None, snapshot_every=0,
                                                             select=False)
-  assert rc.RunConfig.from_dict(json.loads(json.dumps(back))) == run
+  assert rc.RunConfig.from_dict(json.loads(json.dumps(run.to_dict()))) == run
 
 
 def test_an_old_folder_without_devices_migrates_and_resumes(tmp_path):
