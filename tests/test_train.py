@@ -900,3 +900,13 @@ def test_lr_end_scales_each_step_by_the_share_the_run_has_reached(tmp_path):
   for bad in ("-0.1", "1.5"):
     with pytest.raises(SystemExit, match="--lr-end is a share"):
       ppo.resolve(ppo.parse_args(["--lr-end", bad, "--out", str(tmp_path / "bad")]))
+
+
+def test_default_budget_on_a_gpu_follows_the_recipe_and_the_mode(tmp_path, monkeypatch):
+  """Without --timesteps a GPU run trains the recipe's budget at high frequency (paper 72, tuned 18 updates of 4096
+  envs x 32 steps) and 8 such updates of footsteps at low frequency, about the authors' 0.9 M low-frequency steps."""
+  monkeypatch.setattr(ppo.jax, "default_backend", lambda: "gpu")
+  for argv, steps in ((["--recipe", "paper"], 72 * 131072), (["--recipe", "tuned"], 18 * 131072),
+                      (["--mode", "low"], 8 * 131072), (["--mode", "low", "--timesteps", "4096"], 4096)):
+    run = ppo.resolve(ppo.parse_args(argv + ["--out", str(tmp_path / f"r{len(argv)}{steps}")]))
+    assert run.timesteps == steps and run.ppo.num_envs == 4096, argv

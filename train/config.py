@@ -24,6 +24,9 @@ SAMPLES_PER_UPDATE = 32768
 MINIBATCH_SAMPLES = 2048
 MIN_UPDATES = 8  # a short run gets smaller updates rather than one big one
 TIMESTEPS = 18 * 131072  # train.ppo's default budget on a GPU: 18 updates of 4096 envs x 32 steps (docstring)
+# --mode low's default budget on a GPU, whatever the recipe: 8 updates of 4096 envs x 32 footsteps, about the
+# authors' low-frequency checkpoints (0.9 M steps, docs/REFERENCE.md); a recipe's timesteps are high-frequency steps.
+LOW_TIMESTEPS = 8 * 131072
 
 
 @dataclasses.dataclass(frozen=True)

@@ -82,7 +82,7 @@ def parse_args(argv=None):
   p.add_argument("--no-mpc", action="store_true", help="RL only: the action is the footstep (no MPC prior)")
   p.add_argument("--timesteps", type=int, default=None,
                  help=f"env steps per policy (default: the recipe's, {tconfig.PAPER.timesteps} for 'paper', "
-                      f"{tconfig.TUNED.timesteps} for 'tuned'; 16384 on CPU)")
+                      f"{tconfig.TUNED.timesteps} for 'tuned'; {tconfig.LOW_TIMESTEPS} with --mode low; 16384 on CPU)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--seeds", default=None, metavar="S0,S1,...",
                  help="train one independent policy per seed in ONE compiled program (vmapped training states, "
@@ -208,7 +208,8 @@ def resolve(args) -> RunConfig:
   recipe = tconfig.get_recipe(args.recipe, task)
   demo = cpu and args.envs is None and args.timesteps is None
   envs = args.envs if args.envs is not None else (CPU_DEMO["envs"] if cpu else 4096)
-  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else recipe.timesteps)
+  gpu_steps = recipe.timesteps if args.mode == "high" else tconfig.LOW_TIMESTEPS
+  steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else gpu_steps)
   std = args.init_noise_std if args.init_noise_std is not None else recipe.init_noise_std
   schedule = args.noise_schedule if args.noise_schedule is not None else recipe.noise_schedule
   if steps <= 0:
