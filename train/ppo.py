@@ -131,18 +131,15 @@ def parse_args(argv=None):
                       "task's own reward, so returns stay comparable across recipes")
   p.add_argument("--residual-law", default=None, metavar="K,B[,A[,V]]|none",
                  help="a scripted forward-footstep law under the policy, dx = B + A v_cmd + K (v - v_cmd) m, the A "
-                      "term only at v_cmd >= V (tools.residual_laws' law): the env adds it to the action, so the "
-                      "policy learns a correction on top (recorded in the run and the exported policy; eval.compare "
-                      "keeps the zero residual the MPC alone; the probe envs' zero residual is the law alone, so "
-                      "probe/gain_per_step is the gain over the law). Default: the recipe's (none in both); "
-                      "'none': no law (the MPC alone under the policy)")
+                      "term only at v_cmd >= V (tools.residual_laws): the env adds it to the action, the policy "
+                      "learns a correction on top (recorded; eval.compare's zero residual stays the MPC alone, the "
+                      "probes' is the law). Default: the recipe's (none in both); 'none': no law")
   p.add_argument("--components", default=None, metavar="x,y,yaw",
                  help="the residual components the policy acts on, the others held at zero (recorded in the run and "
                       "the exported policy). Default: the recipe's (paper: x,y,yaw; tuned: x)")
   p.add_argument("--cmd-tilt", type=float, default=0.0, metavar="K",
-                 help="training commands drawn with density (or level probability) proportional to exp(K |x|), x "
-                      "in [-1, 1] the command's place in the task's range: K 2 draws the forward task's +-0.925 m/s "
-                      "twice as often as evenly (0: evenly, the task's own draw). The evaluation keeps its commands")
+                 help="training commands drawn with density (or level probability) exp(K |x|), x in [-1, 1] the "
+                      "command's place in the task's range (0: evenly, the task's own draw; evaluations keep theirs)")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   rf.add_checkpoint_args(p)
