@@ -881,18 +881,21 @@ def test_lr_end_scales_each_step_by_the_share_the_run_has_reached(tmp_path):
   at or past the target by 0.2; the flag refuses shares outside [0, 1]."""
   from brax.training import types as btypes
 
-  def delta(extra, at):
+  def learner(extra):
     args = ppo.parse_args(["--envs", "8", "--unroll-length", "6", "--batch-size", "8", "--num-minibatches", "1",
                            "--updates-per-batch", "1", "--timesteps", "192", "--epoch-updates", "1",
                            "--probe-envs", "0", "--no-stagger", "--out", str(tmp_path / "run")] + extra)
-    trainer = PPOLearner(ppo.resolve(args), env=_Tick())
+    return PPOLearner(ppo.resolve(args), env=_Tick())
+
+  def delta(trainer, at):  # the env-step count is data: one compiled epoch serves every `at`
     ts = trainer.init_state(jax.random.PRNGKey(0))
     ts = ts.replace(env_steps=btypes.UInt64(hi=jnp.uint32(0), lo=jnp.uint32(at)))
     new, _, _ = trainer.epoch(ts, trainer.reset_envs(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
     return jax.tree_util.tree_map(lambda a, b: np.asarray(a) - np.asarray(b), new.params.policy, ts.params.policy)
 
+  constant, scheduled = learner([]), learner(["--lr-end", "0.2"])
   for at, share in ((0, 1.0), (96, 0.6), (192, 0.2), (400, 0.2)):
-    const, sched = delta([], at), delta(["--lr-end", "0.2"], at)
+    const, sched = delta(constant, at), delta(scheduled, at)
     leaves = list(zip(jax.tree_util.tree_leaves(const), jax.tree_util.tree_leaves(sched)))
     assert max(np.abs(c).max() for c, _ in leaves) > 1e-5  # the update moved the params
     for c, s in leaves:
