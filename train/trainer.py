@@ -180,21 +180,23 @@ class PPOLearner:
     after every update; its gradient is zeroed, so it acts and enters the loss as a constant)."""
     if self.sigma is None:
       return ts
-    steps = ts.env_steps.lo.astype(jnp.float32) + ts.env_steps.hi.astype(jnp.float32) * 4294967296.0
-    frac = jnp.clip(steps / max(1, self.run.timesteps), 0.0, 1.0)
-    log_std = jnp.log(self.sigma[0] + (self.sigma[1] - self.sigma[0]) * frac)
+    log_std = jnp.log(self.sigma[0] + (self.sigma[1] - self.sigma[0]) * self._progress(ts))
     pol = ts.params.policy
     std = pol["params"]["std_logparam"]
     pol = {**pol, "params": {**pol["params"], "std_logparam": {**std, "log_value": jnp.full_like(
         std["log_value"], log_std)}}}
     return ts.replace(params=ts.params.replace(policy=pol))
 
+  def _progress(self, ts):
+    """The share of the run's target (--timesteps) that ts's env-step count has reached, in [0, 1]: where the
+    --noise-schedule and --lr-end schedules stand."""
+    steps = ts.env_steps.lo.astype(jnp.float32) + ts.env_steps.hi.astype(jnp.float32) * 4294967296.0
+    return jnp.clip(steps / max(1, self.run.timesteps), 0.0, 1.0)
+
   def _lr_factor(self, ts):
     """--lr-end: the learning rate's share at ts's env-step count, linear from 1 at the first step to lr_end at the
     run's target (--timesteps) and lr_end after it (Adam's step is linear in its rate, so its update is scaled)."""
-    steps = ts.env_steps.lo.astype(jnp.float32) + ts.env_steps.hi.astype(jnp.float32) * 4294967296.0
-    frac = jnp.clip(steps / max(1, self.run.timesteps), 0.0, 1.0)
-    return 1.0 + (self.run.ppo.lr_end - 1.0) * frac
+    return 1.0 + (self.run.ppo.lr_end - 1.0) * self._progress(ts)
 
   def _update(self, ts, env_state, key):
     ts = self._scheduled_std(ts)

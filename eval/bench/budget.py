@@ -36,7 +36,7 @@ import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
 
 import jax
 
-from eval.bench import report, stages, timing
+from eval.bench import budget_report, report, stages, timing
 from eval.bench.variants import Setup
 
 
@@ -94,10 +94,6 @@ def projection(first_epoch_s: float, epoch_s: float, steps_per_epoch: int, steps
 KEPT_ARGS = ("envs", "ticks", "repeats")  # what makes an earlier call's records comparable; steps, snapshots, pops: not
 
 
-def _ok(rec) -> bool:
-  return isinstance(rec, dict) and rec.get("status") == "ok"
-
-
 def kept(previous: dict | None, meta: dict) -> dict:
   """The records of an earlier call's JSON (`previous`) that this call keeps: {"results": {...}, "ppo": {...}},
   only "ok" ones, and nothing unless it ran on the same card and backend with the same envs, ticks and repeats."""
@@ -109,8 +105,12 @@ def kept(previous: dict | None, meta: dict) -> dict:
       pm.get("args", {}).get(k) == meta["args"][k] for k in KEPT_ARGS)
   if not same:
     return empty
-  return dict(results={k: v for k, v in previous.get("results", {}).items() if _ok(v)},
-              ppo={k: v for k, v in previous.get("ppo", {}).items() if _ok(v)})
+  return dict(results={k: v for k, v in previous.get("results", {}).items() if budget_report.ok(v)},
+              ppo={k: v for k, v in previous.get("ppo", {}).items() if budget_report.ok(v)})
+
+
+def _utc() -> str:
+  return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
 def _load(path) -> dict | None:
@@ -172,28 +172,28 @@ def measure_checkpoint(trainer, ts, env_state, key, folder: pathlib.Path, repeat
 
 def main(argv=None):
   args = parse_args(argv)
-  now = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
   res = dict(meta=dict(device_kind=jax.devices()[0].device_kind, backend=jax.default_backend(),
                        jax_version=jax.__version__, date=time.strftime("%Y-%m-%d"),
-                       time_utc=now, loadavg_1min_start=timing.loadavg(),
+                       time_utc=_utc(), loadavg_1min_start=timing.loadavg(),
                        args=dict(envs=args.envs, pops=args.pop_list, repeats=args.repeats, ticks=args.ticks,
                                  steps=args.steps, snapshots=args.snapshots)),
              results={}, ppo={}, projection={})
   if args.out and not args.fresh:
-    old = kept(_load(args.out), res["meta"])
+    previous = _load(args.out)
+    old = kept(previous, res["meta"])
     res["results"], res["ppo"] = old["results"], old["ppo"]
     if old["results"] or old["ppo"]:
-      res["meta"]["continues"] = _load(args.out)["meta"].get("time_utc")
+      res["meta"]["continues"] = previous["meta"].get("time_utc")
 
   def save():
     if args.out:
       report.write_json(args.out, res)
 
   def record(rec):
-    return dict(rec, measured_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    return dict(rec, measured_utc=_utc())
 
   def have(rec, what):
-    if _ok(rec):
+    if budget_report.ok(rec):
       print(f"  {what}: kept from {rec.get('measured_utc', res['meta'].get('continues'))}", flush=True)
       return True
     return False
