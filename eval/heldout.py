@@ -71,7 +71,16 @@ def _hold(env, state, cmd, t_on):
   return state.replace(info=info, obs=obs)
 
 
-def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False, prepare=None, after=None):
+def held_action(a_new, a_held, stance, stance_prev, on):
+  """The action a policy applies when `on`: its new action `a_new` at the first RL step of a footstep (the stance
+  differs from the previous RL step's, or there was none: `stance_prev` 0) and `a_held` for the rest of the step, so
+  its residual changes once per footstep; `a_new` itself when not `on`."""
+  fresh = (stance != stance_prev) | (stance_prev == 0.0)
+  return jnp.where(on & ~fresh, a_held, a_new)
+
+
+def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False, prepare=None, after=None,
+                hold=None):
   """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
   zero residual (the MPC alone) or -2 for the env's scripted law alone) -> per-step records (B, n_steps) and
   per-episode draws. act(params, obs) -> action. With `terms`, the records also hold every reward term
@@ -80,7 +89,10 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
   An experiment's own episode (eval.pushes, eval.slopes) comes through two hooks, and the jitted function then takes
   a fifth argument, knobs (B, K) float32, one row per episode: prepare(state, key, knob) -> state, after the reset
   (and --pushes' schedule) and before the command is held (e.g. another floor); after(prev, next, knob) -> (next,
-  extra records), after every env step (e.g. the next push of a schedule)."""
+  extra records), after every env step (e.g. the next push of a schedule).
+
+  hold(params of one policy) -> bool scalar, optional: where true, that policy's action is taken at a footstep's first
+  RL step and held for the rest of it (`held_action`), a high-frequency policy acting once per footstep."""
   lay = env.obs_layout
   i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
@@ -101,8 +113,11 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
     mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
 
     def body(carry, _):
-      st, alive = carry
+      st, alive, a_held, stance_prev = carry
       a = jnp.where(which >= 0, act(mine, st.obs), 0.0)
+      stance = st.info["ctrl"].stance
+      if hold is not None:
+        a = held_action(a, a_held, stance, stance_prev, hold(mine))
       nxt = env.step(st, a)
       extra = {}
       if after is not None:
@@ -116,9 +131,10 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
         rec.update({k: jnp.where(alive, v, 0.0) for k, v in nxt.metrics.items() if k.startswith("reward/")})
         rec["action"] = a
       rec.update(extra)
-      return (nxt, alive_new), rec
+      return (nxt, alive_new, a, stance), rec
 
-    _, rec = jax.lax.scan(body, (st, jnp.array(True)), None, length=n_steps)
+    init = (st, jnp.array(True), jnp.zeros(env.action_size, jnp.float32), jnp.float32(0.0))
+    _, rec = jax.lax.scan(body, init, None, length=n_steps)
     return rec, dict(stance=st.info["ctrl"].stance, t_on=t_on)
 
   if prepare is None and after is None:

@@ -3,7 +3,9 @@
   python -m eval.terms --policy policies/forward_hf.npz --commands=-0.3,0,0.3 --episodes 4 --out out/terms
 
 The policy, the policy acting on one residual component alone (the others held at zero), and the zero residual
-(the MPC alone) run the same held-out episodes (eval.compare's episodes of --split, one command held per episode).
+(the MPC alone) run the same held-out episodes (eval.compare's episodes of --split, one command held per episode);
+with --held also the policy whose action is taken at each footstep's first RL step and held through the step (a
+high-frequency policy acting once per footstep: what its variation within the step costs or earns).
 Per command it reports every reward term's episode sum for the zero residual and its difference for each variant
 (mean over episodes), the return difference, survival, and the residual the policy applies (mean and RMS of each
 component, in action units, over the steps before a fall). Writes terms.json and terms.md in --out.
@@ -36,6 +38,7 @@ def parse_args(argv=None):
   p.add_argument("--episodes", type=int, default=4, help="distinct episodes per command (default 4)")
   p.add_argument("--split", choices=tuple(heldout.SPLITS), default="select", help="held-out episodes (default select)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's)")
+  p.add_argument("--held", action="store_true", help="also the policy with its action held through each footstep")
   p.add_argument("--out", required=True)
   args = p.parse_args(glue_negative_lists(argv))
   if args.episodes < 1 or args.episode_length < 0:
@@ -47,14 +50,20 @@ def parse_args(argv=None):
   return args
 
 
-def variants(components) -> dict:
-  """name -> action mask: the policy as trained, and each of its components alone."""
+HELD = "held per step"
+
+
+def variants(components, held: bool = False) -> dict:
+  """name -> (action mask, held through the footstep): the policy as trained, each of its components alone, and
+  with `held` the policy with its action held from each footstep's first RL step."""
   full = np.array([c in components for c in COMPONENTS], np.float32)
-  out = {"policy": full}
+  out = {"policy": (full, False)}
   if full.sum() > 1:
     for i, c in enumerate(COMPONENTS):
       if full[i]:
-        out[f"{c} only"] = np.eye(3, dtype=np.float32)[i]
+        out[f"{c} only"] = (np.eye(3, dtype=np.float32)[i], False)
+  if held:
+    out[HELD] = (full, True)
   return out
 
 
@@ -121,11 +130,14 @@ def run(args) -> dict:
   if base_env is not env:
     _err("eval.terms compares a residual policy with the MPC alone; an RL-only policy has no zero residual")
   comps = env.cfg.action_components
-  masks = variants(comps)
-  names = list(masks)
+  if args.held and env.cfg.mode != "high":
+    _err("--held holds a high-frequency policy's action through the footstep; a low-frequency one acts once anyway")
+  var = variants(comps, args.held)
+  names = list(var)
   net = p0.jax_params()
   params = dict(net=jax.tree_util.tree_map(lambda x: jnp.stack([x] * len(names)), net),
-                mask=jnp.asarray(np.stack([masks[n] for n in names])))
+                mask=jnp.asarray(np.stack([var[n][0] for n in names])),
+                hold=jnp.asarray([var[n][1] for n in names]))
   act = lambda p, obs: pol.jax_apply(p["net"], obs) * p["mask"]  # noqa: E731
   n, values = args.episodes, args.values
   comp = heldout.COMPONENT.get(env.task.name, 0)
@@ -134,7 +146,8 @@ def run(args) -> dict:
   keys = jax.random.split(jax.random.PRNGKey(heldout.SPLITS[args.split]), len(values) * n)
   runs = len(names) + 1
   which = np.repeat(np.r_[np.arange(len(names)), -1], len(cmds)).astype(np.int32)
-  runner = heldout.make_runner(env, env.episode_length, False, act, terms=True)
+  runner = heldout.make_runner(env, env.episode_length, False, act, terms=True,
+                               hold=(lambda p: p["hold"]) if args.held else None)
   rec, _ = runner(params, jnp.tile(keys, (runs, 1)), jnp.asarray(np.tile(cmds, (runs, 1))), jnp.asarray(which))
   rec = jax.device_get(rec)
   res = summarize(rec, np.tile(cmds[:, comp], runs), values, names)

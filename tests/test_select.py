@@ -160,6 +160,28 @@ def test_terms_summary_splits_the_return_by_term_and_by_run():
   assert row["a"]["residual_mean"] == pytest.approx([0.0, 0.0, 1.0])
   assert list(terms.variants(("x", "y", "yaw"))) == ["policy", "x only", "y only", "yaw only"]
   assert list(terms.variants(("x",))) == ["policy"]
+  held = terms.variants(("x", "y"), held=True)
+  assert list(held) == ["policy", "x only", "y only", terms.HELD] and held[terms.HELD][1] and not held["policy"][1]
+  np.testing.assert_array_equal(held[terms.HELD][0], [1.0, 1.0, 0.0])
+
+
+def test_held_action_changes_once_per_footstep():
+  """eval.heldout.held_action, scanned over a stance trace of two footsteps (right, right, right, left, left) with a
+  new action every step: held, the applied action is the first step's of each footstep; not held, every new one."""
+  import jax
+  import jax.numpy as jnp
+
+  stance = jnp.array([1.0, 1.0, 1.0, -1.0, -1.0])
+  new = jnp.arange(5.0)[:, None] * jnp.ones(3)
+
+  def applied(on):
+    def body(c, x):
+      a = heldout.held_action(x[0], c[0], x[1], c[1], jnp.asarray(on))
+      return (a, x[1]), a
+    return np.asarray(jax.lax.scan(body, (jnp.zeros(3), jnp.float32(0.0)), (new, stance))[1][:, 0])
+
+  np.testing.assert_array_equal(applied(True), [0.0, 0.0, 0.0, 3.0, 3.0])
+  np.testing.assert_array_equal(applied(False), [0.0, 1.0, 2.0, 3.0, 4.0])
 
 
 def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing():
