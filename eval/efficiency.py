@@ -7,7 +7,9 @@ select split, and the MPC alone on the same episodes). Per run and snapshot: the
 95 % t interval over the seeds, against env steps per policy and against the run's wall time at that point (the sum
 of its epochs' times in metrics.jsonl, compilation in the first). Also the env steps and the wall time at which the
 seeds' mean first reaches the MPC alone's return (None: not within the run). The runs should share seeds and budget
-(the paper's comparison of high frequency, low frequency and RL alone). Writes efficiency.json and efficiency.png.
+(the paper's comparison of high frequency, low frequency and RL alone). A low-frequency run's env steps are
+footsteps (one RL step per footstep, about 32 high-frequency steps of simulated time), so its curve is marked as such;
+the wall-time axis compares the modes. Writes efficiency.json and efficiency.png.
 """
 
 import argparse
@@ -67,6 +69,16 @@ def curve(select: dict, metrics: list) -> dict:
               episodes_per_command=select.get("episodes_per_command"))
 
 
+def run_mode(run: pathlib.Path) -> str:
+  """The run's mode ('high' or 'low') from its config.json ('high' when it has none)."""
+  cfg = run / "config.json"
+  return json.loads(cfg.read_text())["run"].get("mode", "high") if cfg.exists() else "high"
+
+
+def unit(mode: str) -> str:
+  return "footsteps" if mode == "low" else "env steps"
+
+
 def load(run: pathlib.Path) -> tuple[dict, list]:
   sel = run / "select.json"
   if not sel.exists():
@@ -91,10 +103,11 @@ def plot(res: dict, path: pathlib.Path) -> None:
     y = np.array([p["mean_return"] for p in pts]) - mpc
     lo, hi = np.array([p["ci"][0] for p in pts]) - mpc, np.array([p["ci"][1] for p in pts]) - mpc
     for ax, x in zip(axes, (np.array([p["env_steps"] for p in pts]) / 1e6, np.array([p["wall_s"] for p in pts]))):
-      line, = ax.plot(x, y, marker="o", ms=3, label=f"{name} ({c['seeds']} seeds)")
+      steps = "" if c.get("mode", "high") == "high" else f", x: {unit(c['mode'])}"
+      line, = ax.plot(x, y, marker="o", ms=3, label=f"{name} ({c['seeds']} seeds{steps})")
       if np.isfinite(lo).all():
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
-  for ax, xl in zip(axes, ("env steps per policy [M]", "wall time [s], compilation included")):
+  for ax, xl in zip(axes, ("RL steps per policy [M]", "wall time [s], compilation included")):
     ax.axhline(0.0, color="k", lw=0.8, ls="--", label="MPC alone")
     ax.set_xlabel(xl)
   axes[0].set_ylabel("held-out return over the MPC alone")
@@ -112,9 +125,10 @@ def markdown(res: dict) -> str:
   for name, c in res["curves"].items():
     last, mpc = c["points"][-1], c["mpc_return"]
     rated = f"{len(c.get('commands', []))} x {c.get('episodes_per_command')}"
+    u = unit(c.get("mode", "high"))
     reach = ("not within the run" if c["reach_env_steps"] is None else
-             f"{c['reach_env_steps'] / 1e6:.2f} M env steps, {c['reach_wall_s']:.0f} s")
-    lines.append(f"| {name} | {c['seeds']} | {rated} | {mpc:.1f} | {last['env_steps'] / 1e6:.2f} M | "
+             f"{c['reach_env_steps'] / 1e6:.2f} M {u}, {c['reach_wall_s']:.0f} s")
+    lines.append(f"| {name} | {c['seeds']} | {rated} | {mpc:.1f} | {last['env_steps'] / 1e6:.2f} M {u} | "
                  f"{last['mean_return']:.1f} [{last['ci'][0]:.1f}, {last['ci'][1]:.1f}] | "
                  f"{last['mean_return'] - mpc:+.1f} | {reach} |")
   return "\n".join(lines) + "\n"
@@ -125,9 +139,10 @@ def headline(res: dict) -> str:
   parts = []
   for name, c in res["curves"].items():
     last = c["points"][-1]
+    u = "" if c.get("mode", "high") == "high" else " footsteps"
     reach = ("does not reach the MPC alone" if c["reach_env_steps"] is None else
-             f"reaches the MPC alone at {c['reach_env_steps'] / 1e6:.2f} M")
-    parts.append(f"{name} {last['mean_return'] - c['mpc_return']:+.1f} at {last['env_steps'] / 1e6:.2f} M ({reach})")
+             f"reaches the MPC alone at {c['reach_env_steps'] / 1e6:.2f} M{u}")
+    parts.append(f"{name} {last['mean_return'] - c['mpc_return']:+.1f} at {last['env_steps'] / 1e6:.2f} M{u} ({reach})")
   return "; ".join(parts)
 
 
@@ -136,7 +151,7 @@ def main(argv=None):
   out = make_out(args.out, _err)
   res = dict(runs=args.runs, curves={})
   for name, run in zip(args.labels, args.runs):
-    res["curves"][name] = curve(*load(pathlib.Path(run)))
+    res["curves"][name] = dict(curve(*load(pathlib.Path(run))), mode=run_mode(pathlib.Path(run)))
   (out / "efficiency.json").write_text(json.dumps(res, indent=1) + "\n")
   plot(res, out / "efficiency.png")
   print(markdown(res))

@@ -209,6 +209,9 @@ def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing
   c2 = efficiency.curve(select_json, metrics)
   assert c2["reach_env_steps"] is None
   assert efficiency.headline(dict(curves={"b": c2})) == "b -39.5 at 0.00 M (does not reach the MPC alone)"
+  low = dict(curves={"lf": dict(c, mode="low")})  # a low-frequency run counts footsteps
+  assert "0.00 M footsteps, 40 s |" in efficiency.markdown(low).splitlines()[2]
+  assert efficiency.headline(low) == "lf +0.5 at 0.00 M footsteps (reaches the MPC alone at 0.00 M footsteps)"
 
 
 def test_select_commands_lie_in_each_tasks_range_and_reach_its_ends():
