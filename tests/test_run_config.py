@@ -63,15 +63,17 @@ def test_resume_of_a_moved_folder_resolves_the_same_run_as_before(name, tmp_path
 @pytest.mark.parametrize("name", ["forward_hf", "forward_hf_tuned"])
 def test_shipped_run_records_load(name):
   """The shipped policies' config.json (a --seeds member, with population), both written before --lr-end (their
-  learning rate constant: lr_end 1): forward_hf's round-trips key for key but for that one; forward_hf_tuned's, written
+  learning rate constant: lr_end 1) and --policy-hidden / --value-hidden (64, 64 each): forward_hf's round-trips key
+  for key but for those; forward_hf_tuned's, written
   also before --no-ckpt-envs, the recipes, --snapshots and --select, gains exactly those keys with the values that
   code used."""
   d = json.loads((POLICIES / f"{name}.config.json").read_text())["run"]
   run = rc.RunConfig.from_dict(d, where=name)
   assert run.population == d["population"] and run.ppo.num_envs == 4096 and run.components == tuple(d["components"])
   assert "lr_end" not in d["ppo"] and run.ppo.lr_end == 1.0
+  assert "policy_hidden" not in d["ppo"] and run.ppo.policy_hidden == run.ppo.value_hidden == (64, 64)
   back = run.to_dict()
-  back["ppo"] = {k: v for k, v in back["ppo"].items() if k != "lr_end"}
+  back["ppo"] = {k: v for k, v in back["ppo"].items() if k not in ("lr_end", "policy_hidden", "value_hidden")}
   if name == "forward_hf":
     assert json.dumps(back, indent=1) == json.dumps(d, indent=1)
     assert run.recipe.name == "paper" and run.recipe == ppo.tconfig.PAPER
@@ -161,3 +163,25 @@ def test_seeds_members_are_the_run_per_seed(tmp_path):
   assert all(m.population == "<OUT>" and list(m.to_dict())[-1] == "population" for m in members)
   assert all(dataclasses.replace(m, seed=run.seed, seeds=run.seeds, out=run.out, population=None) == run
              for m in members)
+
+
+def test_network_widths_reach_the_networks_and_the_record(tmp_path):
+  """--policy-hidden / --value-hidden: the run records them, a resume reads them back, and the trainer's networks
+  have those layers (the parameter shapes of a fresh training state); a bad width is refused in one line."""
+  from train.trainer import PPOLearner
+
+  argv = ["--envs", "2", "--timesteps", "64", "--policy-hidden", "32,16", "--value-hidden", "8", "--out",
+          str(tmp_path / "run")]
+  run = ppo.resolve(ppo.parse_args(argv))
+  assert (run.ppo.policy_hidden, run.ppo.value_hidden) == ((32, 16), (8,))
+  assert rc.RunConfig.from_dict(json.loads(json.dumps(run.to_dict()))) == run
+  learner = PPOLearner(run)
+  ts = jax.eval_shape(learner.init_state, jax.random.PRNGKey(0))
+  kernels = lambda tree: {jax.tree_util.keystr(path): leaf.shape  # noqa: E731
+                          for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0] if "kernel" in str(path)}
+  obs = learner.env.observation_size
+  assert sorted(kernels(ts.params.policy).values()) == sorted([(obs, 32), (32, 16), (16, 3)])  # hidden, the mean head
+  assert sorted(kernels(ts.params.value).values()) == sorted([(obs, 8), (8, 1)])
+  for bad in ("0,5", "64,x", ""):
+    with pytest.raises(SystemExit, match="--policy-hidden expects comma-separated positive layer widths"):
+      ppo.resolve(ppo.parse_args(argv[:5] + [bad] + ["--out", str(tmp_path / "bad")]))

@@ -58,6 +58,17 @@ def parse_seeds(text: str, err) -> list:
   return seeds
 
 
+def parse_widths(text: str, flag: str, err) -> tuple:
+  """--policy-hidden / --value-hidden: comma-separated positive layer widths."""
+  try:
+    widths = tuple(int(v) for v in text.split(","))
+  except ValueError:
+    widths = ()
+  if not widths or min(widths) < 1:
+    err(f"{flag} expects comma-separated positive layer widths (e.g. 64,64), got '{text}'")
+  return widths
+
+
 def check_devices(n_dev: int, envs: int, err, batch_size: int | None = None, num_minibatches: int | None = None):
   """One-line errors for a device count this host or the batch settings cannot split evenly."""
   msg = tconfig.device_error(n_dev, jax.local_device_count(), envs, batch_size, num_minibatches, jax.default_backend())

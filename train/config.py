@@ -52,9 +52,15 @@ class PPOConfig:
   noise_schedule: str = ""  # "START:END": exploration std annealed over the run and not learned; "": learned
   lr_end: float = 1.0  # the learning rate at the run's last env step, a share of learning_rate (linear; 1: constant)
   clip_obs: float = 60.0
+  policy_hidden: tuple = (64, 64)  # hidden layer widths of the policy and value MLPs (mjx_draco.policy's defaults)
+  value_hidden: tuple = (64, 64)
+
+  def __post_init__(self):  # config.json gives lists
+    object.__setattr__(self, "policy_hidden", tuple(int(w) for w in self.policy_hidden))
+    object.__setattr__(self, "value_hidden", tuple(int(w) for w in self.value_hidden))
 
   def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
+    return dict(dataclasses.asdict(self), policy_hidden=list(self.policy_hidden), value_hidden=list(self.value_hidden))
 
 
 def ppo_config() -> PPOConfig:

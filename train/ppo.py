@@ -53,6 +53,7 @@ from train.arguments import (
   controller_overrides,
   parse_seeds,
   parse_tasks,
+  parse_widths,
   resume_timesteps,
 )
 from train.envs import make_env
@@ -102,6 +103,10 @@ def parse_args(argv=None):
   p.add_argument("--learning-rate", type=float, default=d.learning_rate)
   p.add_argument("--lr-end", type=float, default=d.lr_end, metavar="F",
                  help="learning rate linear in env steps to F x --learning-rate at --timesteps (default 1: constant)")
+  p.add_argument("--policy-hidden", default=",".join(map(str, d.policy_hidden)), metavar="W,W",
+                 help="the policy MLP's hidden layer widths (default %(default)s)")
+  p.add_argument("--value-hidden", default=",".join(map(str, d.value_hidden)), metavar="W,W",
+                 help="the value MLP's hidden layer widths (default %(default)s)")
   p.add_argument("--discounting", type=float, default=d.discounting)
   p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
   p.add_argument("--entropy-cost", type=float, default=d.entropy_cost)
@@ -268,7 +273,9 @@ def resolve(args) -> RunConfig:
       tconfig.ppo_config(), num_envs=envs, unroll_length=args.unroll_length, batch_size=bs, num_minibatches=nmb,
       num_updates_per_batch=args.updates_per_batch, learning_rate=args.learning_rate, discounting=args.discounting,
       gae_lambda=args.gae_lambda, entropy_cost=args.entropy_cost, init_noise_std=std, noise=args.noise,
-      noise_schedule=schedule, lr_end=float(args.lr_end))
+      noise_schedule=schedule, lr_end=float(args.lr_end),
+      policy_hidden=parse_widths(args.policy_hidden, "--policy-hidden", _err),
+      value_hidden=parse_widths(args.value_hidden, "--value-hidden", _err))
   population = tuple(names) if len(names) > 1 else ()  # --task A,B
   return RunConfig(task=task, tasks=population, mode=args.mode, no_mpc=bool(args.no_mpc), timesteps=int(steps),
                    seed=seeds[0], seeds=seeds, probe_envs=int(probe), out=str(out), episode_length=args.episode_length,

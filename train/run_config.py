@@ -170,7 +170,7 @@ LEGACY = dict(seeds=None, probe_envs=0, ckpt_every=1, ckpt_seconds=60.0, ckpt_en
               devices=1, stagger=False, ctrl={}, reward={}, residual_law=[], components=[], cmd_tilt=0.0,
               solver_iterations=0, solver_ls_iterations=0, recipe=None, snapshot_every=0, select=False,
               grad_stats=None)
-PPO_LEGACY = dict(noise="step", noise_schedule="", lr_end=1.0)
+PPO_LEGACY = dict(noise="step", noise_schedule="", lr_end=1.0, policy_hidden=(64, 64), value_hidden=(64, 64))
 # The fields outside an algorithm's layout: off (an APG run has no PPO settings, devices, reward overrides, command
 # tilt, recipe or snapshots; a PPO run no APG settings).
 OUTSIDE = {"ppo": dict(apg=None, init="zero", grad_stats=None, grad_batches=8),

@@ -51,7 +51,8 @@ class PPOLearner:
     self.wrapped = wrappers.wrap(NonFiniteGuard(self.env), episode_length=self.episode_length, action_repeat=1)
     self.nets = pol.make_networks(self.env.observation_size, self.env.action_size,
                                   preprocess_observations_fn=running_statistics.normalize,
-                                  init_noise_std=c.init_noise_std, clip_obs=c.clip_obs)
+                                  init_noise_std=c.init_noise_std, clip_obs=c.clip_obs, hidden=c.policy_hidden,
+                                  value_hidden=c.value_hidden)
     self.make_policy = ppo_networks.make_inference_fn(self.nets)
     self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
     loss_fn = functools.partial(
