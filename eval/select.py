@@ -13,6 +13,13 @@ mean return alone. With --apply (default) the best becomes the seed's `policy.np
 last one is still the newest snapshot) and the seed's `selected.json` records its scores. Also written: `select.png`,
 the held-out learning curve (the return over the MPC alone's against env steps, per seed), and `select.json` at the
 run's root.
+
+  python -m eval.select --run runs/fwd5 --refine 3 --refine-episodes 24
+
+With --refine K each seed's K best snapshots of that first pass are rated again on --refine-episodes new episodes
+per command (a second draw of the select split, seed REFINE_SEED, never the report split's), and the seed keeps the
+best of those K by the same rule on the new episodes alone: 6 episodes cannot tell a survival of 0.94 from 1.00,
+and the snapshot that wins a short first pass is partly chosen by its luck there.
 The numbers to report come from `python -m eval.compare --split report` on the chosen policies.
 """
 
@@ -56,12 +63,15 @@ def parse_args(argv=None):
   p.add_argument("--apply", action=argparse.BooleanOptionalAction, default=True,
                  help="make each seed's best snapshot its policy.npz (default on)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's)")
+  p.add_argument("--refine", type=int, default=0, metavar="K",
+                 help="rate each seed's K best snapshots again on new episodes and keep the best of those (0: off)")
+  p.add_argument("--refine-episodes", type=int, default=24, help="episodes per command of --refine (default 24)")
   p.add_argument("--rule", choices=RULES, default="survival",
                  help="survival (default): the worst command's survival first, then the mean return; return: the mean "
                       "return alone")
   args = p.parse_args(glue_negative_lists(argv))
-  if args.episodes < 1 or args.last < 0 or args.episode_length < 0:
-    _err("--episodes must be >= 1, --last and --episode-length >= 0")
+  if args.episodes < 1 or args.last < 0 or args.episode_length < 0 or args.refine < 0 or args.refine_episodes < 1:
+    _err("--episodes and --refine-episodes must be >= 1, --last, --refine and --episode-length >= 0")
   try:
     args.values = None if args.commands is None else compare.parse_commands(args.commands)
   except ValueError as e:
@@ -85,6 +95,27 @@ def steps_of(path: pathlib.Path) -> int:
 
 
 RULES = ("survival", "return")
+REFINE_SEED = heldout.SPLITS["select"] + 1  # --refine's episodes: the select split's second draw
+
+
+def shortlist(rows: list, k: int, rule: str) -> list[int]:
+  """The indices of the k best of `rows` (dicts with mean_return and worst_survival) by `rule`, best first (ties:
+  the earlier; NaN returns last)."""
+  def key(i):
+    r = rows[i]
+    ret = r["mean_return"] if np.isfinite(r["mean_return"]) else -np.inf
+    return (-r["worst_survival"] if rule == "survival" else 0.0, -ret, i)
+  return sorted(range(len(rows)), key=key)[:k]
+
+
+def score(per: dict, names: list, values, episodes: int) -> list[dict]:
+  """eval.compare.evaluate's per_episode results -> per name: mean return, its difference to the zero residual on
+  the same episodes, survival and the worst command's survival (episodes command-major)."""
+  zero = per[heldout.ZERO]
+  worst = lambda surv: float(np.asarray(surv, np.float64).reshape(len(values), episodes).mean(1).min())  # noqa: E731
+  return [dict(mean_return=float(per[n]["return"].mean()),
+               diff_vs_zero=float((per[n]["return"] - zero["return"]).mean()),
+               survival=float(np.mean(per[n]["survived"])), worst_survival=worst(per[n]["survived"])) for n in names]
 
 
 def best_index(scores, worst_survival=None) -> int:
@@ -98,10 +129,12 @@ def best_index(scores, worst_survival=None) -> int:
 
 
 def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length: int = 0,
-         rule: str = "survival") -> dict:
+         rule: str = "survival", refine: int = 0, refine_episodes: int = 24) -> dict:
   """Every snapshot of `run` and the zero residual on the select split's episodes (at `values`; None: the task's
   COMMANDS), each member's best by `rule`: {'members': [{'folder', 'snapshots': [{'path', 'env_steps', 'mean_return',
-  'diff_vs_zero', 'survival', 'worst_survival'}], 'best'}], 'zero_residual': ..., 'rule'}."""
+  'diff_vs_zero', 'survival', 'worst_survival'}], 'best'}], 'zero_residual': ..., 'rule'}. With `refine` K each
+  member's K best are rated again on `refine_episodes` new episodes per command and the best of them kept (the
+  member's 'refined': their indices and scores; 'first_best': the first pass's choice; the run's 'refine')."""
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
 
@@ -122,22 +155,39 @@ def rate(run: pathlib.Path, values, episodes: int, last: int = 0, episode_length
   res = compare.evaluate(env, base_env, params, names, values, episodes, heldout.SPLITS["select"], False, 200)
   per = res["per_episode"]
   zero = per[heldout.ZERO]
-  by_command = lambda surv: float(np.asarray(surv, np.float64).reshape(len(values), episodes).mean(1).min())  # noqa: E731
+  scores = score(per, names, values, episodes)
   out, k = [], 0
   for f, ps in zip(folders, paths):
-    rows = []
-    for p in ps:
-      e = per[names[k]]
-      rows.append(dict(path=str(p), env_steps=steps_of(p), mean_return=float(e["return"].mean()),
-                       diff_vs_zero=float((e["return"] - zero["return"]).mean()),
-                       survival=float(np.mean(e["survived"])), worst_survival=by_command(e["survived"])))
-      k += 1
-    b = best_index([r["mean_return"] for r in rows],
-                   [r["worst_survival"] for r in rows] if rule == "survival" else None)
+    rows = [dict(path=str(p), env_steps=steps_of(p), **scores[k + i]) for i, p in enumerate(ps)]
+    k += len(ps)
+    b = _best(rows, rule)
     out.append(dict(folder=str(f), snapshots=rows, best=b, best_env_steps=rows[b]["env_steps"]))
-  return dict(split="select", seed=heldout.SPLITS["select"], commands=list(values), episodes_per_command=episodes,
-              task=res["task"], mode=res["mode"], wall_s=res["wall_s"], members=out, rule=rule,
-              zero_residual=dict(mean_return=float(zero["return"].mean()), survival=float(np.mean(zero["survived"]))))
+  sel = dict(split="select", seed=heldout.SPLITS["select"], commands=list(values), episodes_per_command=episodes,
+             task=res["task"], mode=res["mode"], wall_s=res["wall_s"], members=out, rule=rule,
+             zero_residual=dict(mean_return=float(zero["return"].mean()), survival=float(np.mean(zero["survived"]))))
+  if refine:
+    cands = [shortlist(m["snapshots"], refine, rule) for m in out]
+    pick = [sum(len(ps) for ps in paths[:j]) + i for j, c in enumerate(cands) for i in c]  # indices into pols
+    params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[pols[i].jax_params() for i in pick])
+    res2 = compare.evaluate(env, base_env, params, [names[i] for i in pick], values, refine_episodes, REFINE_SEED,
+                            False, 200)
+    again, k = score(res2["per_episode"], [names[i] for i in pick], values, refine_episodes), 0
+    for m, c in zip(out, cands):
+      rows = again[k:k + len(c)]
+      k += len(c)
+      b = c[_best(rows, rule)]
+      m.update(first_best=m["best"], best=b, best_env_steps=m["snapshots"][b]["env_steps"],
+               refined=dict(candidates=c, scores=rows))
+    z2 = res2["per_episode"][heldout.ZERO]
+    sel["refine"] = dict(k=refine, episodes_per_command=refine_episodes, seed=REFINE_SEED, wall_s=res2["wall_s"],
+                         zero_residual=dict(mean_return=float(z2["return"].mean()),
+                                            survival=float(np.mean(z2["survived"]))))
+  return sel
+
+
+def _best(rows: list, rule: str) -> int:
+  return best_index([r["mean_return"] for r in rows],
+                    [r["worst_survival"] for r in rows] if rule == "survival" else None)
 
 
 def apply(res: dict) -> None:
@@ -179,7 +229,8 @@ def main(argv=None):
   run = pathlib.Path(args.run)
   if not run.is_dir():
     _err(f"--run {run} is not a folder")
-  res = rate(run, args.values, args.episodes, args.last, args.episode_length, args.rule)
+  res = rate(run, args.values, args.episodes, args.last, args.episode_length, args.rule, args.refine,
+             args.refine_episodes)
   (run / "select.json").write_text(json.dumps(res, indent=1) + "\n")
   plot(res, run / "select.png")
   if args.apply:
@@ -189,6 +240,11 @@ def main(argv=None):
     print(f"{m['folder']}: best {b['env_steps']} env steps, {b['diff_vs_zero']:+.2f} over the MPC alone, survival "
           f"{b['survival']:.2f}, worst command {b['worst_survival']:.2f} (of {len(m['snapshots'])} snapshots)"
           f"{'; now policy.npz' if args.apply else ''}")
+    if "refined" in m:
+      r = m["refined"]["scores"][m["refined"]["candidates"].index(m["best"])]
+      print(f"  refined over {len(m['refined']['candidates'])} on {args.refine_episodes} new episodes per command: "
+            f"{r['diff_vs_zero']:+.2f}, survival {r['survival']:.2f}, worst command {r['worst_survival']:.2f}"
+            f"{'' if m['best'] == m['first_best'] else ' (the first pass kept another)'}")
   print(f"wrote {run}/select.json, select.png")
   return 0
 

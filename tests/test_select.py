@@ -85,6 +85,27 @@ def test_tracking_rms_sees_oscillation_that_the_bias_does_not():
   assert np.isnan(episode_stats.tracking_rms(rec, draws, cmds, 0, 2.0)[0])
 
 
+def test_refine_shortlists_by_the_rule_and_scores_per_command():
+  """eval.select --refine: shortlist orders by the worst command's survival, then the return (NaN last, ties the
+  earlier); score reads per-episode results command-major: the worst command's survival, the return's difference to
+  the zero residual on the same episodes."""
+  rows = [dict(mean_return=r, worst_survival=w) for r, w in
+          [(10.0, 1.0), (12.0, 5 / 6), (np.nan, 1.0), (11.0, 1.0), (11.0, 1.0)]]
+  assert select.shortlist(rows, 3, "survival") == [3, 4, 0]
+  assert select.shortlist(rows, 2, "return") == [1, 3]
+  assert select.shortlist(rows, 9, "survival") == [3, 4, 0, 2, 1]
+  # 2 commands x 3 episodes: a falls once at the second command, b never; the zero residual falls twice at the first
+  per = {"a": dict(**{"return": np.array([5.0, 6, 7, 8, 9, 10])}, survived=np.array([1, 1, 1, 1, 0, 1], bool)),
+         "b": dict(**{"return": np.array([1.0, 1, 1, 1, 1, 1])}, survived=np.ones(6, bool)),
+         heldout.ZERO: dict(**{"return": np.array([2.0, 2, 2, 4, 4, 4])}, survived=np.array([0, 0, 1, 1, 1, 1], bool))}
+  a, b = select.score(per, ["a", "b"], [0.0, 0.5], 3)
+  assert a == dict(mean_return=7.5, diff_vs_zero=pytest.approx(4.5), survival=pytest.approx(5 / 6),
+                   worst_survival=pytest.approx(2 / 3))
+  assert (b["worst_survival"], b["diff_vs_zero"]) == (1.0, pytest.approx(-2.0))
+  assert select.best_index([a["mean_return"], b["mean_return"]], [a["worst_survival"], b["worst_survival"]]) == 1
+  assert select.REFINE_SEED not in heldout.SPLITS.values()  # new episodes, and never the report split's
+
+
 def test_select_keeps_each_seeds_best_snapshot(tmp_path):
   """best_index: the highest score, the earliest of equal ones, NaN never; members sorts seeds numerically; apply
   makes the best snapshot policy.npz (byte for byte) and records the scores beside it."""
