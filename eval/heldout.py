@@ -79,8 +79,14 @@ def held_action(a_new, a_held, stance, stance_prev, on):
   return jnp.where(on & ~fresh, a_held, a_new)
 
 
+def filtered_action(a_new, a_prev, alpha, first):
+  """A first-order low-pass filter of a policy's actions: alpha a_new + (1 - alpha) a_prev (the previous applied
+  action), a_new itself at an episode's first step (`first`) or with alpha 1."""
+  return jnp.where(first, a_new, alpha * a_new + (1.0 - alpha) * a_prev)
+
+
 def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False, prepare=None, after=None,
-                hold=None):
+                hold=None, alpha=None):
   """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
   zero residual (the MPC alone) or -2 for the env's scripted law alone) -> per-step records (B, n_steps) and
   per-episode draws. act(params, obs) -> action. With `terms`, the records also hold every reward term
@@ -92,7 +98,9 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
   extra records), after every env step (e.g. the next push of a schedule).
 
   hold(params of one policy) -> bool scalar, optional: where true, that policy's action is taken at a footstep's first
-  RL step and held for the rest of it (`held_action`), a high-frequency policy acting once per footstep."""
+  RL step and held for the rest of it (`held_action`), a high-frequency policy acting once per footstep.
+  alpha(params of one policy) -> scalar in (0, 1], optional: that policy's actions low-pass filtered
+  (`filtered_action`; 1: unfiltered)."""
   lay = env.obs_layout
   i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
@@ -118,6 +126,8 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
       stance = st.info["ctrl"].stance
       if hold is not None:
         a = held_action(a, a_held, stance, stance_prev, hold(mine))
+      if alpha is not None:
+        a = filtered_action(a, a_held, alpha(mine), stance_prev == 0.0)
       nxt = env.step(st, a)
       extra = {}
       if after is not None:

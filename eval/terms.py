@@ -5,7 +5,8 @@
 The policy, the policy acting on one residual component alone (the others held at zero), and the zero residual
 (the MPC alone) run the same held-out episodes (eval.compare's episodes of --split, one command held per episode);
 with --held also the policy whose action is taken at each footstep's first RL step and held through the step (a
-high-frequency policy acting once per footstep: what its variation within the step costs or earns).
+high-frequency policy acting once per footstep: what its variation within the step costs or earns), and with
+--filter ALPHA the policy whose actions pass a first-order low-pass filter (alpha new + (1 - alpha) previous).
 Per command it reports every reward term's episode sum for the zero residual and its difference for each variant
 (mean over episodes), the return difference, survival, and the residual the policy applies (mean and RMS of each
 component, in action units, over the steps before a fall). Writes terms.json and terms.md in --out.
@@ -39,10 +40,14 @@ def parse_args(argv=None):
   p.add_argument("--split", choices=tuple(heldout.SPLITS), default="select", help="held-out episodes (default select)")
   p.add_argument("--episode-length", type=int, default=0, help="RL steps (0: the env's)")
   p.add_argument("--held", action="store_true", help="also the policy with its action held through each footstep")
+  p.add_argument("--filter", type=float, default=None, metavar="ALPHA",
+                 help="also the policy with its actions low-pass filtered, alpha in (0, 1)")
   p.add_argument("--out", required=True)
   args = p.parse_args(glue_negative_lists(argv))
   if args.episodes < 1 or args.episode_length < 0:
     _err("--episodes must be >= 1 and --episode-length >= 0")
+  if args.filter is not None and not 0.0 < args.filter < 1.0:
+    _err(f"--filter is a share of the new action in (0, 1), got {args.filter:g}")
   try:
     args.values = compare.parse_commands(args.commands)
   except ValueError as e:
@@ -53,17 +58,20 @@ def parse_args(argv=None):
 HELD = "held per step"
 
 
-def variants(components, held: bool = False) -> dict:
-  """name -> (action mask, held through the footstep): the policy as trained, each of its components alone, and
-  with `held` the policy with its action held from each footstep's first RL step."""
+def variants(components, held: bool = False, alpha: float | None = None) -> dict:
+  """name -> (action mask, held through the footstep, filter alpha): the policy as trained, each of its components
+  alone, with `held` the policy with its action held from each footstep's first RL step, and with `alpha` the policy
+  with its actions low-pass filtered."""
   full = np.array([c in components for c in COMPONENTS], np.float32)
-  out = {"policy": (full, False)}
+  out = {"policy": (full, False, 1.0)}
   if full.sum() > 1:
     for i, c in enumerate(COMPONENTS):
       if full[i]:
-        out[f"{c} only"] = (np.eye(3, dtype=np.float32)[i], False)
+        out[f"{c} only"] = (np.eye(3, dtype=np.float32)[i], False, 1.0)
   if held:
-    out[HELD] = (full, True)
+    out[HELD] = (full, True, 1.0)
+  if alpha is not None:
+    out[f"filtered {alpha:g}"] = (full, False, float(alpha))
   return out
 
 
@@ -132,12 +140,13 @@ def run(args) -> dict:
   comps = env.cfg.action_components
   if args.held and env.cfg.mode != "high":
     _err("--held holds a high-frequency policy's action through the footstep; a low-frequency one acts once anyway")
-  var = variants(comps, args.held)
+  var = variants(comps, args.held, args.filter)
   names = list(var)
   net = p0.jax_params()
   params = dict(net=jax.tree_util.tree_map(lambda x: jnp.stack([x] * len(names)), net),
                 mask=jnp.asarray(np.stack([var[n][0] for n in names])),
-                hold=jnp.asarray([var[n][1] for n in names]))
+                hold=jnp.asarray([var[n][1] for n in names]),
+                alpha=jnp.asarray([var[n][2] for n in names], jnp.float32))
   act = lambda p, obs: pol.jax_apply(p["net"], obs) * p["mask"]  # noqa: E731
   n, values = args.episodes, args.values
   comp = heldout.COMPONENT.get(env.task.name, 0)
@@ -147,7 +156,8 @@ def run(args) -> dict:
   runs = len(names) + 1
   which = np.repeat(np.r_[np.arange(len(names)), -1], len(cmds)).astype(np.int32)
   runner = heldout.make_runner(env, env.episode_length, False, act, terms=True,
-                               hold=(lambda p: p["hold"]) if args.held else None)
+                               hold=(lambda p: p["hold"]) if args.held else None,
+                               alpha=(lambda p: p["alpha"]) if args.filter is not None else None)
   rec, _ = runner(params, jnp.tile(keys, (runs, 1)), jnp.asarray(np.tile(cmds, (runs, 1))), jnp.asarray(which))
   rec = jax.device_get(rec)
   res = summarize(rec, np.tile(cmds[:, comp], runs), values, names)

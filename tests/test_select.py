@@ -181,8 +181,9 @@ def test_terms_summary_splits_the_return_by_term_and_by_run():
   assert row["a"]["residual_mean"] == pytest.approx([0.0, 0.0, 1.0])
   assert list(terms.variants(("x", "y", "yaw"))) == ["policy", "x only", "y only", "yaw only"]
   assert list(terms.variants(("x",))) == ["policy"]
-  held = terms.variants(("x", "y"), held=True)
-  assert list(held) == ["policy", "x only", "y only", terms.HELD] and held[terms.HELD][1] and not held["policy"][1]
+  held = terms.variants(("x", "y"), held=True, alpha=0.5)
+  assert list(held) == ["policy", "x only", "y only", terms.HELD, "filtered 0.5"]
+  assert held[terms.HELD][1] and not held["policy"][1] and held["filtered 0.5"][2] == 0.5 and held["policy"][2] == 1.0
   np.testing.assert_array_equal(held[terms.HELD][0], [1.0, 1.0, 0.0])
 
 
@@ -203,6 +204,12 @@ def test_held_action_changes_once_per_footstep():
 
   np.testing.assert_array_equal(applied(True), [0.0, 0.0, 0.0, 3.0, 3.0])
   np.testing.assert_array_equal(applied(False), [0.0, 1.0, 2.0, 3.0, 4.0])
+  # the low-pass filter: from 5 towards a new action of 1, the gap shrinking by 1 - alpha each step
+  a, prev = [], jnp.zeros(3)
+  for k, x in enumerate([5.0, 1.0, 1.0, 1.0]):
+    prev = heldout.filtered_action(jnp.full(3, x), prev, 0.25, jnp.asarray(k == 0))
+    a.append(float(prev[0]))
+  np.testing.assert_allclose(a, [5.0, 4.0, 3.25, 2.6875])
 
 
 def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing():
