@@ -36,7 +36,7 @@ class EpisodeDraws:
                 gap=jnp.array(gap, f32), push=f32(1.0 if t.push else 0.0), push_gap=jnp.array(t.push_gap, f32),
                 slope=f32(math.radians(t.slope_deg)), p_right=f32(p_right),
                 init=jnp.array([t.init_base_vel, t.init_yaw_rate, t.init_upper_q], f32),
-                law=jnp.asarray(self.law), mask=jnp.asarray(self.action_mask),
+                law=jnp.asarray(self.law), mask=jnp.asarray(self.action_mask), alpha=f32(self.cfg.action_filter),
                 rew=rewards.weights(reward or self.rew))
 
   def model(self, pitch, mx=None):
@@ -147,4 +147,5 @@ class EpisodeDraws:
     delayed = t_on > 0.0
     cmd = jnp.where(delayed, 0.0, self._draw_cmd(k_cmd, spec))
     cmd_t = jnp.where(delayed, t_on, self._draw_gap(k_gap, spec))
-    return dict(ctrl=s, cmd=cmd, cmd_t=cmd_t, pitch=pitch, lx_end=jnp.float32(0.0), **push), d
+    return dict(ctrl=s, cmd=cmd, cmd_t=cmd_t, pitch=pitch, lx_end=jnp.float32(0.0), a_filt=jnp.zeros(3, jnp.float32),
+                **push), d

@@ -106,6 +106,9 @@ class EnvConfig:
   # The components of the residual the policy acts on (the others are held at zero, the law's x kept): all three
   # as in the paper, or e.g. ("x",) for the forward task, where a lateral or heading residual has nothing to do.
   action_components: tuple = COMPONENTS
+  # High frequency: the policy's action (within its bound) through a first-order low-pass filter before it acts,
+  # a <- alpha a + (1 - alpha) a_prev, restarted at zero each episode; 1: no filter (the paper's).
+  action_filter: float = 1.0
 
 
 def _tree_where(c, a, b):
@@ -255,6 +258,13 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     constants."""
     return controller.clip_residual(self._own(action, mask) + self.law_action(obs, law))
 
+  @staticmethod
+  def filtered(action, prev, alpha):
+    """EnvConfig.action_filter on a policy's action: alpha a + (1 - alpha) prev with the action within its bound
+    (`prev`: the last filtered one, zero at an episode's start); the bounded action itself at alpha 1."""
+    a = controller.clip_residual(action)
+    return jnp.where(alpha >= 1.0, a, alpha * a + (1.0 - alpha) * prev)
+
   def penalized_residual(self, action, residual, mask=None, w=None):
     """What the residual penalties see (action units): the policy's clipped, masked action plus the share
     RewardConfig.res_on_law of the rest of `residual` (env.residual's: the law's part, after the clip);
@@ -314,6 +324,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
 
     s, cmd = info["ctrl"], info["cmd"]
     mx = self.model(info["pitch"])
+    action = self.filtered(action, info["a_filt"], spec["alpha"])
     a = self.residual(action, state.obs, spec["law"], spec["mask"])
     n_bad0 = s.n_mpc_bad
     if self.high:
@@ -360,7 +371,8 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     obs = jnp.where(finite, self.observation(meas_obs), 0.0)
     info.update(ctrl=s2, cmd=cmd_new, cmd_t=cmd_t, rng=rng, k=info["k"] + 1,
                 a_prev=jnp.where(finite, meas["act"], info["a_prev"]),
-                lx_end=jnp.where(switched & finite, meas["alpha"][3], info["lx_end"]))
+                lx_end=jnp.where(switched & finite, meas["alpha"][3], info["lx_end"]),
+                a_filt=jnp.where(jnp.isfinite(action), action, 0.0))
     metrics = {f"reward/{k}": v for k, v in terms.items()}
     metrics.update(switch=switched.astype(jnp.float32), wbc_fallback=n_fb.astype(jnp.float32),
                    mpc_fallback=(s2.n_mpc_bad - n_bad0).astype(jnp.float32))
@@ -396,6 +408,8 @@ def dynamics_overrides(env_config: dict) -> dict:
       out[k] = env[k]
   if tuple(env.get("action_components", COMPONENTS)) != COMPONENTS:
     out["action_components"] = tuple(env["action_components"])
+  if env.get("action_filter", 1.0) != 1.0:
+    out["action_filter"] = float(env["action_filter"])
   return out
 
 
@@ -417,6 +431,10 @@ def configs(task: str = "forward", mode: str = "high", **overrides) -> tuple:
   over = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
   pick = lambda names: {k: v for k, v in over.items() if k in names}  # noqa: E731
   cfg = config.apply(EnvConfig(task=task, mode=mode), pick(env_f))
+  if not 0.0 < cfg.action_filter <= 1.0:
+    raise ValueError(f"action_filter is the new action's share in (0, 1] (1: no filter), got {cfg.action_filter:g}")
+  if cfg.action_filter != 1.0 and mode != "high":
+    raise ValueError("action_filter acts between high-frequency steps; a low-frequency policy acts once per footstep")
   t = tasks.check_task(config.apply(t, pick(task_f)))
   rew = config.apply(tasks.reward_config(t, mode), pick(rew_f))
   return cfg, t, rew, ctrl_cfg

@@ -516,6 +516,34 @@ def test_prev_action_is_the_swing_target(hf_walk):
 
 
 @pytest.mark.slow
+def test_action_filter_moves_the_footstep_by_its_share(hf_walk):
+  """EnvConfig.action_filter (the state's spec 'alpha', data of the one compiled step): from one state in single
+  support, the footstep target moves by alpha times what the unfiltered action moves it; the filter's memory
+  (info 'a_filt', the last filtered action) enters with 1 - alpha; alpha 1 ignores it."""
+  step = _HF["step"]
+  a = jnp.tile(jnp.array([[0.6, -0.4, 0.0]], jnp.float32), (2, 1))
+
+  def target(st, action, alpha, prev):
+    spec = dict(st.info["spec"], alpha=jnp.full(2, alpha, jnp.float32))
+    nxt = step(st.replace(info=dict(st.info, spec=spec, a_filt=jnp.asarray(prev, jnp.float32))), action)
+    return np.asarray(nxt.info["ctrl"].target)[0, :2], np.asarray(nxt.info["a_filt"])[0]
+
+  for one in reversed(hf_walk[1][1:]):  # the latest state where the action moves the footstep
+    st = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), one)
+    t0, _ = target(st, jnp.zeros((2, 3)), 1.0, jnp.zeros((2, 3)))
+    t1, f1 = target(st, a, 1.0, 5.0 * a)  # alpha 1: the memory is ignored
+    if np.abs(t1 - t0).max() > 1e-3:
+      break
+  assert np.abs(t1 - t0).max() > 1e-3
+  np.testing.assert_allclose(f1, np.asarray(a[0]), atol=0)
+  th, fh = target(st, a, 0.5, jnp.zeros((2, 3)))
+  np.testing.assert_allclose(th - t0, 0.5 * (t1 - t0), atol=2e-6)
+  np.testing.assert_allclose(fh, 0.5 * np.asarray(a[0]), atol=1e-7)
+  tm, _ = target(st, a, 0.5, a)  # the memory at the same action: the filter passes it unchanged
+  np.testing.assert_allclose(tm, t1, atol=2e-6)
+
+
+@pytest.mark.slow
 def test_measurements_are_in_the_mpc_frame(hf_walk):
   """Turning the MPC frame by delta turns every horizontal vector of the measurements (CoM, angular momentum,
   torso angular velocity, the previous footstep) by -delta and shifts the torso and swing-foot yaw by -delta;

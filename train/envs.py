@@ -23,6 +23,8 @@ def env_overrides(run) -> dict:
     over["action_components"] = tuple(run.components)
   if run.cmd_tilt:
     over["cmd_tilt"] = float(run.cmd_tilt)
+  if run.action_filter != 1.0:
+    over["action_filter"] = float(run.action_filter)
   if run.no_mpc:
     over["prior"] = "none"
   return over

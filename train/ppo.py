@@ -145,6 +145,9 @@ def parse_args(argv=None):
   p.add_argument("--cmd-tilt", type=float, default=0.0, metavar="K",
                  help="training commands drawn with density (or level probability) exp(K |x|), x in [-1, 1] the "
                       "command's place in the task's range (0: evenly, the task's own draw; evaluations keep theirs)")
+  p.add_argument("--action-filter", type=float, default=1.0, metavar="ALPHA",
+                 help="high frequency: the action low-pass filtered before it acts, alpha new + (1 - alpha) previous "
+                      "(recorded; evaluations apply it too; default 1: none)")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
   rf.add_checkpoint_args(p)
@@ -254,6 +257,9 @@ def resolve(args) -> RunConfig:
     check_devices(n_dev, envs, _err, bs, nmb)
   if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
     _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
+  if not 0.0 < args.action_filter <= 1.0 or (args.action_filter != 1.0 and args.mode != "high"):
+    _err(f"--action-filter is the new action's share in (0, 1] and acts at high frequency, got {args.action_filter:g}"
+         f" (--mode {args.mode})")
   from mjx_draco import config  # pylint: disable=import-outside-toplevel
 
   law, comps = action_space(task, args.residual_law, args.components, _err, recipe=args.recipe)
@@ -282,7 +288,8 @@ def resolve(args) -> RunConfig:
                    epoch_updates=args.epoch_updates, ckpt_every=args.ckpt_every, ckpt_seconds=args.ckpt_seconds,
                    ckpt_envs=args.ckpt_envs, ppo=ppo, demo=demo, resume=False, devices=n_dev,
                    stagger=bool(args.stagger), ctrl=ctrl, reward=reward, residual_law=law, components=comps,
-                   cmd_tilt=float(args.cmd_tilt), solver_iterations=args.mjx_iterations,
+                   cmd_tilt=float(args.cmd_tilt), action_filter=float(args.action_filter),
+                   solver_iterations=args.mjx_iterations,
                    solver_ls_iterations=args.mjx_ls_iterations, recipe=recipe,
                    snapshot_every=int(max(1, steps // args.snapshots)) if args.snapshots else 0,
                    select=bool(args.select if args.select is not None else not cpu))
@@ -342,6 +349,8 @@ class PPO(runner.Algorithm):
       prior += f" (acting on {','.join(run.components)} only)"
     if run.cmd_tilt:
       prior += f", commands tilted to the fast end (exp({run.cmd_tilt:g} |x|))"
+    if run.action_filter != 1.0:
+      prior += f", actions low-pass filtered (alpha {run.action_filter:g})"
     task = ",".join(run.tasks or (run.task,))
     return (f"task {task} mode {run.mode}{prior}: {seeds}{c.num_envs} envs{probes}{on_devices}, "
             f"{lrn.steps_per_update} samples/update (batch {c.batch_size} x {c.num_minibatches} minibatches x "
