@@ -153,7 +153,8 @@ def headlines(exp: str, res: dict) -> list[dict]:
         what = "topple force, incremental" if protocol == "incremental" else "force survived, fresh start"
         rows.append(dict(metric=f"{t} push ({res['types'][t]:g} s): {what}, weakest direction [N]",
                          paper_baseline="Fig. 5", paper_rl="Fig. 5: larger in every direction", get=get))
-        rows.append(dict(metric=f"{t} push, {protocol}: MPC+RL over the MPC alone, smallest over directions",
+        rows.append(dict(metric=f"{t} push, {protocol}: MPC+RL over the MPC alone, smallest over the directions "
+                                "the grid resolves",
                          paper_baseline="–", paper_rl="> 1 (Fig. 5)", get=ratio))
     return rows
   return [dict(metric=f"steepest slope survived, {w} [deg]", paper_baseline="fails at 11.5", paper_rl="walks 11.5",

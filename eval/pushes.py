@@ -198,13 +198,21 @@ def run(args) -> dict:
 
 
 def ratios(res: dict) -> dict:
-  """Per protocol, policy, type and direction: its force over the MPC alone's (None where either is missing)."""
+  """Per protocol, policy, type and direction: its force over the MPC alone's (None where either is missing, or
+  where the MPC alone outlasts the whole grid, every episode censored or every level survived: its force is then
+  only a lower bound, and the grid does not resolve that direction)."""
   out = {}
   for protocol, r in res["results"].items():
     key = "topple" if protocol == "incremental" else "survived"
     val = lambda c: c[key]["mean"] if protocol == "incremental" else c[key]  # noqa: E731
     z = r["runs"][protocols.ZERO]
-    out[protocol] = {n: {t: {d: (None if val(c) is None or not val(z[t][d]) else val(c) / val(z[t][d]))
+
+    def beyond(t, d):
+      if protocol == "incremental":
+        return z[t][d].get("censored", 0.0) >= 1.0
+      top = res.get("grid", {}).get(t)
+      return bool(top) and z[t][d][key] is not None and z[t][d][key] >= top[-1]
+    out[protocol] = {n: {t: {d: (None if val(c) is None or not val(z[t][d]) or beyond(t, d) else val(c) / val(z[t][d]))
                              for d, c in cells.items()} for t, cells in r["runs"][n].items()}
                      for n in res["names"]}
   return out

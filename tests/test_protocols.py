@@ -103,6 +103,14 @@ def test_ratios_against_the_mpc_alone():
                            seed0={"long": {"0": {"survived": 40}}}))))
   r = pushes.ratios(res)
   assert r["incremental"]["seed0"]["long"]["0"] == pytest.approx(2.5) and r["fresh"]["seed0"]["long"]["0"] is None
+  # the MPC alone beyond the grid (every incremental episode censored; every fresh level survived): not resolved
+  res["grid"] = {"long": [10.0, 20.0, 30.0]}
+  res["results"]["incremental"]["runs"]["zero_residual"]["long"]["0"]["censored"] = 1.0
+  res["results"]["fresh"]["runs"]["zero_residual"]["long"]["0"]["survived"] = 30.0
+  r = pushes.ratios(res)
+  assert r["incremental"]["seed0"]["long"]["0"] is None and r["fresh"]["seed0"]["long"]["0"] is None
+  res["results"]["fresh"]["runs"]["zero_residual"]["long"]["0"]["survived"] = 20.0
+  assert pushes.ratios(res)["fresh"]["seed0"]["long"]["0"] == pytest.approx(2.0)
 
 
 def test_steepest_slope_of_a_known_sweep():
