@@ -403,8 +403,8 @@ def test_controller_overrides_round_trip_through_json():
 
 @pytest.mark.slow
 def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
-  """train.ppo --ctrl / --mjx-iterations: recorded in the run, applied to the training env, exported in the
-  policy's env config, and rebuilt from it by eval.compare's and eval.rollout --policy's paths."""
+  """train.ppo --ctrl / --mjx-iterations / --action-filter: recorded in the run, applied to the training env, exported
+  in the policy's env config, and rebuilt from it by eval.compare's and eval.rollout --policy's paths."""
   import jax
   import jax.numpy as jnp
   from brax.training.acme import running_statistics
@@ -414,9 +414,10 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   from train import envs, ppo
 
   argv = ["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "r"), "--ctrl", "wbc_cfg.rho_segments=1",
-          "--mjx-iterations", "1", "--mjx-ls-iterations", "3", "--components", "x,yaw", "--recipe", "tuned"]
+          "--mjx-iterations", "1", "--mjx-ls-iterations", "3", "--components", "x,yaw", "--recipe", "tuned",
+          "--action-filter", "0.5"]
   run = ppo.resolve(ppo.parse_args(argv))
-  assert run.components == ("x", "yaw")
+  assert run.components == ("x", "yaw") and run.action_filter == 0.5
   recipe = {"t_extra_speed": [0.08, 0.4], "mpc_cfg": {"u_x_max": 0.3}}  # the tuned recipe's, before --ctrl's
   assert run.ctrl == {**recipe, "wbc_cfg": {"rho_segments": 1}}
   assert (run.solver_iterations, run.solver_ls_iterations) == (1, 3)
@@ -433,6 +434,7 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   again = env_mod.make("forward", **env_mod.dynamics_overrides(p.env_config))  # eval.compare's env
   assert again.ctrl.cfg == env.ctrl.cfg and (again.m.opt.iterations, again.m.opt.ls_iterations) == (1, 3)
   assert again.cfg.action_components == ("x", "yaw") and list(again.action_mask) == [1.0, 0.0, 1.0]
+  assert env.cfg.action_filter == again.cfg.action_filter == 0.5 and float(again.spec()["alpha"]) == 0.5
   other = pol.export_npz(tmp_path / "q.npz", (norm, actor, None),
                          dict(info, env=dict(info["env"], action_components=["x", "y", "yaw"])))
   with pytest.raises(SystemExit, match="other dynamics than"):  # not two seeds of one recipe: refused
@@ -448,7 +450,9 @@ def test_train_ctrl_and_solver_reach_env_policy_and_rollout(tmp_path):
   assert env_mod.dynamics_overrides(plain.config_dict()) == {"ctrl_cfg": plain.ctrl.cfg}  # defaults: no solver keys
 
   for bad, msg in ((["--ctrl", "wbc_cfg.nope=1"], "--ctrl expects NAME=VALUE"),
-                   (["--mjx-iterations", "-1"], "must be >= 0")):
+                   (["--mjx-iterations", "-1"], "must be >= 0"),
+                   (["--action-filter", "0"], "--action-filter is the new action's share in"),
+                   (["--mode", "low", "--action-filter", "0.5"], r"acts at high frequency, got 0.5 \(--mode low\)")):
     with pytest.raises(SystemExit, match=msg):
       ppo.resolve(ppo.parse_args(["--envs", "2", "--timesteps", "64", "--out", str(tmp_path / "b")] + bad))
 
