@@ -36,7 +36,7 @@ SUFFIX = {"high": "hf", "low": "lf"}
 REDUCED = {  # a CPU-sized set: few episodes and cases (the turning episodes keep the protocol's 15 s)
     "lateral": ["--episodes", "2", "--seconds", "4", "--commands", "0.2,0.4,0.6,-0.2,-0.4,-0.6"],
     "turning": ["--episodes", "1", "--sweep", "1.27,1.9,2.5"],
-    "pushes": ["--episodes", "1", "--types", "short,long", "--directions", "0,90,180,270", "--levels", "6"],
+    "pushes": ["--episodes", "1", "--types", "short,long", "--directions", "0,90,180,270", "--levels", "8"],
     "slopes": ["--episodes", "1", "--angles", "0,10,15,20", "--seconds", "6"],
 }
 
