@@ -79,12 +79,6 @@ def held_action(a_new, a_held, stance, stance_prev, on):
   return jnp.where(on & ~fresh, a_held, a_new)
 
 
-def filtered_action(a_new, a_prev, alpha, first):
-  """A first-order low-pass filter of a policy's actions: alpha a_new + (1 - alpha) a_prev (the previous applied
-  action), a_new itself at an episode's first step (`first`) or with alpha 1."""
-  return jnp.where(first, a_new, alpha * a_new + (1.0 - alpha) * a_prev)
-
-
 def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = False, prepare=None, after=None,
                 hold=None, alpha=None):
   """jitted (stacked policy params (P, ...), keys (B,), cmds (B, 3), which (B,): policy index, -1 for the
@@ -99,8 +93,9 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
 
   hold(params of one policy) -> bool scalar, optional: where true, that policy's action is taken at a footstep's first
   RL step and held for the rest of it (`held_action`), a high-frequency policy acting once per footstep.
-  alpha(params of one policy) -> scalar in (0, 1], optional: that policy's actions low-pass filtered
-  (`filtered_action`; 1: unfiltered)."""
+  alpha(params of one policy) -> scalar in (0, 1], optional: that policy's episodes run with the env's action filter
+  at that share (EnvConfig.action_filter, the spec's 'alpha'; 1: unfiltered), as `train.ppo --action-filter` would
+  deploy it; the recorded `action` is then the filtered one that acted."""
   lay = env.obs_layout
   i_lx, i_ly = lay.index("L_x"), lay.index("L_y")
   idx = env.idx
@@ -119,6 +114,8 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
     st = _hold(env, st, cmd, t_on)
     st = env.with_law(st, which != -1)  # the zero residual is the MPC alone: a policy's scripted law is off too
     mine = jax.tree_util.tree_map(lambda x: x[jnp.maximum(which, 0)], params)
+    if alpha is not None:
+      st = st.replace(info=dict(st.info, spec=dict(st.info["spec"], alpha=jnp.float32(alpha(mine)))))
 
     def body(carry, _):
       st, alive, a_held, stance_prev = carry
@@ -126,8 +123,6 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
       stance = st.info["ctrl"].stance
       if hold is not None:
         a = held_action(a, a_held, stance, stance_prev, hold(mine))
-      if alpha is not None:
-        a = filtered_action(a, a_held, alpha(mine), stance_prev == 0.0)
       nxt = env.step(st, a)
       extra = {}
       if after is not None:
@@ -139,7 +134,7 @@ def make_runner(env, n_steps, pushes: bool, act=pol.jax_apply, terms: bool = Fal
                  t=d.time)
       if terms:
         rec.update({k: jnp.where(alive, v, 0.0) for k, v in nxt.metrics.items() if k.startswith("reward/")})
-        rec["action"] = a
+        rec["action"] = a if alpha is None else nxt.info["a_filt"]
       rec.update(extra)
       return (nxt, alive_new, a, stance), rec
 

@@ -6,7 +6,8 @@ The policy, the policy acting on one residual component alone (the others held a
 (the MPC alone) run the same held-out episodes (eval.compare's episodes of --split, one command held per episode);
 with --held also the policy whose action is taken at each footstep's first RL step and held through the step (a
 high-frequency policy acting once per footstep: what its variation within the step costs or earns), and with
---filter ALPHA the policy whose actions pass a first-order low-pass filter (alpha new + (1 - alpha) previous).
+--filter ALPHA the policy deployed with the env's action filter at that share (train.ppo --action-filter: alpha new
++ (1 - alpha) previous, the action within its bound).
 Per command it reports every reward term's episode sum for the zero residual and its difference for each variant
 (mean over episodes), the return difference, survival, and the residual the policy applies (mean and RMS of each
 component, in action units, over the steps before a fall). Writes terms.json and terms.md in --out.

@@ -204,12 +204,16 @@ def test_held_action_changes_once_per_footstep():
 
   np.testing.assert_array_equal(applied(True), [0.0, 0.0, 0.0, 3.0, 3.0])
   np.testing.assert_array_equal(applied(False), [0.0, 1.0, 2.0, 3.0, 4.0])
-  # the low-pass filter: from 5 towards a new action of 1, the gap shrinking by 1 - alpha each step
-  a, prev = [], jnp.zeros(3)
-  for k, x in enumerate([5.0, 1.0, 1.0, 1.0]):
-    prev = heldout.filtered_action(jnp.full(3, x), prev, 0.25, jnp.asarray(k == 0))
+  # the env's low-pass filter (eval.terms --filter runs it): from 5 towards a new action of 1, the gap shrinking by
+  # 1 - alpha each step; an action past the bound enters as the bound; alpha 1 ignores the memory
+  from mjx_draco.env import DracoEnv
+
+  a, prev = [], jnp.full(3, 5.0)
+  for x in [1.0, 1.0, 7.0]:
+    prev = DracoEnv.filtered(jnp.full(3, x), prev, jnp.float32(0.25))
     a.append(float(prev[0]))
-  np.testing.assert_allclose(a, [5.0, 4.0, 3.25, 2.6875])
+  np.testing.assert_allclose(a, [4.0, 3.25, 2.6875])
+  np.testing.assert_array_equal(DracoEnv.filtered(jnp.full(3, 0.5), jnp.full(3, 5.0), jnp.float32(1.0)), 0.5)
 
 
 def test_efficiency_curve_averages_seeds_at_shared_points_and_finds_the_crossing():
