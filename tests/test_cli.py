@@ -140,6 +140,7 @@ def test_bench_rejects_bad_arguments(tmp_path):
                     (["--repeats", "0"], "--repeats must be >= 1"), (["--warmup", "0"], "--warmup must be >= 1"),
                     (["--stages", "physics,nope"], r"--stages: unknown stage\(s\) \['nope'\]"),
                     (["--variants", "default,turbo"], "--variants: unknown token 'turbo'"),
+                    (["--variants", "seg1+wbc_cfg.nope=2"], "--variants expects NAME=VALUE .*'wbc_cfg.nope=2'"),
                     (["--mjx-iterations", "0"], "--mjx-iterations must be >= 1"),
                     (["--ppo-devices", "0"], "--ppo-devices: device counts must be between 1"),
                     (["--accuracy", str(tmp_path / "missing.npz")], "--accuracy: no such file"),
@@ -149,6 +150,23 @@ def test_bench_rejects_bad_arguments(tmp_path):
                     (["--profile", str(tmp_path / "file")], "cannot write --profile .*: it is a file")):
     with pytest.raises(SystemExit, match=msg):
       bench.parse_args(argv)
+
+
+def test_bench_variants_are_controller_overrides():
+  """A --variants token is a ControllerConfig override in --ctrl's syntax: the short tokens build the same controller
+  config as their dotted NAME=VALUE forms through controller.parse_overrides, later tokens win, and a dotted
+  override reaches any field."""
+  from eval.bench import variants
+  from mjx_draco import controller
+
+  short = variants.controller_config("seg1+it8+dot+plan0+it12")
+  dotted = controller.config_with(controller.parse_overrides(
+      ["wbc_cfg.rho_segments=1", "wbc_cfg.matvec=dot", "plan_midstep=false", "wbc_cfg.iters=12"]))
+  assert short == dotted and short != controller.ControllerConfig()
+  assert (short.wbc_cfg.rho_segments, short.wbc_cfg.iters, short.wbc_cfg.matvec, short.plan_midstep) == (1, 12, "dot",
+                                                                                                         False)
+  assert variants.controller_config("mpc_cfg.u_x_max=0.3").mpc_cfg.u_x_max == 0.3
+  assert variants.controller_config("default") == controller.ControllerConfig()
 
 
 def test_budget_rejects_bad_arguments_and_projects_a_run(tmp_path):

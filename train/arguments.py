@@ -147,3 +147,33 @@ def check_task_population(names: list, recipe: str, law_arg, comp_arg, ctrl_item
           f"a population over tasks shares one (train them in separate runs)")
   if no_mpc and len(names) > 1:
     err("--no-mpc trains one task per run")
+
+
+def check_ppo_numbers(args, steps: int, envs: int, std: float, schedule, err):
+  """train.ppo's numeric flags (the resolved --timesteps, --envs, --init-noise-std and --noise-schedule with the
+  parsed rest): each out of its range is a one-line error naming the flag."""
+  if steps <= 0:
+    err(f"--timesteps must be > 0, got {steps}")
+  if envs < 1:
+    err(f"--envs must be >= 1, got {envs}")
+  if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 0 or args.epoch_updates < 0:
+    err("--unroll-length and --updates-per-batch must be >= 1, --ckpt-every and --epoch-updates >= 0")
+  if not args.ckpt_seconds > 0:
+    err(f"--ckpt-seconds must be > 0, got {args.ckpt_seconds:g}")
+  if args.episode_length < 0:
+    err(f"--episode-length must be >= 0, got {args.episode_length}")
+  if not std > 0:
+    err(f"--init-noise-std must be > 0, got {std}")
+  if args.snapshots < 0:
+    err(f"--snapshots must be >= 0, got {args.snapshots}")
+  if not 0.0 <= args.lr_end <= 1.0:
+    err(f"--lr-end is a share of --learning-rate in [0, 1], got {args.lr_end}")
+  try:
+    tconfig.noise_schedule(schedule)
+  except ValueError as e:
+    err(str(e))
+  if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
+    err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
+  if not 0.0 < args.action_filter <= 1.0 or (args.action_filter != 1.0 and args.mode != "high"):
+    err(f"--action-filter is the new action's share in (0, 1] and acts at high frequency, got {args.action_filter:g}"
+        f" (--mode {args.mode})")

@@ -47,6 +47,7 @@ from train.arguments import (
   adapt_batch,
   check_devices,
   check_fresh,
+  check_ppo_numbers,
   check_task,
   check_task_population,
   check_time_limit,
@@ -217,26 +218,7 @@ def resolve(args) -> RunConfig:
   steps = args.timesteps if args.timesteps is not None else (CPU_DEMO["timesteps"] if cpu else gpu_steps)
   std = args.init_noise_std if args.init_noise_std is not None else recipe.init_noise_std
   schedule = args.noise_schedule if args.noise_schedule is not None else recipe.noise_schedule
-  if steps <= 0:
-    _err(f"--timesteps must be > 0, got {steps}")
-  if envs < 1:
-    _err(f"--envs must be >= 1, got {envs}")
-  if args.unroll_length < 1 or args.updates_per_batch < 1 or args.ckpt_every < 0 or args.epoch_updates < 0:
-    _err("--unroll-length and --updates-per-batch must be >= 1, --ckpt-every and --epoch-updates >= 0")
-  if not args.ckpt_seconds > 0:
-    _err(f"--ckpt-seconds must be > 0, got {args.ckpt_seconds:g}")
-  if args.episode_length < 0:
-    _err(f"--episode-length must be >= 0, got {args.episode_length}")
-  if not std > 0:
-    _err(f"--init-noise-std must be > 0, got {std}")
-  if args.snapshots < 0:
-    _err(f"--snapshots must be >= 0, got {args.snapshots}")
-  if not 0.0 <= args.lr_end <= 1.0:
-    _err(f"--lr-end is a share of --learning-rate in [0, 1], got {args.lr_end}")
-  try:
-    tconfig.noise_schedule(schedule)
-  except ValueError as e:
-    _err(str(e))
+  check_ppo_numbers(args, steps, envs, std, schedule, _err)
   if (args.batch_size is None) != (args.num_minibatches is None):
     _err("give both --batch-size and --num-minibatches, or neither (then they adapt to --envs)")
   seeds = parse_seeds(args.seeds, _err) if args.seeds is not None else [args.seed]
@@ -255,11 +237,6 @@ def resolve(args) -> RunConfig:
     if msg:
       _err(msg)
     check_devices(n_dev, envs, _err, bs, nmb)
-  if args.mjx_iterations < 0 or args.mjx_ls_iterations < 0:
-    _err("--mjx-iterations and --mjx-ls-iterations must be >= 0 (0: the model's)")
-  if not 0.0 < args.action_filter <= 1.0 or (args.action_filter != 1.0 and args.mode != "high"):
-    _err(f"--action-filter is the new action's share in (0, 1] and acts at high frequency, got {args.action_filter:g}"
-         f" (--mode {args.mode})")
   from mjx_draco import config  # pylint: disable=import-outside-toplevel
 
   law, comps = action_space(task, args.residual_law, args.components, _err, recipe=args.recipe)

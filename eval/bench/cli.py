@@ -27,8 +27,9 @@ the ratio to physics at the same batch, and sanity counters: WBC fallbacks (s.n_
 non-finite MPC results during the timed calls, envs still standing (CoM z > 0.45 m) and mean
 footsteps taken. A batch that runs out of memory is reported as "oom" and the run goes on.
 
-WBC variants (--variants default,default+seg1,...): + joined tokens default, segN (rho_segments), itN (iters),
-dot / pallas (the ADMM loop's matvec), plan0 (the MPC once per control step); see eval/bench/variants.py.
+Controller variants (--variants default,default+seg1,...): + joined ControllerConfig overrides in train.ppo --ctrl's
+NAME=VALUE syntax, with short tokens segN (wbc_cfg.rho_segments), itN (wbc_cfg.iters), dot / pallas (the ADMM
+loop's matvec), plan0 (the MPC once per control step); see eval/bench/variants.py.
 
 JSON (--out): meta (device_kind, backend, jax/mujoco versions, date, cpu count, host load, args, cache),
 results[stage][batch] (status, compile_s, warmup_s, times_s, median_s, ticks_per_s,
@@ -129,7 +130,8 @@ def parse_args(argv=None):
                  help="disable the persistent compilation cache (true compile times on a repeat run)")
   p.add_argument("--variants", default="default",
                  help="comma-separated WBC variants for the wbc/full/env_high/env_low/ppo stages, e.g. "
-                      "default,default+seg1,default+seg1+plan0 (tokens: default segN itN dot pallas plan0)")
+                      "default,default+seg1,default+seg1+plan0 (tokens: default segN itN dot pallas plan0, or a "
+                      "ControllerConfig NAME=VALUE as in --ctrl)")
   p.add_argument("--profile", default=None,
                  help="directory: after timing, trace one call of every wbc/full stage with jax.profiler and "
                       "write the per-scope breakdown (wbc_build, wbc_solve, mpc, fsm_swing, physics, other)")

@@ -1,12 +1,14 @@
 """The variant language of eval.bench --variants ("default+seg1+plan0"), and Setup: the model and controller of one.
 
-A variant is `+`-joined tokens, each an override of the defaults (later tokens win):
+A variant is `+`-joined tokens, each a ControllerConfig override (later tokens win), in the one override syntax of
+train.ppo --ctrl and a run's config (mjx_draco.config.parse: dotted NAME=VALUE); the short tokens name common ones:
   default   no override
-  segN      WbcConfig.rho_segments = N (seg1: one adaptive-rho segment a tick, the opt-in fast setting)
-  itN       WbcConfig.iters = N (ADMM iterations a tick)
-  dot       WbcConfig.matvec = "dot": the ADMM loop as matrix-vector products (the default off a GPU)
-  pallas    WbcConfig.matvec = "pallas": the ADMM loop as one Pallas kernel (the default on a GPU)
-  plan0     not a WBC setting: ControllerConfig.plan_midstep = False, the MPC once per control step
+  segN      wbc_cfg.rho_segments=N (seg1: one adaptive-rho segment a tick, the opt-in fast setting)
+  itN       wbc_cfg.iters=N (ADMM iterations a tick)
+  dot       wbc_cfg.matvec=dot: the ADMM loop as matrix-vector products (the default off a GPU)
+  pallas    wbc_cfg.matvec=pallas: the ADMM loop as one Pallas kernel (the default on a GPU)
+  plan0     plan_midstep=false: the MPC once per control step
+  NAME=VALUE  any other ControllerConfig field, e.g. mpc_cfg.u_x_max=0.3 (no '+' or ',' in VALUE)
 docs/PERF.md ("Removed variants") lists the tokens of solver paths that lost and were deleted.
 """
 
@@ -16,39 +18,45 @@ import jax.numpy as jnp
 
 from mjx_draco import controller, robot
 
-TOKENS = "default, segN, itN, dot, pallas, plan0"
-CONTROLLER_FIELDS = ("plan_midstep",)  # what a token sets on ControllerConfig; every other field is WbcConfig's
+TOKENS = "default, segN, itN, dot, pallas, plan0, NAME=VALUE"
+
+
+def _override(tok: str) -> str | None:
+  """One token -> its dotted NAME=VALUE override ('' for default; None: not a token)."""
+  if tok == "default":
+    return ""
+  if "=" in tok:
+    return tok
+  if tok in ("pallas", "dot"):
+    return f"wbc_cfg.matvec={tok}"
+  if tok == "plan0":
+    return "plan_midstep=false"
+  if tok[:3] == "seg" and tok[3:].isdigit():
+    return f"wbc_cfg.rho_segments={int(tok[3:])}"
+  if tok[:2] == "it" and tok[2:].isdigit():
+    return f"wbc_cfg.iters={int(tok[2:])}"
+  return None
 
 
 def parse_variant(text: str) -> dict:
-  """'default+seg1+plan0' -> {'rho_segments': 1, 'plan_midstep': False}: overrides of WbcConfig and (plan0)
-  ControllerConfig fields. An unknown token is a SystemExit with a one-line message."""
-  out = {}
-  for tok in text.split("+"):
-    tok = tok.strip()
-    if tok == "default":
-      continue
-    if tok in ("pallas", "dot"):
-      out["matvec"] = tok
-    elif tok == "plan0":
-      out["plan_midstep"] = False
-    elif tok[:3] == "seg" and tok[3:].isdigit():
-      out["rho_segments"] = int(tok[3:])
-    elif tok[:2] == "it" and tok[2:].isdigit():
-      out["iters"] = int(tok[2:])
-    else:
+  """'default+seg1+plan0' -> {'wbc_cfg': {'rho_segments': 1}, 'plan_midstep': False}: nested ControllerConfig
+  overrides (a run config's `ctrl` format, controller.parse_overrides). An unknown token or a bad override is a
+  SystemExit with a one-line message."""
+  items = []
+  for tok in (t.strip() for t in text.split("+")):
+    item = _override(tok)
+    if item is None:
       raise SystemExit(f"--variants: unknown token {tok!r} in {text!r} ({TOKENS})")
-  return out
+    items += [item] if item else []
+  try:
+    return controller.parse_overrides(items, "--variants")
+  except ValueError as e:
+    raise SystemExit(f"{e} (in the variant {text!r})") from None
 
 
 def controller_config(variant: str) -> controller.ControllerConfig:
-  """The ControllerConfig of a variant (through controller.config_with): plan0 on the controller, the rest on its
-  wbc_cfg."""
-  over = parse_variant(variant)
-  nested = {k: over.pop(k) for k in CONTROLLER_FIELDS if k in over}
-  if over:
-    nested["wbc_cfg"] = over
-  return controller.config_with(nested)
+  """The ControllerConfig of a variant (controller.config_with of its overrides)."""
+  return controller.config_with(parse_variant(variant))
 
 
 class Setup:
