@@ -1,0 +1,289 @@
+"""MJX physics backends for this robot: MJX's JAX implementation (impl="jax", the default everywhere) and MuJoCo Warp
+through MJX (impl="warp": `pip install warp-lang`, MJX carries its own copy of mujoco_warp), the same model and tick,
+each against C MuJoCo, and each one's speed at --envs.
+
+  python -m eval.bench.backends --out out/backends.json                      # GPU: jax and warp, 4096 envs
+  python -m eval.bench.backends --envs 8 --repeats 1 --check-ticks 60        # CPU: the same, tiny (slow compile)
+
+The law is eval.bench's physics stage: the joint PD that holds the nominal crouch (robot.pd_gains), one torque per
+tick. Faithfulness (`check`): --check-envs initial states (the nominal crouch with its joints and base height
+perturbed, so the feet land, the contacts make and break and the knee's joint equality is pulled apart and
+restored) run --check-ticks ticks through C MuJoCo (float64) and through MJX; recorded against C MuJoCo's
+trajectory from the same states:
+  qpos error         base position [m] and actuated joint angles [rad], max over envs, at a few ticks and overall;
+  equality residual  the joint equalities' violation q1 - poly(q2) [rad] along each trajectory (the knee's
+                     rolling-contact coupling), max over envs and ticks, and over the second half of the ticks
+                     (settled: the initial violation pulled out), C MuJoCo's own beside each;
+  contacts           C MuJoCo's collision run on each backend's states: the contact count's agreement with C's
+                     trajectory (share of ticks and envs equal) and the deepest penetration [m], C's own beside it.
+Speed (`speed`): the physics stage's jitted vmap over --envs of a scan of --ticks ticks, timed by
+eval.bench.timing (median of --repeats calls): ticks/s and RL steps/s (5 ticks a step).
+The JSON: meta (card, date, versions), per impl: check, speed, status ("ok", "unavailable: why", "error").
+"""
+
+import argparse
+import datetime
+import json
+import pathlib
+import sys
+import traceback
+
+import mjx_draco.compat  # noqa: F401  (first: shims, flags, compilation cache)
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from eval.bench import timing
+from mjx_draco import robot
+
+IMPLS = ("jax", "warp")
+REPORT_TICKS = (10, 50, 100, 200, 400)
+PLAN_EVERY = 5  # control ticks per RL step (ControllerConfig.plan_every)
+# MuJoCo Warp's fixed buffers: contacts per env (C MuJoCo finds 8 in the double-support crouch, about 6 on average in
+# the check; at Warp's default of 6 per env it overflows and drops contacts, so envs of one state diverge) and
+# constraint rows per env (4 per pyramidal contact, the knee equalities, joint limits)
+WARP_CONTACTS_PER_ENV = 24
+WARP_NJMAX = 160
+
+
+def _err(msg):
+  raise SystemExit(f"eval.bench.backends: error: {msg}")
+
+
+def available(impl: str) -> str:
+  """'' where the backend can run here, else why not (one line)."""
+  if impl == "jax":
+    return ""
+  try:
+    import warp  # noqa: F401  pylint: disable=import-outside-toplevel,unused-import
+  except ImportError as e:
+    return f"unavailable: warp-lang is not installed ({e})"
+  return ""
+
+
+class Robot:
+  """The model, its PD law (numpy and jax) and the perturbed initial states, built once."""
+
+  def __init__(self, seed: int = 0):
+    self.m = robot.load_model()
+    self.idx = robot.make_index(self.m)
+    self.q0 = robot.nominal_qpos(self.m)
+    self.kp, self.kd = (np.asarray(g, np.float64) for g in robot.pd_gains(self.idx))
+    self.rng = np.random.default_rng(seed)
+    self.eqs = [(int(self.m.eq_obj1id[i]), int(self.m.eq_obj2id[i]), np.array(self.m.eq_data[i, :5]))
+                for i in range(self.m.neq) if self.m.eq_type[i] == mujoco.mjtEq.mjEQ_JOINT]
+
+  def tau_np(self, qpos, qvel):
+    i = self.idx
+    tau = self.kp * (self.q0[i.act_qadr] - qpos[i.act_qadr]) - self.kd * qvel[i.act_dof]
+    return np.clip(tau, i.ctrl_lo, i.ctrl_hi)
+
+  def states(self, k: int):
+    """k perturbed (qpos, qvel): joints +-0.05 rad (the knee's coupled pair independently, so the equality starts
+    violated), the base lifted 0 to 3 cm, small velocities."""
+    m = self.m
+    qpos = np.repeat(self.q0[None], k, 0)
+    qvel = np.zeros((k, m.nv))
+    qpos[:, 7:] += self.rng.uniform(-0.05, 0.05, (k, m.nq - 7))
+    qpos[:, 2] += self.rng.uniform(0.0, 0.03, k)
+    qvel[:, 6:] = self.rng.uniform(-0.2, 0.2, (k, m.nv - 6))
+    return qpos, qvel
+
+  def eq_residual(self, qpos):
+    """The joint equalities' violation [rad] (..., n_eq): MuJoCo's y - y0 - poly(x - x0), joint 1 y, joint 2 x, their
+    references (qpos0)."""
+    m, out = self.m, []
+    for j1, j2, c in self.eqs:
+      a1, a2 = m.jnt_qposadr[j1], m.jnt_qposadr[j2]
+      x = qpos[..., a2] - m.qpos0[a2]
+      out.append(qpos[..., a1] - m.qpos0[a1] - (c[0] + c[1] * x + c[2] * x ** 2 + c[3] * x ** 3 + c[4] * x ** 4))
+    return np.stack(out, -1) if out else np.zeros(qpos.shape[:-1] + (0,))
+
+
+def c_rollout(r: Robot, qpos, qvel, ticks: int) -> np.ndarray:
+  """C MuJoCo (float64) from each state: qpos after every tick (k, ticks, nq)."""
+  m, d = r.m, mujoco.MjData(r.m)
+  out = np.zeros((len(qpos), ticks, m.nq))
+  for e in range(len(qpos)):
+    mujoco.mj_resetData(m, d)
+    d.qpos[:], d.qvel[:] = qpos[e], qvel[e]
+    for t in range(ticks):
+      d.ctrl[:] = r.tau_np(d.qpos, d.qvel)
+      mujoco.mj_step(m, d)
+      out[e, t] = d.qpos
+  return out
+
+
+def _batch(r: Robot, impl: str, qpos, qvel):
+  """The MJX model and the batched data of these states (vmap of make_data, so every impl's per-env layout is
+  right; Warp's contact buffer is one for the batch, WARP_CONTACTS_PER_ENV per env), forward-evaluated."""
+  mx = mjx.put_model(r.m, impl=impl)
+  sizes = dict(naconmax=WARP_CONTACTS_PER_ENV * len(qpos), njmax=WARP_NJMAX) if impl == "warp" else {}
+
+  def one(q, v):
+    d = mjx.make_data(r.m, impl=impl, **sizes)
+    return mjx.forward(mx, d.replace(qpos=q, qvel=v))
+
+  f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+  return mx, jax.jit(jax.vmap(one))(f32(qpos), f32(qvel))
+
+
+def _law(r: Robot):
+  i = r.idx
+  kp, kd, q_des = (jnp.asarray(x, jnp.float32) for x in (r.kp, r.kd, r.q0))
+  return lambda d: jnp.clip(kp * (q_des[i.act_qadr] - d.qpos[i.act_qadr]) - kd * d.qvel[i.act_dof], i.ctrl_lo,
+                            i.ctrl_hi)
+
+
+def mjx_rollout(r: Robot, impl: str, qpos, qvel, ticks: int) -> np.ndarray:
+  """MJX (impl) from each state, vmapped: qpos after every tick (k, ticks, nq)."""
+  mx, d = _batch(r, impl, qpos, qvel)
+  law = _law(r)
+
+  def one(d):
+    def body(d, _):
+      d = mjx.step(mx, d.replace(ctrl=law(d)))
+      return d, d.qpos
+    return jax.lax.scan(body, d, None, length=ticks)[1]
+
+  return np.asarray(jax.jit(jax.vmap(one))(d), np.float64)
+
+
+def contacts(r: Robot, qpos: np.ndarray):
+  """C MuJoCo's collision on states (..., nq): (contact count, deepest penetration [m], >= 0) per state."""
+  m, d = r.m, mujoco.MjData(r.m)
+  flat = qpos.reshape(-1, m.nq)
+  n, depth = np.zeros(len(flat), int), np.zeros(len(flat))
+  for j, q in enumerate(flat):
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_collision(m, d)
+    n[j] = d.ncon
+    depth[j] = max(0.0, -min((d.contact[c].dist for c in range(d.ncon)), default=0.0))
+  return n.reshape(qpos.shape[:-1]), depth.reshape(qpos.shape[:-1])
+
+
+def _eq_max(r: Robot, qpos) -> float:
+  return float(np.abs(r.eq_residual(qpos)).max(initial=0.0))
+
+
+def compare(r: Robot, ref: np.ndarray, got: np.ndarray, ref_contacts=None) -> dict:
+  """Errors of a trajectory `got` against C MuJoCo's `ref` (k, ticks, nq) from the same states (the module's
+  docstring: qpos error, equality residual, contacts)."""
+  i = r.idx
+  base = np.abs(got[..., :3] - ref[..., :3]).max(-1).max(0)  # per tick, max over envs
+  joints = np.abs(got[..., i.act_qadr] - ref[..., i.act_qadr]).max(-1).max(0)
+  at = {str(t): dict(base_m=float(base[t - 1]), joints_rad=float(joints[t - 1]))
+        for t in REPORT_TICKS if t <= ref.shape[1]}
+  n_ref, depth_ref = ref_contacts if ref_contacts is not None else contacts(r, ref)
+  n_got, depth_got = contacts(r, got)
+  return dict(
+      qpos=dict(at=at, base_max_m=float(base.max()), joints_max_rad=float(joints.max())),
+      equality=dict(max_rad=_eq_max(r, got), c_max_rad=_eq_max(r, ref),
+                    settled_max_rad=_eq_max(r, got[:, ref.shape[1] // 2:]),
+                    c_settled_max_rad=_eq_max(r, ref[:, ref.shape[1] // 2:])),
+      contacts=dict(count_agree=float(np.mean(n_got == n_ref)), mean_count=float(n_got.mean()),
+                    c_mean_count=float(n_ref.mean()), depth_max_m=float(depth_got.max()),
+                    c_depth_max_m=float(depth_ref.max())),
+      finite=bool(np.isfinite(got).all()))
+
+
+def speed(r: Robot, impl: str, n: int, ticks: int, repeats: int) -> dict:
+  """The physics stage on impl: ticks/s and RL steps/s of a jitted vmap over n envs of `ticks` ticks."""
+  qpos, qvel = np.repeat(r.q0[None], n, 0), np.zeros((n, r.m.nv))
+  mx, d = _batch(r, impl, qpos, qvel)
+  law = _law(r)
+
+  def one(d):
+    return jax.lax.scan(lambda d, _: (mjx.step(mx, d.replace(ctrl=law(d))), None), d, None, length=ticks)[0]
+
+  t = timing.time_calls(jax.jit(jax.vmap(one)), d, repeats=repeats, warmup=1, progress=True)
+  med = t.median_s
+  z = np.asarray(t.carry.qpos[:, 2])
+  return dict(status="ok", envs=n, ticks=ticks, compile_s=round(t.compile_s, 3), times_s=[round(x, 6) for x in
+              t.times_s], median_s=round(med, 6), ticks_per_s=n * ticks / med, rl_steps_per_s=n * ticks / med /
+              PLAN_EVERY, standing=int((z > 0.45).sum()), finite=bool(np.isfinite(z).all()),
+              loadavg_1min=timing.loadavg())
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--impls", default=",".join(IMPLS), help="comma-separated MJX implementations (default jax,warp)")
+  p.add_argument("--envs", type=int, default=None, help="envs of the speed measurement (default 4096; 8 on a CPU)")
+  p.add_argument("--ticks", type=int, default=50, help="ticks per timed call (default 50)")
+  p.add_argument("--repeats", type=int, default=5, help="timed calls (default 5)")
+  p.add_argument("--check-envs", type=int, default=8, help="perturbed initial states of the check (default 8)")
+  p.add_argument("--check-ticks", type=int, default=400, help="ticks of the check (default 400: 0.7 s)")
+  p.add_argument("--no-speed", action="store_true", help="only the check against C MuJoCo")
+  p.add_argument("--out", default=None, help="JSON file to write")
+  args = p.parse_args(argv)
+  args.impl_list = [s.strip() for s in args.impls.split(",") if s.strip()]
+  bad = [s for s in args.impl_list if s not in IMPLS]
+  if bad or not args.impl_list:
+    _err(f"--impls: unknown {bad} (choose from {', '.join(IMPLS)})")
+  for name in ("ticks", "repeats", "check_envs", "check_ticks"):
+    if getattr(args, name) < 1:
+      _err(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+  if args.envs is not None and args.envs < 1:
+    _err(f"--envs must be >= 1, got {args.envs}")
+  if args.out:
+    from mjx_draco.config import make_out  # pylint: disable=import-outside-toplevel
+
+    make_out(pathlib.Path(args.out).parent, _err)
+  return args
+
+
+def main(argv=None) -> int:
+  args = parse_args(argv)
+  n = args.envs if args.envs is not None else (8 if jax.default_backend() == "cpu" else 4096)
+  dev = jax.devices()[0]
+  now = datetime.datetime.now(datetime.timezone.utc)
+  res = dict(meta=dict(device_kind=dev.device_kind, backend=jax.default_backend(), jax_version=jax.__version__,
+                       mujoco_version=mujoco.__version__, date=now.strftime("%Y-%m-%d"),
+                       time_utc=now.strftime("%Y-%m-%dT%H:%M:%SZ"), args={k: v for k, v in vars(args).items()
+                                                                         if k != "impl_list"}), impls={})
+  r = Robot()
+  qpos, qvel = r.states(args.check_envs)
+  print(f"backends on {dev.device_kind} ({jax.default_backend()}): C MuJoCo reference, {args.check_envs} states x "
+        f"{args.check_ticks} ticks", flush=True)
+  ref = c_rollout(r, qpos, qvel, args.check_ticks)
+  ref_contacts = contacts(r, ref)
+
+  def write():
+    if args.out:
+      pathlib.Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
+
+  for impl in args.impl_list:
+    why = available(impl)
+    if why:
+      res["impls"][impl] = dict(status=why)
+      print(f"  {impl}: {why}", flush=True)
+      write()
+      continue
+    rec = res["impls"][impl] = dict(status="ok")
+    try:
+      print(f"  {impl}: check ...", end="", flush=True)
+      rec["check"] = compare(r, ref, mjx_rollout(r, impl, qpos, qvel, args.check_ticks), ref_contacts)
+      c = rec["check"]
+      print(f" base {c['qpos']['base_max_m']:.2e} m, joints {c['qpos']['joints_max_rad']:.2e} rad, equality "
+            f"{c['equality']['max_rad']:.2e} (C {c['equality']['c_max_rad']:.2e}) rad, contacts agree "
+            f"{c['contacts']['count_agree']:.2f}", flush=True)
+      write()
+      if not args.no_speed:
+        print(f"  {impl}: speed at {n} envs ...", end="", flush=True)
+        rec["speed"] = speed(r, impl, n, args.ticks, args.repeats)
+        print(f" {rec['speed']['rl_steps_per_s'] / 1e3:.1f} k RL steps/s", flush=True)
+    except Exception as e:  # noqa: BLE001  (one backend failing must not lose the other's record)
+      rec.update(status="error", message=str(e)[:500], traceback=traceback.format_exc()[-2000:])
+      print(f" error: {str(e)[:200]}", flush=True)
+    write()
+  if args.out:
+    print(f"wrote {args.out}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,94 @@
+"""eval.bench.backends: its metrics against C MuJoCo's own numbers and against synthetic trajectories whose answer is
+known (fast: C MuJoCo and NumPy only, no MJX compile)."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from eval.bench import backends, backends_report
+
+
+@pytest.fixture(scope="module")
+def rob():
+  return backends.Robot(seed=3)
+
+
+def test_equality_residual_is_mujocos_constraint_violation(rob):
+  """The knee equalities' residual equals C MuJoCo's efc_pos of its equality rows on perturbed states (MuJoCo's own
+  evaluation of the same constraint), and is zero at the nominal crouch."""
+  m, d = rob.m, mujoco.MjData(rob.m)
+  assert len(rob.eqs) == 2  # the two knees' rolling-contact couplings
+  np.testing.assert_allclose(rob.eq_residual(rob.q0), 0.0, atol=1e-12)
+  qpos, _ = rob.states(5)
+  for q in qpos:
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    eq_rows = d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+    np.testing.assert_allclose(rob.eq_residual(q), d.efc_pos[:d.nefc][eq_rows], atol=1e-12)
+    assert np.abs(rob.eq_residual(q)).max() > 1e-3  # the states do pull the coupling apart
+
+
+def test_pd_law_in_numpy_matches_the_jax_law(rob):
+  """The C reference's torques (numpy) are robot.joint_pd's (what MJX steps) on the same perturbed states."""
+  import jax.numpy as jnp
+
+  from mjx_draco import robot
+
+  qpos, qvel = rob.states(3)
+
+  class D:  # robot.joint_pd reads qpos and qvel only
+    def __init__(self, q, v):
+      self.qpos, self.qvel = jnp.asarray(q), jnp.asarray(v)
+
+  for q, v in zip(qpos, qvel):
+    want = np.asarray(robot.joint_pd(rob.idx, D(q, v), jnp.asarray(rob.q0), jnp.asarray(rob.kp), jnp.asarray(rob.kd)))
+    np.testing.assert_allclose(rob.tau_np(q, v), want, rtol=1e-5, atol=1e-3)
+  assert np.abs(rob.tau_np(qpos[0], qvel[0])).max() > 1.0  # the law acts
+
+
+def test_compare_reports_known_errors(rob):
+  """compare() on trajectories with a known difference: the same trajectory gives zero errors and full contact
+  agreement; one lowered 2 cm from tick 30 gives 20 mm base error from there, the same joint error as before, and
+  deeper penetration than C's own by about 2 cm."""
+  qpos, qvel = rob.states(2)
+  ref = backends.c_rollout(rob, qpos, qvel, 60)
+  same = backends.compare(rob, ref, ref.copy())
+  assert same["qpos"]["base_max_m"] == 0.0 and same["qpos"]["joints_max_rad"] == 0.0
+  assert same["contacts"]["count_agree"] == 1.0 and same["finite"]
+  assert same["contacts"]["c_mean_count"] > 0  # the feet touch the floor within 60 ticks
+  low = ref.copy()
+  low[:, 29:, 2] -= 0.02
+  c = backends.compare(rob, ref, low)
+  assert c["qpos"]["at"]["10"]["base_m"] == 0.0
+  assert c["qpos"]["at"]["50"]["base_m"] == pytest.approx(0.02, abs=1e-9)
+  assert c["qpos"]["joints_max_rad"] == 0.0
+  assert c["contacts"]["depth_max_m"] == pytest.approx(c["contacts"]["c_depth_max_m"] + 0.02, abs=2e-3)
+  assert c["contacts"]["count_agree"] < 1.0
+  j = ref.copy()
+  j[:, :, rob.idx.act_qadr[4]] += 0.01
+  assert backends.compare(rob, ref, j)["qpos"]["joints_max_rad"] == pytest.approx(0.01, abs=1e-9)
+
+
+def test_report_shows_what_ran_and_why_not():
+  """backends_report: a measured implementation's numbers and an unavailable one's reason, nothing made up."""
+  check = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3),
+               equality=dict(max_rad=0.06, c_max_rad=0.06, settled_max_rad=1e-3, c_settled_max_rad=9e-4),
+               contacts=dict(count_agree=0.97, mean_count=5.5, c_mean_count=5.4, depth_max_m=0.01,
+                             c_depth_max_m=0.011), finite=True)
+  data = dict(meta=dict(device_kind="cpu", backend="cpu", jax_version="0", mujoco_version="0",
+                        args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)),
+              impls=dict(jax=dict(status="ok", check=check, speed=dict(envs=8, rl_steps_per_s=1850.0)),
+                         warp=dict(status="unavailable: warp-lang is not installed")))
+  head = backends_report.headline(data)
+  assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97" in head
+  assert "warp: unavailable: warp-lang is not installed" in head
+  md = backends_report.markdown(data)
+  assert "| base position error at tick 10 [mm] | 0.1 | unavailable: warp-lang is not installed |" in md
+  assert "| knee equality violation, settled max [rad] | 0.001 | unavailable" in md and "| 0.0009 |" in md
+
+
+def test_backends_rejects_bad_arguments():
+  for argv, msg in ((["--impls", "jax,cuda"], r"--impls: unknown \['cuda'\]"), (["--ticks", "0"], "--ticks must be"),
+                    (["--check-envs", "0"], "--check-envs must be"), (["--envs", "0"], "--envs must be >= 1")):
+    with pytest.raises(SystemExit, match=msg):
+      backends.parse_args(argv)
