@@ -63,9 +63,21 @@ def set_solver(m: mujoco.MjModel, iterations: int | None = None, ls_iterations: 
   return m
 
 
-def put_model(m: mujoco.MjModel) -> mjx.Model:
-  """Put the model on the default device for MJX (JAX implementation)."""
-  return mjx.put_model(m, impl="jax")
+# MuJoCo Warp's fixed buffers (impl="warp"): contacts per env (C MuJoCo finds 8 in the double-support crouch; at
+# Warp's default of 6 it overflows on this robot and drops contacts) and constraint rows per env (4 per pyramidal
+# contact, the knee equalities, joint limits)
+WARP_CONTACTS_PER_ENV = 24
+WARP_NJMAX = 160
+
+
+def put_model(m: mujoco.MjModel, impl: str = "jax") -> mjx.Model:
+  """Put the model on the default device for MJX: its JAX implementation (the default, and the one gradients need)
+  or MuJoCo Warp ("warp": needs warp-lang; eval.bench measures it)."""
+  return mjx.put_model(m, impl=impl)
+
+
+def _sizes(impl: str, n_envs: int) -> dict:
+  return dict(naconmax=WARP_CONTACTS_PER_ENV * n_envs, njmax=WARP_NJMAX) if impl == "warp" else {}
 
 
 def _id(m, obj, name):
@@ -104,6 +116,7 @@ class Index:
   reduced_T: np.ndarray  # (nv, nv-2): qvel = T @ nu_reduced (rolling knee eliminated)
   reduced_keep: np.ndarray  # (nv-2,) full dof index represented by each reduced coordinate
   act_reduced: np.ndarray  # (nu,) reduced-coordinate index driven by each motor
+  mass_adr: np.ndarray  # (nv, nv) the address of M[i, j] in the sparse (CSR, lower) inertia matrix, -1: zero
 
 
 def make_index(m: mujoco.MjModel) -> Index:
@@ -142,7 +155,27 @@ def make_index(m: mujoco.MjModel) -> Index:
       contact_sensor_adr=np.array(sensor_adr),
       reduced_T=T, reduced_keep=keep,
       act_reduced=np.array([int(np.where(keep == a)[0][0]) for a in act_dof]),
+      mass_adr=_mass_adr(m),
   )
+
+
+def _mass_adr(m: mujoco.MjModel) -> np.ndarray:
+  """Where each entry of the dense inertia matrix sits in MuJoCo's sparse one (M_rowadr / M_rownnz / M_colind: the
+  lower triangle by rows; the upper mirrors it), -1 where it is structurally zero."""
+  adr = -np.ones((m.nv, m.nv), int)
+  for i in range(m.nv):
+    for a in range(m.M_rowadr[i], m.M_rowadr[i] + m.M_rownnz[i]):
+      adr[i, m.M_colind[a]] = adr[m.M_colind[a], i] = a
+  return adr
+
+
+def full_m(idx: Index, mx: mjx.Model, d: mjx.Data) -> jnp.ndarray:
+  """The dense (nv, nv) inertia matrix of either MJX implementation: mjx.full_m for JAX; MuJoCo Warp's sparse M
+  (d._impl.M, which mjx.full_m returns as it is) gathered through idx.mass_adr."""
+  if mx.impl != mjx.Impl.WARP:
+    return mjx.full_m(mx, d)
+  sparse = d._impl.M.reshape(-1)  # pylint: disable=protected-access
+  return jnp.where(idx.mass_adr >= 0, sparse[np.maximum(idx.mass_adr, 0)], 0.0)
 
 
 def nominal_qpos(m: mujoco.MjModel, bend: float = NOMINAL_BEND, xy=(0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
@@ -309,7 +342,12 @@ def physics_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
   The same operations as `mjx.step` in the same order (bit-for-bit the same trajectory), but the
   returned data's kinematics (xpos, cdof, qM, qfrc_bias, contacts) belong to its own qpos/qvel, not to
   the state before the step. Start from data made by `make_data` (a full `mjx.forward`).
+
+  MuJoCo Warp (m.impl "warp") exposes no stages to split at: there it is `mjx.step` and then `mjx.forward` of the
+  new state (the same new qpos/qvel and fresh kinematics, at the cost of a second constraint solve a tick).
   """
+  if m.impl == mjx.Impl.WARP:
+    return mjx.forward(m, mjx.step(m, d))
   with jax.named_scope("physics"):
     d = fwd.fwd_actuation(m, d)
     d = fwd.fwd_acceleration(m, d)
@@ -327,11 +365,29 @@ def physics_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return mjx_sensor.sensor_vel(m, d)
 
 
+def _impl(mx: mjx.Model) -> str:
+  return "warp" if mx.impl == mjx.Impl.WARP else "jax"
+
+
 def make_data(m: mujoco.MjModel, mx: mjx.Model, qpos: np.ndarray) -> mjx.Data:
-  """MJX data at `qpos` with zero velocity, forward-evaluated."""
-  dx = mjx.make_data(m, impl="jax")
+  """MJX data at `qpos` with zero velocity, forward-evaluated (in mx's implementation)."""
+  dx = mjx.make_data(m, impl=_impl(mx), **_sizes(_impl(mx), 1))
   dx = dx.replace(qpos=jnp.asarray(qpos, dtype=dx.qpos.dtype))
   return jax.jit(mjx.forward)(mx, dx)
+
+
+def make_batch(m: mujoco.MjModel, mx: mjx.Model, qpos, qvel=None) -> mjx.Data:
+  """Batched MJX data of the states qpos (n, nq) (and qvel (n, nv), default zero), forward-evaluated: a vmap of
+  make_data, so every implementation's per-env layout is right (MuJoCo Warp's contact buffer is one for the
+  batch, WARP_CONTACTS_PER_ENV per env)."""
+  qpos = jnp.asarray(qpos, jnp.float32)
+  qvel = jnp.zeros((qpos.shape[0], m.nv), jnp.float32) if qvel is None else jnp.asarray(qvel, jnp.float32)
+  sizes = _sizes(_impl(mx), qpos.shape[0])
+
+  def one(q, v):
+    return mjx.forward(mx, mjx.make_data(m, impl=_impl(mx), **sizes).replace(qpos=q, qvel=v))
+
+  return jax.jit(jax.vmap(one))(qpos, qvel)
 
 
 # Joint PD gains (kp, kd) that hold the nominal crouch without any model knowledge. The damping is

@@ -227,7 +227,7 @@ class Wbc:
   def build_qp(self, mx: mjx.Model, d: mjx.Data, refs: WbcRefs, q_leg_nominal: jnp.ndarray | None = None) -> "WbcQP":
     """The QP of one tick (scaled variables, unit-norm rows) from the current state."""
     cfg, idx, T = self.cfg, self.idx, self.T
-    M = mjx.full_m(mx, d)
+    M = robot.full_m(idx, mx, d)
     h = d.qfrc_bias - d.qfrc_passive
     Mr = T.T @ M @ T
     hr = T.T @ h

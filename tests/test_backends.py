@@ -77,18 +77,22 @@ def test_report_shows_what_ran_and_why_not():
                              c_depth_max_m=0.011), finite=True)
   data = dict(meta=dict(device_kind="cpu", backend="cpu", jax_version="0", mujoco_version="0",
                         args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)),
-              impls=dict(jax=dict(status="ok", check=check, speed=dict(envs=8, rl_steps_per_s=1850.0)),
+              impls=dict(jax=dict(status="ok", check=check,
+                                         speed=dict(physics=dict(batch=8, rl_steps_per_s=1850.0, standing=8))),
                          warp=dict(status="unavailable: warp-lang is not installed")))
   head = backends_report.headline(data)
-  assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97" in head
+  assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97, physics 1.9 k RL steps/s at 8 envs" in head
   assert "warp: unavailable: warp-lang is not installed" in head
   md = backends_report.markdown(data)
   assert "| base position error at tick 10 [mm] | 0.1 | unavailable: warp-lang is not installed |" in md
   assert "| knee equality violation, settled max [rad] | 0.001 | unavailable" in md and "| 0.0009 |" in md
+  assert "| `physics` stage, RL steps/s | 1.9 k (8 envs, 8 standing) | not measured | |" in md
 
 
 def test_backends_rejects_bad_arguments():
   for argv, msg in ((["--impls", "jax,cuda"], r"--impls: unknown \['cuda'\]"), (["--ticks", "0"], "--ticks must be"),
-                    (["--check-envs", "0"], "--check-envs must be"), (["--envs", "0"], "--envs must be >= 1")):
+                    (["--check-envs", "0"], "--check-envs must be"), (["--envs", "0"], "--envs must be >= 1"),
+                    (["--stages", "physics,wbc"], "--stages: choose from physics, full"),
+                    (["--ticks", "12"], "multiple of 5")):
     with pytest.raises(SystemExit, match=msg):
       backends.parse_args(argv)

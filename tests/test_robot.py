@@ -49,6 +49,19 @@ def test_model_facts(draco):
   np.testing.assert_allclose(qd[idx.knee_jp_dof], qd[idx.knee_jd_dof])
 
 
+def test_mass_adr_rebuilds_the_dense_inertia(draco):
+  """idx.mass_adr (what robot.full_m gathers MuJoCo Warp's sparse M through) turns C MuJoCo's sparse M of a random
+  state into the dense matrix of mj_fullM exactly, and covers every structural nonzero (both triangles)."""
+  m, idx, _ = draco
+  d = _random_state(m, 7)
+  dense = np.where(idx.mass_adr >= 0, d.M[np.maximum(idx.mass_adr, 0)], 0.0)
+  want = np.zeros((m.nv, m.nv))
+  mujoco.mj_fullM(m, d, want)
+  np.testing.assert_array_equal(dense, want)
+  assert (idx.mass_adr >= 0).sum() == 2 * m.nM - m.nv  # the lower triangle mirrored, the diagonal once
+  assert np.count_nonzero(want) > 2 * m.nv  # couplings beyond the diagonal are in it
+
+
 def test_nominal_pose(draco):
   m, idx, _ = draco
   d = mujoco.MjData(m)

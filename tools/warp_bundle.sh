@@ -1,6 +1,6 @@
 #!/bin/bash
 # Pack warp-lang (MuJoCo Warp's runtime, for `python -m eval.bench.backends --impls jax,warp`) for the GPU machine,
-# in pieces that fit its carry: 64 MiB a call, the working tree (about 11 MB) included, so two 27 MB pieces a call.
+# in pieces that fit its carry: 64 MiB a call, the working tree (about 11 MB) included, so two 21 MB pieces a call.
 # The GPU bundle leaves out warp's CPU compiler (warp-clang.so: warp loads it only if present), tests and examples:
 # about 83 MB as tar.xz (the wheel is 150 MB). Run from the project root; the pieces go to ./.warp (ignored by git).
 #   bash tools/warp_bundle.sh [VERSION]          # default 1.20.1, the version checked on CPU against C MuJoCo
@@ -19,5 +19,5 @@ python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 -
 (cd "$tmp" && python3 -m zipfile -e warp_lang-*.whl unpacked)
 rm -rf .warp && mkdir -p .warp
 tar -C "$tmp/unpacked" -cf - --exclude=warp/tests --exclude=warp/examples --exclude=__pycache__ \
-  --exclude=warp/bin/warp-clang.so warp "warp_lang-$ver.dist-info" | xz -T0 -6 | split -b 27M -d - .warp/warp.tar.xz.
+  --exclude=warp/bin/warp-clang.so warp "warp_lang-$ver.dist-info" | xz -T0 -6 | split -b 21M -d - .warp/warp.tar.xz.
 ls -la .warp

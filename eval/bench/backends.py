@@ -16,8 +16,9 @@ trajectory from the same states:
                      (settled: the initial violation pulled out), C MuJoCo's own beside each;
   contacts           C MuJoCo's collision run on each backend's states: the contact count's agreement with C's
                      trajectory (share of ticks and envs equal) and the deepest penetration [m], C's own beside it.
-Speed (`speed`): the physics stage's jitted vmap over --envs of a scan of --ticks ticks, timed by
-eval.bench.timing (median of --repeats calls): ticks/s and RL steps/s (5 ticks a step).
+Speed (`speed`): eval.bench's stages (eval.bench.stages.measure, median of --repeats calls of --ticks ticks at
+--envs) on each implementation: physics (the joint PD and mjx.step) and full (the controller, MPC + WBC, with
+mjx.step, stepping in place: what the RL env adds to the physics), ticks/s and RL steps/s (5 ticks a step).
 The JSON: meta (card, date, versions), per impl: check, speed, status ("ok", "unavailable: why", "error").
 """
 
@@ -36,17 +37,14 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from eval.bench import timing
+from eval.bench import stages
+from eval.bench.variants import Setup
 from mjx_draco import robot
 
 IMPLS = ("jax", "warp")
 REPORT_TICKS = (10, 50, 100, 200, 400)
 PLAN_EVERY = 5  # control ticks per RL step (ControllerConfig.plan_every)
-# MuJoCo Warp's fixed buffers: contacts per env (C MuJoCo finds 8 in the double-support crouch, about 6 on average in
-# the check; at Warp's default of 6 per env it overflows and drops contacts, so envs of one state diverge) and
-# constraint rows per env (4 per pyramidal contact, the knee equalities, joint limits)
-WARP_CONTACTS_PER_ENV = 24
-WARP_NJMAX = 160
+SPEED_STAGES = ("physics", "full")
 
 
 def _err(msg):
@@ -118,17 +116,9 @@ def c_rollout(r: Robot, qpos, qvel, ticks: int) -> np.ndarray:
 
 
 def _batch(r: Robot, impl: str, qpos, qvel):
-  """The MJX model and the batched data of these states (vmap of make_data, so every impl's per-env layout is
-  right; Warp's contact buffer is one for the batch, WARP_CONTACTS_PER_ENV per env), forward-evaluated."""
-  mx = mjx.put_model(r.m, impl=impl)
-  sizes = dict(naconmax=WARP_CONTACTS_PER_ENV * len(qpos), njmax=WARP_NJMAX) if impl == "warp" else {}
-
-  def one(q, v):
-    d = mjx.make_data(r.m, impl=impl, **sizes)
-    return mjx.forward(mx, d.replace(qpos=q, qvel=v))
-
-  f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-  return mx, jax.jit(jax.vmap(one))(f32(qpos), f32(qvel))
+  """The MJX model and the batched data of these states (robot.make_batch)."""
+  mx = robot.put_model(r.m, impl)
+  return mx, robot.make_batch(r.m, mx, qpos, qvel)
 
 
 def _law(r: Robot):
@@ -191,22 +181,11 @@ def compare(r: Robot, ref: np.ndarray, got: np.ndarray, ref_contacts=None) -> di
       finite=bool(np.isfinite(got).all()))
 
 
-def speed(r: Robot, impl: str, n: int, ticks: int, repeats: int) -> dict:
-  """The physics stage on impl: ticks/s and RL steps/s of a jitted vmap over n envs of `ticks` ticks."""
-  qpos, qvel = np.repeat(r.q0[None], n, 0), np.zeros((n, r.m.nv))
-  mx, d = _batch(r, impl, qpos, qvel)
-  law = _law(r)
-
-  def one(d):
-    return jax.lax.scan(lambda d, _: (mjx.step(mx, d.replace(ctrl=law(d))), None), d, None, length=ticks)[0]
-
-  t = timing.time_calls(jax.jit(jax.vmap(one)), d, repeats=repeats, warmup=1, progress=True)
-  med = t.median_s
-  z = np.asarray(t.carry.qpos[:, 2])
-  return dict(status="ok", envs=n, ticks=ticks, compile_s=round(t.compile_s, 3), times_s=[round(x, 6) for x in
-              t.times_s], median_s=round(med, 6), ticks_per_s=n * ticks / med, rl_steps_per_s=n * ticks / med /
-              PLAN_EVERY, standing=int((z > 0.45).sum()), finite=bool(np.isfinite(z).all()),
-              loadavg_1min=timing.loadavg())
+def speed(impl: str, stage: str, n: int, ticks: int, repeats: int) -> dict:
+  """eval.bench's `stage` (physics: the joint PD and mjx.step; full: the controller, MPC + WBC, and mjx.step,
+  stepping in place) on impl at n envs: its record (ticks/s, RL steps/s, standing, finite, ...)."""
+  su = Setup((0.0, 0.0, 0.0), impl=impl)
+  return stages.measure(su, stage, n, ticks, repeats, 1, jax.default_backend() != "cpu")
 
 
 def parse_args(argv=None):
@@ -217,10 +196,17 @@ def parse_args(argv=None):
   p.add_argument("--repeats", type=int, default=5, help="timed calls (default 5)")
   p.add_argument("--check-envs", type=int, default=8, help="perturbed initial states of the check (default 8)")
   p.add_argument("--check-ticks", type=int, default=400, help="ticks of the check (default 400: 0.7 s)")
+  p.add_argument("--stages", default="physics,full",
+                 help="eval.bench stages to time on each implementation (physics, full; default both)")
   p.add_argument("--no-speed", action="store_true", help="only the check against C MuJoCo")
   p.add_argument("--out", default=None, help="JSON file to write")
   args = p.parse_args(argv)
   args.impl_list = [s.strip() for s in args.impls.split(",") if s.strip()]
+  args.stage_list = [s.strip() for s in args.stages.split(",") if s.strip()]
+  if not args.stage_list or any(s not in SPEED_STAGES for s in args.stage_list):
+    _err(f"--stages: choose from {', '.join(SPEED_STAGES)}, got {args.stages!r}")
+  if args.ticks % PLAN_EVERY:
+    _err(f"--ticks must be a multiple of {PLAN_EVERY} (the full stage's control step), got {args.ticks}")
   bad = [s for s in args.impl_list if s not in IMPLS]
   if bad or not args.impl_list:
     _err(f"--impls: unknown {bad} (choose from {', '.join(IMPLS)})")
@@ -244,7 +230,7 @@ def main(argv=None) -> int:
   res = dict(meta=dict(device_kind=dev.device_kind, backend=jax.default_backend(), jax_version=jax.__version__,
                        mujoco_version=mujoco.__version__, date=now.strftime("%Y-%m-%d"),
                        time_utc=now.strftime("%Y-%m-%dT%H:%M:%SZ"), args={k: v for k, v in vars(args).items()
-                                                                         if k != "impl_list"}), impls={})
+                                                                         if not k.endswith("_list")}), impls={})
   r = Robot()
   qpos, qvel = r.states(args.check_envs)
   print(f"backends on {dev.device_kind} ({jax.default_backend()}): C MuJoCo reference, {args.check_envs} states x "
@@ -272,10 +258,11 @@ def main(argv=None) -> int:
             f"{c['equality']['max_rad']:.2e} (C {c['equality']['c_max_rad']:.2e}) rad, contacts agree "
             f"{c['contacts']['count_agree']:.2f}", flush=True)
       write()
-      if not args.no_speed:
-        print(f"  {impl}: speed at {n} envs ...", end="", flush=True)
-        rec["speed"] = speed(r, impl, n, args.ticks, args.repeats)
-        print(f" {rec['speed']['rl_steps_per_s'] / 1e3:.1f} k RL steps/s", flush=True)
+      for stage in [] if args.no_speed else args.stage_list:
+        print(f"  {impl}: {stage} at {n} envs ...", end="", flush=True)
+        rec.setdefault("speed", {})[stage] = s = speed(impl, stage, n, args.ticks, args.repeats)
+        print(f" {s['rl_steps_per_s'] / 1e3:.1f} k RL steps/s, standing {s['standing']}/{n}", flush=True)
+        write()
     except Exception as e:  # noqa: BLE001  (one backend failing must not lose the other's record)
       rec.update(status="error", message=str(e)[:500], traceback=traceback.format_exc()[-2000:])
       print(f" error: {str(e)[:200]}", flush=True)

@@ -16,12 +16,15 @@ def headline(data: dict) -> str:
     if not _ok(rec):
       parts.append(f"{impl}: {rec.get('status', 'not measured')}")
       continue
-    c, s = rec.get("check"), rec.get("speed")
+    c, sp = rec.get("check"), rec.get("speed") or {}
     text = f"{impl}:"
     if c:
       text += (f" base within {c['qpos']['base_max_m'] * 1e3:.2g} mm of C MuJoCo, contacts agree "
                f"{c['contacts']['count_agree']:.2f}")
-    text += f", {fmt_rate(s['rl_steps_per_s'])} RL steps/s at {s['envs']} envs" if s else ", speed not measured"
+    for stage, s in sp.items():
+      text += f", {stage} {fmt_rate(s['rl_steps_per_s'])} RL steps/s at {s['batch']} envs"
+    if not sp:
+      text += ", speed not measured"
     parts.append(text)
   return "; ".join(parts)
 
@@ -59,9 +62,11 @@ def markdown(data: dict) -> str:
       lambda c: f"{c['contacts']['c_mean_count']:.2f}")
   row("deepest penetration [mm]", lambda r: f"{r['check']['contacts']['depth_max_m'] * 1e3:.3g}",
       lambda c: f"{c['contacts']['c_depth_max_m'] * 1e3:.3g}")
-  speeds = []
-  for impl in impls:
-    s = data["impls"][impl].get("speed") if _ok(data["impls"][impl]) else None
-    speeds.append(f"{fmt_rate(s['rl_steps_per_s'])} ({s['envs']} envs)" if s else "not measured")
-  lines.append("| physics RL steps/s | " + " | ".join(speeds) + " | |")
+  for stage in dict.fromkeys(st for i in impls if _ok(data["impls"][i]) for st in data["impls"][i].get("speed", {})):
+    cells = []
+    for impl in impls:
+      s = (data["impls"][impl].get("speed") or {}).get(stage) if _ok(data["impls"][impl]) else None
+      cells.append(f"{fmt_rate(s['rl_steps_per_s'])} ({s['batch']} envs, {s['standing']} standing)" if s
+                   else "not measured")
+    lines.append(f"| `{stage}` stage, RL steps/s | " + " | ".join(cells) + " | |")
   return "\n".join(lines) + "\n"

@@ -62,10 +62,11 @@ def controller_config(variant: str) -> controller.ControllerConfig:
 class Setup:
   """Model, controller and the single-env initial state of one variant, built once."""
 
-  def __init__(self, cmd, variant: str = "default", mjx_iterations=None, mjx_ls_iterations=None):
+  def __init__(self, cmd, variant: str = "default", mjx_iterations=None, mjx_ls_iterations=None, impl: str = "jax"):
     self.m = robot.set_solver(robot.load_model(), mjx_iterations, mjx_ls_iterations)
     self.idx = robot.make_index(self.m)
-    self.mx = robot.put_model(self.m)
+    self.impl = impl  # the MJX implementation of the controller stages (robot.put_model)
+    self.mx = robot.put_model(self.m, impl)
     self.variant = variant
     self.ctrl = controller.Controller(self.m, self.idx, controller_config(variant))
     self.q0 = robot.nominal_qpos(self.m)
@@ -77,7 +78,8 @@ class Setup:
     self.dt = float(self.m.opt.timestep)
 
   def make_env(self, mode: str):
-    """The forward-task RL env with this setup's controller (WBC variant) and MJX solver."""
+    """The forward-task RL env with this setup's controller (WBC variant) and MJX solver (the JAX implementation:
+    the env builds its own model)."""
     from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel  (brax: only the env stages)
 
     return env_mod.make("forward", mode=mode, ctrl_cfg=self.ctrl.cfg, solver_iterations=int(self.m.opt.iterations),
