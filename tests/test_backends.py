@@ -28,6 +28,21 @@ def test_equality_residual_is_mujocos_constraint_violation(rob):
     assert np.abs(rob.eq_residual(q)).max() > 1e-3  # the states do pull the coupling apart
 
 
+def test_equality_residual_with_a_full_polynomial():
+  """The same against MuJoCo with every coefficient of the couplings' polynomial nonzero (DRACO's are 0, 1, 0, 0, 0)."""
+  r = backends.Robot(seed=4)
+  m, d = r.m, mujoco.MjData(r.m)
+  for i in range(m.neq):
+    m.eq_data[i, :5] = (0.01, 0.9, 0.3, -0.4, 0.5)
+  qpos, _ = r.states(4)
+  qpos[:, 7:] += 0.3  # far enough from the references that the cubic and quartic terms count
+  for q in qpos:
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    eq_rows = d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+    np.testing.assert_allclose(r.eq_residual(q), d.efc_pos[:d.nefc][eq_rows], atol=1e-12)
+
+
 def test_pd_law_in_numpy_matches_the_jax_law(rob):
   """The C reference's torques (numpy) are robot.joint_pd's (what MJX steps) on the same perturbed states."""
   import jax.numpy as jnp
@@ -67,6 +82,26 @@ def test_compare_reports_known_errors(rob):
   j = ref.copy()
   j[:, :, rob.idx.act_qadr[4]] += 0.01
   assert backends.compare(rob, ref, j)["qpos"]["joints_max_rad"] == pytest.approx(0.01, abs=1e-9)
+  ramp = ref.copy()  # a base error growing by 0.1 mm a tick: the error reported at tick t is t x 0.1 mm
+  ramp[:, :, 0] += 1e-4 * np.arange(1, 61)
+  at = backends.compare(rob, ref, ramp)["qpos"]["at"]
+  assert (at["10"]["base_m"], at["50"]["base_m"]) == pytest.approx((1e-3, 5e-3), abs=1e-9)
+
+
+def test_settled_equality_leaves_the_first_half_out(rob):
+  """The settled equality violation reads the second half of the ticks only: a violation in the first 29 of 60 ticks
+  counts in the max and not in the settled max, one at tick 31 in both; C's columns read the reference."""
+  qpos, qvel = rob.states(1)
+  ref = backends.c_rollout(rob, qpos, qvel, 60)
+  a1 = rob.m.jnt_qposadr[rob.eqs[0][0]]
+  early, late = ref.copy(), ref.copy()
+  early[:, :29, a1] += 0.2
+  late[:, 30, a1] += 0.2
+  e, lt = (backends.compare(rob, ref, x)["equality"] for x in (early, late))
+  c_max, c_settled = e["c_max_rad"], e["c_settled_max_rad"]
+  assert e["max_rad"] > 0.15 and e["settled_max_rad"] == pytest.approx(c_settled, abs=1e-12)
+  assert lt["settled_max_rad"] > 0.15 and c_settled < 0.05 and c_max >= c_settled
+  assert backends._eq_max(rob, ref[:, 30:]) == pytest.approx(c_settled, abs=1e-15)
 
 
 def test_report_shows_what_ran_and_why_not():
@@ -79,14 +114,17 @@ def test_report_shows_what_ran_and_why_not():
                         args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)),
               impls=dict(jax=dict(status="ok", check=check,
                                          speed=dict(physics=dict(batch=8, rl_steps_per_s=1850.0, standing=8))),
-                         warp=dict(status="unavailable: warp-lang is not installed")))
+                         warp=dict(status="unavailable: warp-lang is not installed"),
+                         fast=dict(status="ok", speed=dict(physics=dict(batch=8, rl_steps_per_s=900.0, standing=7)))))
   head = backends_report.headline(data)
   assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97, physics 1.9 k RL steps/s at 8 envs" in head
   assert "warp: unavailable: warp-lang is not installed" in head
   md = backends_report.markdown(data)
-  assert "| base position error at tick 10 [mm] | 0.1 | unavailable: warp-lang is not installed |" in md
+  assert "| base position error at tick 10 [mm] | 0.1 | unavailable: warp-lang is not installed | not measured |" in md
   assert "| knee equality violation, settled max [rad] | 0.001 | unavailable" in md and "| 0.0009 |" in md
-  assert "| `physics` stage, RL steps/s | 1.9 k (8 envs, 8 standing) | not measured | |" in md
+  assert ("| `physics` stage, RL steps/s | 1.9 k (8 envs, 8 standing) | not measured | 900 (8 envs, 7 standing) | |"
+          in md)
+  assert "fast: not checked, physics 900 RL steps/s at 8 envs" in head  # an implementation timed but not checked
 
 
 def test_backends_rejects_bad_arguments():

@@ -56,6 +56,8 @@ TARGETS = {
     "train/run_folder.py": ("restore_checkpoint", "_flat_env", "_unflat_env", "checkpoint_due", "env_steps",
                             "load_history"),
     "train/shac.py": ("td_lambda", "SHACLearner._learn"),
+    "eval/bench/backends.py": ("Robot.eq_residual", "Robot.tau_np", "contacts", "compare"),
+    "eval/bench/backends_report.py": ("headline", "markdown"),
 }
 # file -> the test files that cover it
 TESTS = {
@@ -75,6 +77,8 @@ TESTS = {
     "train/envs.py": ("tests/test_train.py",),
     "train/run_folder.py": ("tests/test_train.py",),
     "train/shac.py": ("tests/test_apg.py",),
+    "eval/bench/backends.py": ("tests/test_backends.py",),
+    "eval/bench/backends_report.py": ("tests/test_backends.py",),
 }
 
 _CMP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq, ast.NotEq: ast.Eq,

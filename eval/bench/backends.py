@@ -71,8 +71,13 @@ class Robot:
     self.q0 = robot.nominal_qpos(self.m)
     self.kp, self.kd = (np.asarray(g, np.float64) for g in robot.pd_gains(self.idx))
     self.rng = np.random.default_rng(seed)
-    self.eqs = [(int(self.m.eq_obj1id[i]), int(self.m.eq_obj2id[i]), np.array(self.m.eq_data[i, :5]))
-                for i in range(self.m.neq) if self.m.eq_type[i] == mujoco.mjtEq.mjEQ_JOINT]
+
+  @property
+  def eqs(self) -> list:
+    """The joint equalities: (joint 1, joint 2, the polynomial's 5 coefficients) each."""
+    m = self.m
+    return [(int(m.eq_obj1id[i]), int(m.eq_obj2id[i]), np.array(m.eq_data[i, :5]))
+            for i in range(m.neq) if m.eq_type[i] == mujoco.mjtEq.mjEQ_JOINT]
 
   def tau_np(self, qpos, qvel):
     i = self.idx
@@ -152,7 +157,7 @@ def contacts(r: Robot, qpos: np.ndarray):
     mujoco.mj_kinematics(m, d)
     mujoco.mj_collision(m, d)
     n[j] = d.ncon
-    depth[j] = max(0.0, -min((d.contact[c].dist for c in range(d.ncon)), default=0.0))
+    depth[j] = max([0.0] + [-d.contact[c].dist for c in range(d.ncon)])
   return n.reshape(qpos.shape[:-1]), depth.reshape(qpos.shape[:-1])
 
 

@@ -17,14 +17,10 @@ def headline(data: dict) -> str:
       parts.append(f"{impl}: {rec.get('status', 'not measured')}")
       continue
     c, sp = rec.get("check"), rec.get("speed") or {}
-    text = f"{impl}:"
-    if c:
-      text += (f" base within {c['qpos']['base_max_m'] * 1e3:.2g} mm of C MuJoCo, contacts agree "
-               f"{c['contacts']['count_agree']:.2f}")
-    for stage, s in sp.items():
-      text += f", {stage} {fmt_rate(s['rl_steps_per_s'])} RL steps/s at {s['batch']} envs"
-    if not sp:
-      text += ", speed not measured"
+    items = [f"base within {c['qpos']['base_max_m'] * 1e3:.2g} mm of C MuJoCo, contacts agree "
+             f"{c['contacts']['count_agree']:.2f}"] if c else ["not checked"]
+    items += [f"{stage} {fmt_rate(s['rl_steps_per_s'])} RL steps/s at {s['batch']} envs" for stage, s in sp.items()]
+    text = f"{impl}: " + ", ".join(items + ([] if sp else ["speed not measured"]))
     parts.append(text)
   return "; ".join(parts)
 
