@@ -77,6 +77,10 @@ def test_compare_reports_known_errors(rob):
   assert c["qpos"]["at"]["10"]["base_m"] == 0.0
   assert c["qpos"]["at"]["50"]["base_m"] == pytest.approx(0.02, abs=1e-9)
   assert c["qpos"]["joints_max_rad"] == 0.0
+  one = ref.copy()  # one env of two off by 3 cm: the max sees it, the median of the two envs' maxima is its half
+  one[0, :, 2] -= 0.03
+  q = backends.compare(rob, ref, one)["qpos"]
+  assert (q["base_max_m"], q["base_median_m"]) == pytest.approx((0.03, 0.015), abs=1e-9)
   assert c["contacts"]["depth_max_m"] == pytest.approx(c["contacts"]["c_depth_max_m"] + 0.02, abs=2e-3)
   assert c["contacts"]["count_agree"] < 1.0
   j = ref.copy()
@@ -106,7 +110,8 @@ def test_settled_equality_leaves_the_first_half_out(rob):
 
 def test_report_shows_what_ran_and_why_not():
   """backends_report: a measured implementation's numbers and an unavailable one's reason, nothing made up."""
-  check = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3),
+  check = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3,
+                         base_median_m=1e-3, joints_median_rad=2e-3),
                equality=dict(max_rad=0.06, c_max_rad=0.06, settled_max_rad=1e-3, c_settled_max_rad=9e-4),
                contacts=dict(count_agree=0.97, mean_count=5.5, c_mean_count=5.4, depth_max_m=0.01,
                              c_depth_max_m=0.011), finite=True)

@@ -10,7 +10,8 @@ tick. Faithfulness (`check`): --check-envs initial states (the nominal crouch wi
 perturbed, so the feet land, the contacts make and break and the knee's joint equality is pulled apart and
 restored) run --check-ticks ticks through C MuJoCo (float64) and through MJX; recorded against C MuJoCo's
 trajectory from the same states:
-  qpos error         base position [m] and actuated joint angles [rad], max over envs, at a few ticks and overall;
+  qpos error         base position [m] and actuated joint angles [rad], max over envs, at a few ticks and overall,
+                     and the median over envs of each env's largest (a chaotic fall in one env weighs less);
   equality residual  the joint equalities' violation q1 - poly(q2) [rad] along each trajectory (the knee's
                      rolling-contact coupling), max over envs and ticks, and over the second half of the ticks
                      (settled: the initial violation pulled out), C MuJoCo's own beside each;
@@ -127,10 +128,9 @@ def _batch(r: Robot, impl: str, qpos, qvel):
 
 
 def _law(r: Robot):
-  i = r.idx
+  """The physics stage's law in JAX (robot.joint_pd towards the crouch), what tau_np computes in NumPy."""
   kp, kd, q_des = (jnp.asarray(x, jnp.float32) for x in (r.kp, r.kd, r.q0))
-  return lambda d: jnp.clip(kp * (q_des[i.act_qadr] - d.qpos[i.act_qadr]) - kd * d.qvel[i.act_dof], i.ctrl_lo,
-                            i.ctrl_hi)
+  return lambda d: robot.joint_pd(r.idx, d, q_des, kp, kd)
 
 
 def mjx_rollout(r: Robot, impl: str, qpos, qvel, ticks: int) -> np.ndarray:
@@ -169,14 +169,16 @@ def compare(r: Robot, ref: np.ndarray, got: np.ndarray, ref_contacts=None) -> di
   """Errors of a trajectory `got` against C MuJoCo's `ref` (k, ticks, nq) from the same states (the module's
   docstring: qpos error, equality residual, contacts)."""
   i = r.idx
-  base = np.abs(got[..., :3] - ref[..., :3]).max(-1).max(0)  # per tick, max over envs
-  joints = np.abs(got[..., i.act_qadr] - ref[..., i.act_qadr]).max(-1).max(0)
+  base_e = np.abs(got[..., :3] - ref[..., :3]).max(-1)  # (envs, ticks)
+  joints_e = np.abs(got[..., i.act_qadr] - ref[..., i.act_qadr]).max(-1)
+  base, joints = base_e.max(0), joints_e.max(0)  # per tick, max over envs
   at = {str(t): dict(base_m=float(base[t - 1]), joints_rad=float(joints[t - 1]))
         for t in REPORT_TICKS if t <= ref.shape[1]}
   n_ref, depth_ref = ref_contacts if ref_contacts is not None else contacts(r, ref)
   n_got, depth_got = contacts(r, got)
   return dict(
-      qpos=dict(at=at, base_max_m=float(base.max()), joints_max_rad=float(joints.max())),
+      qpos=dict(at=at, base_max_m=float(base.max()), joints_max_rad=float(joints.max()),
+                base_median_m=float(np.median(base_e.max(1))), joints_median_rad=float(np.median(joints_e.max(1)))),
       equality=dict(max_rad=_eq_max(r, got), c_max_rad=_eq_max(r, ref),
                     settled_max_rad=_eq_max(r, got[:, ref.shape[1] // 2:]),
                     c_settled_max_rad=_eq_max(r, ref[:, ref.shape[1] // 2:])),

@@ -50,7 +50,11 @@ def markdown(data: dict) -> str:
     row(f"base position error at tick {t} [mm]",
         lambda r, t=t: f"{r['check']['qpos']['at'][str(t)]['base_m'] * 1e3:.3g}")
   row("base position error, max [mm]", lambda r: f"{r['check']['qpos']['base_max_m'] * 1e3:.3g}")
+  row("base position error, median over envs of their max [mm]",
+      lambda r: f"{r['check']['qpos']['base_median_m'] * 1e3:.3g}")
   row("joint angle error, max [rad]", lambda r: f"{r['check']['qpos']['joints_max_rad']:.2g}")
+  row("joint angle error, median over envs of their max [rad]",
+      lambda r: f"{r['check']['qpos']['joints_median_rad']:.2g}")
   row("knee equality violation, settled max [rad]", lambda r: f"{r['check']['equality']['settled_max_rad']:.2g}",
       lambda c: f"{c['equality']['c_settled_max_rad']:.2g}")
   row("contact count equal to C's (share of states)", lambda r: f"{r['check']['contacts']['count_agree']:.3f}")
