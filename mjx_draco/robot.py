@@ -76,8 +76,10 @@ def put_model(m: mujoco.MjModel, impl: str = "jax") -> mjx.Model:
   return mjx.put_model(m, impl=impl)
 
 
-def _sizes(impl: str, n_envs: int) -> dict:
-  return dict(naconmax=WARP_CONTACTS_PER_ENV * n_envs, njmax=WARP_NJMAX) if impl == "warp" else {}
+def _make_data(m: mujoco.MjModel, mx: mjx.Model, n_envs: int) -> mjx.Data:
+  """mjx.make_data in mx's implementation; on MuJoCo Warp with its buffers sized for a batch of n_envs."""
+  sizes = dict(naconmax=WARP_CONTACTS_PER_ENV * n_envs, njmax=WARP_NJMAX) if mx.impl == mjx.Impl.WARP else {}
+  return mjx.make_data(m, impl=mx.impl, **sizes)
 
 
 def _id(m, obj, name):
@@ -365,13 +367,9 @@ def physics_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return mjx_sensor.sensor_vel(m, d)
 
 
-def _impl(mx: mjx.Model) -> str:
-  return "warp" if mx.impl == mjx.Impl.WARP else "jax"
-
-
 def make_data(m: mujoco.MjModel, mx: mjx.Model, qpos: np.ndarray) -> mjx.Data:
   """MJX data at `qpos` with zero velocity, forward-evaluated (in mx's implementation)."""
-  dx = mjx.make_data(m, impl=_impl(mx), **_sizes(_impl(mx), 1))
+  dx = _make_data(m, mx, 1)
   dx = dx.replace(qpos=jnp.asarray(qpos, dtype=dx.qpos.dtype))
   return jax.jit(mjx.forward)(mx, dx)
 
@@ -382,10 +380,10 @@ def make_batch(m: mujoco.MjModel, mx: mjx.Model, qpos, qvel=None) -> mjx.Data:
   batch, WARP_CONTACTS_PER_ENV per env)."""
   qpos = jnp.asarray(qpos, jnp.float32)
   qvel = jnp.zeros((qpos.shape[0], m.nv), jnp.float32) if qvel is None else jnp.asarray(qvel, jnp.float32)
-  sizes = _sizes(_impl(mx), qpos.shape[0])
+  n = qpos.shape[0]
 
   def one(q, v):
-    return mjx.forward(mx, mjx.make_data(m, impl=_impl(mx), **sizes).replace(qpos=q, qvel=v))
+    return mjx.forward(mx, _make_data(m, mx, n).replace(qpos=q, qvel=v))
 
   return jax.jit(jax.vmap(one))(qpos, qvel)
 

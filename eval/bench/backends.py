@@ -188,10 +188,9 @@ def compare(r: Robot, ref: np.ndarray, got: np.ndarray, ref_contacts=None) -> di
       finite=bool(np.isfinite(got).all()))
 
 
-def speed(impl: str, stage: str, n: int, ticks: int, repeats: int) -> dict:
+def speed(su: Setup, stage: str, n: int, ticks: int, repeats: int) -> dict:
   """eval.bench's `stage` (physics: the joint PD and mjx.step; full: the controller, MPC + WBC, and mjx.step,
-  stepping in place) on impl at n envs: its record (ticks/s, RL steps/s, standing, finite, ...)."""
-  su = Setup((0.0, 0.0, 0.0), impl=impl)
+  stepping in place) on the setup's implementation at n envs: its record (ticks/s, RL steps/s, standing, ...)."""
   return stages.measure(su, stage, n, ticks, repeats, 1, jax.default_backend() != "cpu")
 
 
@@ -265,9 +264,10 @@ def main(argv=None) -> int:
             f"{c['equality']['max_rad']:.2e} (C {c['equality']['c_max_rad']:.2e}) rad, contacts agree "
             f"{c['contacts']['count_agree']:.2f}", flush=True)
       write()
+      su = None if args.no_speed else Setup((0.0, 0.0, 0.0), impl=impl)  # stepping in place, built once
       for stage in [] if args.no_speed else args.stage_list:
         print(f"  {impl}: {stage} at {n} envs ...", end="", flush=True)
-        rec.setdefault("speed", {})[stage] = s = speed(impl, stage, n, args.ticks, args.repeats)
+        rec.setdefault("speed", {})[stage] = s = speed(su, stage, n, args.ticks, args.repeats)
         print(f" {s['rl_steps_per_s'] / 1e3:.1f} k RL steps/s, standing {s['standing']}/{n}", flush=True)
         write()
     except Exception as e:  # noqa: BLE001  (one backend failing must not lose the other's record)

@@ -38,7 +38,8 @@ def initial_carry(su: Setup, stage: str, n: int):
     inp = mpc_lib.sample_inputs(np.random.default_rng(0), n, cfg)
     inp = {k: jnp.asarray(inp[k], jnp.float32) for k in mpc_lib.INPUT_KEYS}
     return dict(inp=inp, acc=jnp.zeros(n, jnp.float32), n_bad=jnp.zeros(n, jnp.int32))
-  d = batched(su.d0, n) if su.impl == "jax" else robot.make_batch(su.m, su.mx, np.repeat(su.q0[None], n, 0))
+  jax_impl = su.mx.impl == mjx.Impl.JAX  # MuJoCo Warp's data is batched by make_data under vmap, not by copies
+  d = batched(su.d0, n) if jax_impl else robot.make_batch(su.m, su.mx, np.repeat(su.q0[None], n, 0))
   if stage in ("physics", "physics_split"):
     return dict(d=d)
   stance = jnp.where(jnp.arange(n) % 2 == 0, 1.0, -1.0).astype(jnp.float32)  # half right, half left

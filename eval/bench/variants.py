@@ -65,8 +65,7 @@ class Setup:
   def __init__(self, cmd, variant: str = "default", mjx_iterations=None, mjx_ls_iterations=None, impl: str = "jax"):
     self.m = robot.set_solver(robot.load_model(), mjx_iterations, mjx_ls_iterations)
     self.idx = robot.make_index(self.m)
-    self.impl = impl  # the MJX implementation of the controller stages (robot.put_model)
-    self.mx = robot.put_model(self.m, impl)
+    self.mx = robot.put_model(self.m, impl)  # impl: the MJX implementation of the controller stages
     self.variant = variant
     self.ctrl = controller.Controller(self.m, self.idx, controller_config(variant))
     self.q0 = robot.nominal_qpos(self.m)
