@@ -4,9 +4,11 @@
 # The GPU bundle leaves out warp's CPU compiler (warp-clang.so: warp loads it only if present), tests and examples:
 # about 83 MB as tar.xz (the wheel is 150 MB). Run from the project root; the pieces go to ./.warp (ignored by git).
 #   bash tools/warp_bundle.sh [VERSION]          # default 1.20.1, the version checked on CPU against C MuJoCo
-# Then on a warm machine: carry [".warp/warp.tar.xz.00", ".warp/warp.tar.xz.01"] in one call and the rest in the next
-# (ignored paths a call brought stay there while the machine is warm), and once all are there:
-#   cat .warp/warp.tar.xz.* | tar -xJ -C /tmp/site
+# Then on a warm machine, two calls: the first carries [".warp/warp.tar.xz.00", ".warp/warp.tar.xz.01"] and copies
+# them out of the checkout (a carried ignored path is gone in the next call that does not carry it):
+#   mkdir -p /tmp/w && cp .warp/warp.tar.xz.0[01] /tmp/w/
+# the second carries [".warp/warp.tar.xz.02", ".warp/warp.tar.xz.03"] and unpacks:
+#   cat /tmp/w/warp.tar.xz.0[01] .warp/warp.tar.xz.0[23] | tar -xJ -C /tmp/site
 set -euo pipefail
 root=$(git rev-parse --show-toplevel)
 cd "$root"

@@ -134,17 +134,16 @@ def _law(r: Robot):
 
 
 def mjx_rollout(r: Robot, impl: str, qpos, qvel, ticks: int) -> np.ndarray:
-  """MJX (impl) from each state, vmapped: qpos after every tick (k, ticks, nq)."""
+  """MJX (impl) from each state, vmapped: qpos after every tick (k, ticks, nq). One jitted tick per host call: on
+  a GPU, MuJoCo Warp's qpos stacked as a lax.scan output came back as zeros at 32 envs (the carry was right)."""
   mx, d = _batch(r, impl, qpos, qvel)
   law = _law(r)
-
-  def one(d):
-    def body(d, _):
-      d = mjx.step(mx, d.replace(ctrl=law(d)))
-      return d, d.qpos
-    return jax.lax.scan(body, d, None, length=ticks)[1]
-
-  return np.asarray(jax.jit(jax.vmap(one))(d), np.float64)
+  tick = jax.jit(jax.vmap(lambda d: mjx.step(mx, d.replace(ctrl=law(d)))))
+  out = []
+  for _ in range(ticks):
+    d = tick(d)
+    out.append(np.asarray(d.qpos, np.float64))
+  return np.stack(out, 1)
 
 
 def contacts(r: Robot, qpos: np.ndarray):
