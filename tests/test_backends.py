@@ -1,5 +1,5 @@
 """eval.bench.backends: its metrics against C MuJoCo's own numbers and against synthetic trajectories whose answer is
-known (fast: C MuJoCo and NumPy only, no MJX compile)."""
+known (fast: C MuJoCo and NumPy only), and one short MJX rollout against C MuJoCo (slow: one compile)."""
 
 import mujoco
 import numpy as np
@@ -139,3 +139,21 @@ def test_backends_rejects_bad_arguments():
                     (["--ticks", "12"], "multiple of 5")):
     with pytest.raises(SystemExit, match=msg):
       backends.parse_args(argv)
+
+
+@pytest.mark.slow
+def test_mjx_rollout_follows_c_mujoco_tick_by_tick():
+  """mjx_rollout (the JAX implementation, one jitted tick per host call) from the same states as C MuJoCo: the state
+  after tick t is C's after tick t (float32 against float64: measured 9e-8 after the first tick and 2e-7 over 12,
+  where one tick of offset would be 7e-3 rad), every tick a new state, none left at zero."""
+  rob = backends.Robot(seed=5)  # its own states, whatever the other tests drew
+  qpos, qvel = rob.states(2)
+  ticks = 12
+  ref = backends.c_rollout(rob, qpos, qvel, ticks)
+  got = backends.mjx_rollout(rob, "jax", qpos, qvel, ticks)
+  assert got.shape == ref.shape == (2, ticks, rob.m.nq)
+  assert np.abs(got[:, 0] - ref[:, 0]).max() < 1e-6
+  assert np.abs(got[:, :, :3] - ref[:, :, :3]).max() < 1e-6  # the base [m]
+  assert np.abs(got - ref).max() < 2e-6
+  assert np.abs(got[:, :, 2]).min() > 0.5  # the base stays up: no output left at zero
+  assert np.all(np.abs(np.diff(got[:, :, 7:], axis=1)).max(axis=-1) > 0)  # the joints move every tick
