@@ -88,8 +88,10 @@ def test_compare_reports_known_errors(rob):
   assert backends.compare(rob, ref, j)["qpos"]["joints_max_rad"] == pytest.approx(0.01, abs=1e-9)
   ramp = ref.copy()  # a base error growing by 0.1 mm a tick: the error reported at tick t is t x 0.1 mm
   ramp[:, :, 0] += 1e-4 * np.arange(1, 61)
+  ramp[:, :, rob.idx.act_qadr[2]] += 2e-4 * np.arange(1, 61)  # and a joint's by 0.2 mrad a tick
   at = backends.compare(rob, ref, ramp)["qpos"]["at"]
   assert (at["10"]["base_m"], at["50"]["base_m"]) == pytest.approx((1e-3, 5e-3), abs=1e-9)
+  assert (at["10"]["joints_rad"], at["50"]["joints_rad"]) == pytest.approx((2e-3, 1e-2), abs=1e-9)
 
 
 def test_settled_equality_leaves_the_first_half_out(rob):
