@@ -122,7 +122,8 @@ def test_report_shows_what_ran_and_why_not():
               impls=dict(jax=dict(status="ok", check=check,
                                          speed=dict(physics=dict(batch=8, rl_steps_per_s=1850.0, standing=8))),
                          warp=dict(status="unavailable: warp-lang is not installed"),
-                         fast=dict(status="ok", speed=dict(physics=dict(batch=8, rl_steps_per_s=900.0, standing=7)))))
+                         fast=dict(status="ok", speed=dict(physics=dict(batch=8, rl_steps_per_s=900.0, standing=7,
+                                                                        compile_s=12.34)))))
   head = backends_report.headline(data)
   assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97, physics 1.9 k RL steps/s at 8 envs" in head
   assert "warp: unavailable: warp-lang is not installed" in head
@@ -131,6 +132,7 @@ def test_report_shows_what_ran_and_why_not():
   assert "| knee equality violation, settled max [rad] | 0.001 | unavailable" in md and "| 0.0009 |" in md
   assert ("| `physics` stage, RL steps/s | 1.9 k (8 envs, 8 standing) | not measured | 900 (8 envs, 7 standing) | |"
           in md)
+  assert "| `physics` stage, compilation [s] | not measured | not measured | 12.3 | |" in md
   assert "fast: not checked, physics 900 RL steps/s at 8 envs" in head  # an implementation timed but not checked
 
 

@@ -69,4 +69,9 @@ def markdown(data: dict) -> str:
       cells.append(f"{fmt_rate(s['rl_steps_per_s'])} ({s['batch']} envs, {s['standing']} standing)" if s
                    else "not measured")
     lines.append(f"| `{stage}` stage, RL steps/s | " + " | ".join(cells) + " | |")
+    comp = []
+    for impl in impls:
+      s = (data["impls"][impl].get("speed") or {}).get(stage) if _ok(data["impls"][impl]) else None
+      comp.append(f"{s['compile_s']:.1f}" if s and s.get("compile_s") is not None else "not measured")
+    lines.append(f"| `{stage}` stage, compilation [s] | " + " | ".join(comp) + " | |")
   return "\n".join(lines) + "\n"

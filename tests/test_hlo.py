@@ -1,0 +1,43 @@
+"""eval.bench.hlo: the operation counter on programs whose size is known, and its command line (no MJX)."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from eval.bench import hlo
+
+
+def _ops(fn, *args):
+  return hlo.lowered_size(fn, *args)[0]["ops"]
+
+
+def test_op_count_counts_each_operation_once():
+  x = jnp.ones(3)
+  assert _ops(lambda x: jnp.sin(x), x) == 1
+  assert _ops(lambda x: jnp.cos(jnp.sin(x)), x) == 2
+  assert _ops(lambda x: jnp.cos(jnp.sin(x)) * x, x) == 3
+
+
+def test_a_loop_body_counts_once_and_a_python_loop_per_iteration():
+  x = jnp.ones(3)
+
+  def looped(n):
+    return lambda x: jax.lax.fori_loop(0, n, lambda i, y: jnp.sin(y), x)
+
+  def unrolled(n):
+    def f(x):
+      for _ in range(n):
+        x = jnp.sin(x)
+      return x
+    return f
+
+  assert _ops(looped(3), x) == _ops(looped(30), x)  # the same program whatever the trip count
+  assert _ops(unrolled(30), x) - _ops(unrolled(3), x) == 27  # one sine per Python iteration
+  assert _ops(looped(30), x) < _ops(unrolled(30), x)
+
+
+def test_hlo_rejects_bad_arguments():
+  for argv, msg in ((["--pieces", "tick,wbc"], "--pieces: choose from"), (["--envs", "0"], "--envs must be >= 1"),
+                    (["--pieces", ","], "--pieces: choose from")):
+    with pytest.raises(SystemExit, match=msg):
+      hlo.parse_args(argv)
