@@ -136,6 +136,27 @@ def test_report_shows_what_ran_and_why_not():
   assert "fast: not checked, physics 900 RL steps/s at 8 envs" in head  # an implementation timed but not checked
 
 
+def test_report_of_a_checked_implementation_without_speed():
+  """An implementation that ran its check but no speed stage (--no-speed) next to a timed one: one column each,
+  its speed rows read not measured."""
+  check = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3,
+                         base_median_m=1e-3, joints_median_rad=2e-3),
+               equality=dict(max_rad=0.06, c_max_rad=0.06, settled_max_rad=1e-3, c_settled_max_rad=9e-4),
+               contacts=dict(count_agree=0.97, mean_count=5.5, c_mean_count=5.4, depth_max_m=0.01,
+                             c_depth_max_m=0.011), finite=True)
+  data = dict(meta=dict(device_kind="cpu", backend="cpu", jax_version="0", mujoco_version="0",
+                        args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)),
+              impls=dict(jax=dict(status="ok", check=check),
+                         warp=dict(status="ok", check=check, speed=dict(full=dict(batch=8, rl_steps_per_s=2000.0,
+                                                                                  standing=8, compile_s=3.0)))))
+  md = backends_report.markdown(data)
+  assert "| | jax | warp | C MuJoCo |\n|---|---|---|---|\n" in md
+  assert "| `full` stage, RL steps/s | not measured | 2.0 k (8 envs, 8 standing) | |" in md
+  assert "| `full` stage, compilation [s] | not measured | 3.0 | |" in md
+  head = backends_report.headline(data)
+  assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97, speed not measured" in head
+
+
 def test_backends_rejects_bad_arguments():
   for argv, msg in ((["--impls", "jax,cuda"], r"--impls: unknown \['cuda'\]"), (["--ticks", "0"], "--ticks must be"),
                     (["--check-envs", "0"], "--check-envs must be"), (["--envs", "0"], "--envs must be >= 1"),

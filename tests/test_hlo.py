@@ -36,6 +36,18 @@ def test_a_loop_body_counts_once_and_a_python_loop_per_iteration():
   assert _ops(looped(30), x) < _ops(unrolled(30), x)
 
 
+def test_lowered_size_reports_the_module_text():
+  rec, lo = hlo.lowered_size(lambda x: jnp.sin(x) * 2.0, jnp.ones((4, 5)))
+  assert rec["text_kb"] == round(len(lo.as_text()) / 1000.0, 1) and rec["text_kb"] > 0.1
+  assert lo.compile()(jnp.zeros((4, 5))).shape == (4, 5)  # the lowered object is the program itself
+
+
+def test_hlo_arguments():
+  a = hlo.parse_args(["--envs", "1", "--pieces", "tick,plan"])
+  assert (a.envs, a.piece_list) == (1, ["tick", "plan"])
+  assert hlo.parse_args([]).piece_list == list(hlo.PIECES)
+
+
 def test_hlo_rejects_bad_arguments():
   for argv, msg in ((["--pieces", "tick,wbc"], "--pieces: choose from"), (["--envs", "0"], "--envs must be >= 1"),
                     (["--pieces", ","], "--pieces: choose from")):

@@ -58,6 +58,7 @@ TARGETS = {
     "train/shac.py": ("td_lambda", "SHACLearner._learn"),
     "eval/bench/backends.py": ("Robot.eq_residual", "Robot.tau_np", "contacts", "compare"),
     "eval/bench/backends_report.py": ("headline", "markdown"),
+    "eval/bench/hlo.py": ("op_count", "lowered_size", "parse_args"),
 }
 # file -> the test files that cover it
 TESTS = {
@@ -79,6 +80,7 @@ TESTS = {
     "train/shac.py": ("tests/test_apg.py",),
     "eval/bench/backends.py": ("tests/test_backends.py",),
     "eval/bench/backends_report.py": ("tests/test_backends.py",),
+    "eval/bench/hlo.py": ("tests/test_hlo.py",),
 }
 
 _CMP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq, ast.NotEq: ast.Eq,
