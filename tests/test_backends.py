@@ -110,20 +110,26 @@ def test_settled_equality_leaves_the_first_half_out(rob):
   assert backends._eq_max(rob, ref[:, 30:]) == pytest.approx(c_settled, abs=1e-15)
 
 
+# A check record of known values and the report JSON around per-implementation records (the report tests' data).
+_CHECK = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3,
+                        base_median_m=1e-3, joints_median_rad=2e-3),
+              equality=dict(max_rad=0.06, c_max_rad=0.06, settled_max_rad=1e-3, c_settled_max_rad=9e-4),
+              contacts=dict(count_agree=0.97, mean_count=5.5, c_mean_count=5.4, depth_max_m=0.01, c_depth_max_m=0.011),
+              finite=True)
+
+
+def _report(impls: dict) -> dict:
+  return dict(meta=dict(device_kind="cpu", backend="cpu", jax_version="0", mujoco_version="0",
+                        args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)), impls=impls)
+
+
 def test_report_shows_what_ran_and_why_not():
   """backends_report: a measured implementation's numbers and an unavailable one's reason, nothing made up."""
-  check = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3,
-                         base_median_m=1e-3, joints_median_rad=2e-3),
-               equality=dict(max_rad=0.06, c_max_rad=0.06, settled_max_rad=1e-3, c_settled_max_rad=9e-4),
-               contacts=dict(count_agree=0.97, mean_count=5.5, c_mean_count=5.4, depth_max_m=0.01,
-                             c_depth_max_m=0.011), finite=True)
-  data = dict(meta=dict(device_kind="cpu", backend="cpu", jax_version="0", mujoco_version="0",
-                        args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)),
-              impls=dict(jax=dict(status="ok", check=check,
-                                         speed=dict(physics=dict(batch=8, rl_steps_per_s=1850.0, standing=8))),
-                         warp=dict(status="unavailable: warp-lang is not installed"),
-                         fast=dict(status="ok", speed=dict(physics=dict(batch=8, rl_steps_per_s=900.0, standing=7,
-                                                                        compile_s=12.34)))))
+  data = _report(dict(jax=dict(status="ok", check=_CHECK,
+                               speed=dict(physics=dict(batch=8, rl_steps_per_s=1850.0, standing=8))),
+                      warp=dict(status="unavailable: warp-lang is not installed"),
+                      fast=dict(status="ok", speed=dict(physics=dict(batch=8, rl_steps_per_s=900.0, standing=7,
+                                                                     compile_s=12.34)))))
   head = backends_report.headline(data)
   assert "jax: base within 2.5 mm of C MuJoCo, contacts agree 0.97, physics 1.9 k RL steps/s at 8 envs" in head
   assert "warp: unavailable: warp-lang is not installed" in head
@@ -139,16 +145,9 @@ def test_report_shows_what_ran_and_why_not():
 def test_report_of_a_checked_implementation_without_speed():
   """An implementation that ran its check but no speed stage (--no-speed) next to a timed one: one column each,
   its speed rows read not measured."""
-  check = dict(qpos=dict(at={"10": dict(base_m=1e-4, joints_rad=1e-3)}, base_max_m=2.5e-3, joints_max_rad=6e-3,
-                         base_median_m=1e-3, joints_median_rad=2e-3),
-               equality=dict(max_rad=0.06, c_max_rad=0.06, settled_max_rad=1e-3, c_settled_max_rad=9e-4),
-               contacts=dict(count_agree=0.97, mean_count=5.5, c_mean_count=5.4, depth_max_m=0.01,
-                             c_depth_max_m=0.011), finite=True)
-  data = dict(meta=dict(device_kind="cpu", backend="cpu", jax_version="0", mujoco_version="0",
-                        args=dict(check_envs=8, check_ticks=400, repeats=3, ticks=10)),
-              impls=dict(jax=dict(status="ok", check=check),
-                         warp=dict(status="ok", check=check, speed=dict(full=dict(batch=8, rl_steps_per_s=2000.0,
-                                                                                  standing=8, compile_s=3.0)))))
+  data = _report(dict(jax=dict(status="ok", check=_CHECK),
+                      warp=dict(status="ok", check=_CHECK, speed=dict(full=dict(batch=8, rl_steps_per_s=2000.0,
+                                                                                standing=8, compile_s=3.0)))))
   md = backends_report.markdown(data)
   assert "| | jax | warp | C MuJoCo |\n|---|---|---|---|\n" in md
   assert "| `full` stage, RL steps/s | not measured | 2.0 k (8 envs, 8 standing) | |" in md

@@ -63,15 +63,11 @@ def markdown(data: dict) -> str:
   row("deepest penetration [mm]", lambda r: f"{r['check']['contacts']['depth_max_m'] * 1e3:.3g}",
       lambda c: f"{c['contacts']['c_depth_max_m'] * 1e3:.3g}")
   for stage in dict.fromkeys(st for i in impls if _ok(data["impls"][i]) for st in data["impls"][i].get("speed", {})):
-    cells = []
-    for impl in impls:
-      s = (data["impls"][impl].get("speed") or {}).get(stage) if _ok(data["impls"][impl]) else None
-      cells.append(f"{fmt_rate(s['rl_steps_per_s'])} ({s['batch']} envs, {s['standing']} standing)" if s
-                   else "not measured")
-    lines.append(f"| `{stage}` stage, RL steps/s | " + " | ".join(cells) + " | |")
-    comp = []
-    for impl in impls:
-      s = (data["impls"][impl].get("speed") or {}).get(stage) if _ok(data["impls"][impl]) else None
-      comp.append(f"{s['compile_s']:.1f}" if s and s.get("compile_s") is not None else "not measured")
+    recs = [(data["impls"][impl].get("speed") or {}).get(stage) if _ok(data["impls"][impl]) else None
+            for impl in impls]
+    rates = [f"{fmt_rate(s['rl_steps_per_s'])} ({s['batch']} envs, {s['standing']} standing)" if s else "not measured"
+             for s in recs]
+    comp = [f"{s['compile_s']:.1f}" if s and s.get("compile_s") is not None else "not measured" for s in recs]
+    lines.append(f"| `{stage}` stage, RL steps/s | " + " | ".join(rates) + " | |")
     lines.append(f"| `{stage}` stage, compilation [s] | " + " | ".join(comp) + " | |")
   return "\n".join(lines) + "\n"
