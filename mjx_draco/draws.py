@@ -3,7 +3,7 @@ as data (`spec`), the floor's pitch (`model`, and the table of initial states on
 its change times, the initial-state perturbation, the push schedule, and everything `reset` draws for one episode.
 
 They read the env's attributes that DracoEnv.__init__ sets: cfg, task, law, action_mask, mx, floor_id, idx, ctrl,
-pitch_grid and d0_table.
+pitch_grid, d0_table and worlds.
 """
 
 import math
@@ -43,6 +43,8 @@ class EpisodeDraws:
     """The MJX model (this env's, or `mx`) with the floor pitched by `pitch` (rad) about the world y axis
     (0: flat)."""
     mx = self.mx if mx is None else mx
+    if mx.impl == mjx.Impl.WARP:  # flat floors only (DracoEnv refuses a sloped task): the pitch is 0
+      return mx
     half = -0.5 * pitch
     q = jnp.stack([jnp.cos(half), 0.0 * half, jnp.sin(half), 0.0 * half])
     return mx.replace(geom_quat=mx.geom_quat.at[self.floor_id].set(q))
@@ -55,6 +57,9 @@ class EpisodeDraws:
     single Newton iteration): the states are the same kinematics for every env, and the solver
     outputs in them (qacc, constraint forces) are the first step's warm start, recomputed by it."""
     m = robot.load_model()
+    if self.mx.impl == mjx.Impl.WARP:  # the flat floor alone, the contact buffer sized for the whole batch
+      mx = robot.put_model(m, "warp")
+      return jnp.zeros(1, jnp.float32), robot.make_batch(m, mx, robot.nominal_qpos(m)[None], worlds=self.worlds)
     mx = robot.put_model(m)
     deg = np.arange(-SLOPE_TABLE_DEG, SLOPE_TABLE_DEG + 1e-9, SLOPE_TABLE_STEP_DEG)
     pitch = np.radians(deg).astype(np.float32)
@@ -137,7 +142,7 @@ class EpisodeDraws:
     pitch = jax.random.uniform(k_slope, (), jnp.float32, -1.0, 1.0) * spec["slope"]
     i = jnp.argmin(jnp.abs(self.pitch_grid - pitch))
     pitch = self.pitch_grid[i]
-    d = jax.tree_util.tree_map(lambda x: x[i], self.d0_table)
+    d = robot.data_take(self.d0_table, i)
     stance = jnp.where(jax.random.bernoulli(k_st, spec["p_right"]), 1.0, -1.0)
     s = self.ctrl.init(self.model(pitch), d, stance, jnp.stack([jnp.tan(pitch), 0.0]))
     d = self._perturb(k_init, d, spec)

@@ -35,6 +35,9 @@ fallback counters) itself. The first observation after an auto-reset is the cach
 episode's command in beta); the policy's action in that step falls in the initial balance, where
 the controller ignores it.
 
+Physics: MJX's JAX implementation, or MuJoCo Warp (`physics="warp"`, flat floors only): the data of a batch then
+shares one contact buffer, so every select, reset and slice of it goes through robot.map_envs.
+
 Slopes: the floor is tilted about the world y axis through the origin per episode (the model's
 floor quaternion is replaced inside the single-env step, so the model stays one static-shaped
 pytree and every env can have its own slope); the controller is told k_x = tan(pitch). Each episode
@@ -70,6 +73,8 @@ LOW_OBS = tuple(n for n in HIGH_OBS if n not in ("T_r", "prev_u_x", "prev_u_y", 
 EPISODE_STEPS = {"high": 1120, "low": 35}
 _INITIAL_STATES = {}  # "table" -> (pitch grid, stacked initial mjx.Data), built once per process
 Z_MIN, Z_MAX = 0.45, 1.0  # m: an episode ends when the CoM height above the stance sole leaves [Z_MIN, Z_MAX]
+PHYSICS = ("jax", "warp")
+WARP_WORLDS = 8192  # EnvConfig.warp_worlds' default: the contact buffer of up to this many envs stepped together
 
 
 def fallen(com_height, finite, z_min=Z_MIN, z_max=Z_MAX):
@@ -109,6 +114,11 @@ class EnvConfig:
   # High frequency: the policy's action (within its bound) through a first-order low-pass filter before it acts,
   # a <- alpha a + (1 - alpha) a_prev, restarted at zero each episode; 1: no filter (the paper's).
   action_filter: float = 1.0
+  # The physics: MJX's JAX implementation ("jax", the reference, and the one gradients need) or MuJoCo Warp through
+  # MJX ("warp": warp-lang; flat floors only). Warp's contact buffer is one for the whole batch: warp_worlds is the
+  # largest number of envs stepped together (every policy's, probes included); 0: WARP_WORLDS.
+  physics: str = "jax"
+  warp_worlds: int = 0
 
 
 def _tree_where(c, a, b):
@@ -131,23 +141,39 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     self.action_mask = component_mask(cfg.action_components)
     if cfg.solver_iterations < 0 or cfg.solver_ls_iterations < 0:
       raise ValueError("solver_iterations and solver_ls_iterations must be >= 0 (0: the model's)")
+    if cfg.physics not in PHYSICS:
+      raise ValueError(f"physics must be one of {', '.join(PHYSICS)}, got '{cfg.physics}'")
+    if cfg.warp_worlds < 0:
+      raise ValueError(f"warp_worlds must be >= 0 (0: {WARP_WORLDS}), got {cfg.warp_worlds}")
+    if cfg.physics == "warp":
+      if cfg.differentiable:
+        raise ValueError("differentiable needs physics 'jax' (MuJoCo Warp's step has no reverse mode here)")
+      if task.slope_deg:
+        raise ValueError(f"physics 'warp' runs flat floors only (task '{task.name}' tilts it by up to "
+                         f"{task.slope_deg:g} deg; Warp does not take the floor's pose as a per-env model field)")
+      why = robot.warp_available()
+      if why:
+        raise ValueError(f"physics 'warp': {why}")
     m = robot.set_solver(robot.load_model(), *solver_settings(dataclasses.asdict(cfg)))
     if cfg.differentiable:
       if ctrl_cfg.wbc_cfg.matvec in ("auto", "pallas"):  # the Pallas kernel has no reverse-mode rule
         ctrl_cfg = dataclasses.replace(ctrl_cfg, wbc_cfg=dataclasses.replace(ctrl_cfg.wbc_cfg, matvec="dot"))
     self.m = m
     self.idx = robot.make_index(m)
-    self.mx = robot.put_model(m)
+    self.mx = robot.put_model(m, cfg.physics)
+    self.warp = cfg.physics == "warp"
+    self.worlds = cfg.warp_worlds or WARP_WORLDS
     self.ctrl = controller.Controller(m, self.idx, ctrl_cfg)
     self.ap = self.ctrl.ap
     self.dt_plan = ctrl_cfg.plan_every * self.ctrl.dt
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
     if abs(task.slope_deg) > SLOPE_TABLE_DEG:
       raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
-    if "table" not in _INITIAL_STATES:  # once per process: 25-30 s to compile on a 2-core CPU, cheap once cached
-      _INITIAL_STATES["table"] = self._initial_states()
-    self.pitch_grid, self.d0_table = _INITIAL_STATES["table"]
-    self.d0 = jax.tree_util.tree_map(lambda x: x[len(self.pitch_grid) // 2], self.d0_table)  # flat floor
+    table = ("warp", self.worlds) if self.warp else "table"
+    if table not in _INITIAL_STATES:  # once per process: 25-30 s to compile on a 2-core CPU, cheap once cached
+      _INITIAL_STATES[table] = self._initial_states()
+    self.pitch_grid, self.d0_table = _INITIAL_STATES[table]
+    self.d0 = robot.data_take(self.d0_table, len(self.pitch_grid) // 2)  # flat floor
     self.high = cfg.mode == "high"
     self.obs_layout = HIGH_OBS if self.high else LOW_OBS
     self.episode_length = cfg.episode_length or EPISODE_STEPS[cfg.mode]
@@ -317,7 +343,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     episode, d_episode = self._draw_episode(k_ep, spec)
     keep = {k: info[k] for k in episode}
     info.update(_tree_where(fresh, episode, keep))
-    d = _tree_where(fresh, d_episode, d)  # the crouch on the new episode's floor
+    d = robot.data_where(fresh, d_episode, d)  # the crouch on the new episode's floor
     info["k"] = jnp.where(fresh, 0, info["k"])
     meas0 = self.measure(self.model(info["pitch"]), d, info["ctrl"], info["cmd"])
     info["a_prev"] = jnp.where(fresh, meas0["act"], info["a_prev"])
@@ -332,7 +358,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
       # the residual acted: a plan at the control step's start, or the step's first plan inside it
       used = (self.ctrl.should_plan(s) | (~s.planned & s2.planned)).astype(jnp.float32)
       finite = robot.is_finite(d2)
-      d2, s2 = _tree_where(finite, d2, d), _tree_where(finite, s2, s)
+      d2, s2 = robot.data_where(finite, d2, d), _tree_where(finite, s2, s)
     else:
       used = jnp.float32(1.0)
 
@@ -342,7 +368,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
         ok = robot.is_finite(d2)
         adv = ~ended & ok
         boundary = sw | (s2.walking & ~s.walking)
-        return (_tree_where(adv, d2, d), _tree_where(adv, s2, s), ended | boundary | ~ok, finite & (ended | ok),
+        return (robot.data_where(adv, d2, d), _tree_where(adv, s2, s), ended | boundary | ~ok, finite & (ended | ok),
                 n_fb + jnp.where(adv, fb, 0), jnp.where(adv, go2, go)), None
 
       init = (d, s, jnp.array(False), jnp.array(True), jnp.int32(0), info["push_go"])

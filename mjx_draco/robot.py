@@ -68,18 +68,72 @@ def set_solver(m: mujoco.MjModel, iterations: int | None = None, ls_iterations: 
 # contact, the knee equalities, joint limits)
 WARP_CONTACTS_PER_ENV = 24
 WARP_NJMAX = 160
+WARP_ITERATION_WARNINGS = (1 << 9) | (1 << 10)  # mujoco_warp's OverflowType.ITERATIONS | LS_ITERATIONS
 
 
 def put_model(m: mujoco.MjModel, impl: str = "jax") -> mjx.Model:
   """Put the model on the default device for MJX: its JAX implementation (the default, and the one gradients need)
-  or MuJoCo Warp ("warp": needs warp-lang; eval.bench measures it)."""
-  return mjx.put_model(m, impl=impl)
+  or MuJoCo Warp ("warp": needs warp-lang; eval.bench measures it). Warp prints a warning from the device at every
+  step whose solver stops at its iteration limit; this model runs a fixed few iterations by design (as the JAX
+  implementation does), so those two warnings are off and the buffer overflows (contacts, constraint rows) stay on."""
+  mx = mjx.put_model(m, impl=impl)
+  if mx.impl == mjx.Impl.WARP:
+    opt = mx.opt._impl  # pylint: disable=protected-access
+    quiet = int(opt.warn_overflow) & ~(WARP_ITERATION_WARNINGS)
+    mx = mx.replace(opt=mx.opt.replace(_impl=opt.replace(warn_overflow=quiet)))
+  return mx
 
 
 def _make_data(m: mujoco.MjModel, mx: mjx.Model, n_envs: int) -> mjx.Data:
   """mjx.make_data in mx's implementation; on MuJoCo Warp with its buffers sized for a batch of n_envs."""
   sizes = dict(naconmax=WARP_CONTACTS_PER_ENV * n_envs, njmax=WARP_NJMAX) if mx.impl == mjx.Impl.WARP else {}
   return mjx.make_data(m, impl=mx.impl, **sizes)
+
+
+def warp_available() -> str:
+  """'' when MuJoCo Warp can run here (warp-lang imports), else why not."""
+  try:
+    import warp  # noqa: F401  pylint: disable=import-outside-toplevel,unused-import
+  except ImportError as e:
+    return f"MuJoCo Warp needs warp-lang (pip install warp-lang): {e}"
+  return ""
+
+
+def _warp_shared_fields() -> frozenset:
+  try:
+    from mujoco.mjx.warp import types as warp_types  # pylint: disable=import-outside-toplevel
+  except ImportError:  # an MJX without the Warp bridge: no data of that layout can exist
+    return frozenset()
+  return frozenset(warp_types.DATA_NON_VMAP)
+
+
+# MuJoCo Warp's Data fields that have no env axis: the contact buffer of the whole batch (naconmax entries, each
+# with its world id), its counters and the buffer sizes. A batch's reset, selection or slice leaves them as they are.
+WARP_SHARED = _warp_shared_fields()
+
+
+def shared_leaf(path) -> bool:
+  """Whether the pytree path ends in one of MuJoCo Warp's batch-wide Data fields (WARP_SHARED)."""
+  key = path[-1] if path else None
+  return isinstance(key, jax.tree_util.GetAttrKey) and key.name in WARP_SHARED
+
+
+def map_envs(fn, *trees, keep: int = -1):
+  """tree_map of fn over the leaves that have an env (or policy) axis; MuJoCo Warp's batch-wide Data fields
+  (`shared_leaf`) come from trees[keep] unchanged. For trees without Warp data it is jax.tree_util.tree_map: a reset,
+  a where or a slice of the batch written with it works on both implementations."""
+  return jax.tree_util.tree_map_with_path(
+      lambda path, *xs: xs[keep] if shared_leaf(path) else fn(*xs), *trees)
+
+
+def data_where(c, a, b):
+  """`a` where c, else `b`, leaf by leaf (one env: c a scalar inside vmap); Warp's batch-wide fields from b."""
+  return map_envs(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+def data_take(table, i):
+  """Entry i of a stacked tree (e.g. a table of MJX data); Warp's batch-wide fields as they are."""
+  return map_envs(lambda x: x[i], table)
 
 
 def _id(m, obj, name):
@@ -374,13 +428,13 @@ def make_data(m: mujoco.MjModel, mx: mjx.Model, qpos: np.ndarray) -> mjx.Data:
   return jax.jit(mjx.forward)(mx, dx)
 
 
-def make_batch(m: mujoco.MjModel, mx: mjx.Model, qpos, qvel=None) -> mjx.Data:
+def make_batch(m: mujoco.MjModel, mx: mjx.Model, qpos, qvel=None, worlds: int = 0) -> mjx.Data:
   """Batched MJX data of the states qpos (n, nq) (and qvel (n, nv), default zero), forward-evaluated: a vmap of
   make_data, so every implementation's per-env layout is right (MuJoCo Warp's contact buffer is one for the
-  batch, WARP_CONTACTS_PER_ENV per env)."""
+  batch, WARP_CONTACTS_PER_ENV per env: for n envs, or for `worlds` when the data seeds a larger batch)."""
   qpos = jnp.asarray(qpos, jnp.float32)
   qvel = jnp.zeros((qpos.shape[0], m.nv), jnp.float32) if qvel is None else jnp.asarray(qvel, jnp.float32)
-  n = qpos.shape[0]
+  n = max(int(worlds), qpos.shape[0])
 
   def one(q, v):
     return mjx.forward(mx, _make_data(m, mx, n).replace(qpos=q, qvel=v))

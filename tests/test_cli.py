@@ -1,5 +1,6 @@
 """Command-line input checks of eval.rollout and the model loader: clear errors, no compile needed."""
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -487,3 +488,42 @@ def test_policy_names_stay_distinct_across_run_folders():
   names = compare.policy_names(pols, two_runs)
   assert names == ["policy0", "policy1", "policy2", "policy3"]
   assert compare.policy_names(pols[:1], ["x/policy.npz"]) == ["policy"]
+
+
+def test_physics_warp_is_checked_and_sized(tmp_path):
+  """--physics warp: refused for sloped tasks and several devices, and (without warp-lang) in one line that names the
+  package; the env gets a contact buffer for every env of the program (policies x (envs + both probe groups)); a
+  policy's evaluation env is the JAX physics whatever it trained on; runs written before the flag read 'jax'."""
+  from mjx_draco import env as env_mod
+  from mjx_draco import robot
+  from train import envs, ppo
+  from train import run_config as rc
+
+  base = ["--envs", "4", "--timesteps", "64", "--physics", "warp"]
+  with pytest.raises(SystemExit, match="flat floors only; task 'slope'"):
+    ppo.resolve(ppo.parse_args(base + ["--task", "slope", "--out", str(tmp_path / "a")]))
+  with pytest.raises(SystemExit, match="one device"):
+    ppo.resolve(ppo.parse_args(base + ["--devices", "2", "--out", str(tmp_path / "b")]))
+  with pytest.raises(ValueError, match="flat floors only"):
+    env_mod.make("slope", physics="warp")
+  with pytest.raises(ValueError, match="physics must be one of jax, warp"):
+    env_mod.make("forward", physics="mjx")
+  with pytest.raises(ValueError, match="differentiable needs physics 'jax'"):
+    env_mod.make("forward", physics="warp", differentiable=True)
+  if robot.warp_available():  # CI: no warp-lang
+    with pytest.raises(SystemExit, match="needs warp-lang"):
+      ppo.resolve(ppo.parse_args(base + ["--out", str(tmp_path / "c")]))
+    with pytest.raises(ValueError, match="needs warp-lang"):
+      env_mod.make("forward", physics="warp")
+  assert not (tmp_path / "a").exists() and not (tmp_path / "c").exists()
+
+  run = rc.RunConfig(seeds=(0, 1, 2), probe_envs=8, physics="warp", out=str(tmp_path / "r"),
+                     ppo=dataclasses.replace(rc.RunConfig().ppo, num_envs=256))
+  over = envs.env_overrides(json.loads(json.dumps(run.to_dict())))
+  assert (over["physics"], over["warp_worlds"]) == ("warp", 3 * (256 + 2 * 8))
+  assert "physics" not in envs.env_overrides(rc.RunConfig(out="x"))  # the JAX physics: the env's default
+  info = dict(env_mod.make("forward").config_dict())
+  info["env"] = dict(info["env"], physics="warp", warp_worlds=1088)
+  assert not {"physics", "warp_worlds"} & set(env_mod.dynamics_overrides(info))
+  old = {k: v for k, v in run.to_dict().items() if k != "physics"}
+  assert rc.RunConfig.from_dict(old).physics == "jax"

@@ -27,6 +27,11 @@ def env_overrides(run) -> dict:
     over["action_filter"] = float(run.action_filter)
   if run.no_mpc:
     over["prior"] = "none"
+  if run.physics != "jax":  # MuJoCo Warp: the contact buffer of every env the program steps (policies x envs + probes)
+    from train.run_folder import member_runs  # pylint: disable=import-outside-toplevel
+
+    envs = run.ppo.num_envs if run.ppo is not None else 0
+    over.update(physics=run.physics, warp_worlds=len(member_runs(run)) * (envs + 2 * run.probe_envs))
   return over
 
 

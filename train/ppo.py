@@ -151,6 +151,9 @@ def parse_args(argv=None):
                       "(recorded; evaluations apply it too; default 1: none)")
   p.add_argument("--mjx-iterations", type=int, default=0, help="MJX Newton iterations (0: the model's, 3)")
   p.add_argument("--mjx-ls-iterations", type=int, default=0, help="MJX line-search iterations (0: the model's, 5)")
+  p.add_argument("--physics", default="jax", choices=("jax", "warp"),
+                 help="the training env's physics: MJX's JAX implementation (default) or MuJoCo Warp through MJX "
+                      "(needs warp-lang; one device, flat-floor tasks; evaluations run the JAX physics)")
   rf.add_checkpoint_args(p)
   p.add_argument("--snapshots", type=int, default=SNAPSHOTS, metavar="N",
                  help=f"export the policy N times, evenly over --timesteps, to snapshots/policy_<env steps>.npz "
@@ -225,6 +228,17 @@ def resolve(args) -> RunConfig:
   if len(seeds) > 1 and args.devices is not None and args.devices > 1:
     _err("--seeds trains its policies on one device (vmapped); drop --devices or pass --devices 1")
   n_dev = 1 if len(seeds) > 1 else (args.devices if args.devices is not None else jax.local_device_count())
+  if args.physics == "warp":
+    from mjx_draco import robot  # pylint: disable=import-outside-toplevel
+
+    for t in names:
+      if tasks.get_task(t).slope_deg:
+        _err(f"--physics warp runs flat floors only; task '{t}' tilts the floor (train it with --physics jax)")
+    if n_dev > 1:
+      _err("--physics warp trains on one device (pass --devices 1)")
+    why = robot.warp_available()
+    if why:
+      _err(f"--physics warp: {why}")
   check_devices(n_dev, envs, _err)
   probe = args.probe_envs if args.probe_envs is not None else (4 if cpu else 64)
   if probe < 0:
@@ -267,7 +281,7 @@ def resolve(args) -> RunConfig:
                    stagger=bool(args.stagger), ctrl=ctrl, reward=reward, residual_law=law, components=comps,
                    cmd_tilt=float(args.cmd_tilt), action_filter=float(args.action_filter),
                    solver_iterations=args.mjx_iterations,
-                   solver_ls_iterations=args.mjx_ls_iterations, recipe=recipe,
+                   solver_ls_iterations=args.mjx_ls_iterations, physics=args.physics, recipe=recipe,
                    snapshot_every=int(max(1, steps // args.snapshots)) if args.snapshots else 0,
                    select=bool(args.select if args.select is not None else not cpu))
 

@@ -95,6 +95,7 @@ class RunConfig:
   action_filter: float = 1.0  # EnvConfig.action_filter (train.ppo --action-filter)
   solver_iterations: int = 0
   solver_ls_iterations: int = 0
+  physics: str = "jax"  # EnvConfig.physics (train.ppo --physics): "jax" or "warp"
   recipe: tconfig.Recipe | None = tconfig.PAPER
   snapshot_every: int = tconfig.PAPER.timesteps // SNAPSHOTS
   select: bool = True
@@ -158,7 +159,7 @@ LAYOUTS = {  # config.json's run keys, in the order they are written, of each al
     "ppo": ("task", "mode", "no_mpc", "timesteps", "seed", "seeds", "probe_envs", "out", "episode_length",
             "epoch_updates", "ckpt_every", "ckpt_seconds", "ckpt_envs", "ppo", "demo", "resume", "devices", "stagger",
             "ctrl", "reward", "residual_law", "components", "cmd_tilt", "action_filter", "solver_iterations",
-            "solver_ls_iterations", "recipe", "snapshot_every", "select"),
+            "solver_ls_iterations", "physics", "recipe", "snapshot_every", "select"),
     "apg": ("algo", "task", "mode", "no_mpc", "timesteps", "seed", "seeds", "probe_envs", "out", "episode_length",
             "epoch_updates", "ckpt_every", "ckpt_seconds", "ckpt_envs", "apg", "init", "demo", "resume", "stagger",
             "ctrl", "solver_iterations", "solver_ls_iterations", "grad_stats", "grad_batches", "residual_law",
@@ -169,14 +170,15 @@ LAYOUTS = {  # config.json's run keys, in the order they are written, of each al
 # envs started in phase; components (): the env's default, all three; ppo.noise "step": drawn every step, brax's).
 LEGACY = dict(seeds=None, probe_envs=0, ckpt_every=1, ckpt_seconds=60.0, ckpt_envs=True, demo=False, resume=False,
               devices=1, stagger=False, ctrl={}, reward={}, residual_law=[], components=[], cmd_tilt=0.0,
-              action_filter=1.0, solver_iterations=0, solver_ls_iterations=0, recipe=None, snapshot_every=0,
+              action_filter=1.0, solver_iterations=0, solver_ls_iterations=0, physics="jax", recipe=None,
+              snapshot_every=0,
               select=False, grad_stats=None)
 PPO_LEGACY = dict(noise="step", noise_schedule="", lr_end=1.0, policy_hidden=(64, 64), value_hidden=(64, 64))
 # The fields outside an algorithm's layout: off (an APG run has no PPO settings, devices, reward overrides, command
 # tilt, recipe or snapshots; a PPO run no APG settings).
 OUTSIDE = {"ppo": dict(apg=None, init="zero", grad_stats=None, grad_batches=8),
-           "apg": dict(ppo=None, devices=1, reward={}, cmd_tilt=0.0, action_filter=1.0, recipe=None, snapshot_every=0,
-                       select=False)}
+           "apg": dict(ppo=None, devices=1, reward={}, cmd_tilt=0.0, action_filter=1.0, physics="jax", recipe=None,
+                       snapshot_every=0, select=False)}
 
 
 def _nested(cls, d, where: str, legacy: dict):

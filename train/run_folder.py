@@ -46,8 +46,11 @@ def task_groups(run: RunConfig) -> list:
 
 
 def stack(trees: list, axis: int = 0):
-  """Pytrees of one layout stacked on a new (policy) axis, the leading one unless `axis`."""
-  return jax.tree_util.tree_map(lambda *x: jnp.stack(x, axis), *trees)
+  """Pytrees of one layout stacked on a new (policy) axis, the leading one unless `axis` (MuJoCo Warp's batch-wide
+  data fields, which have no such axis, from the first tree: robot.map_envs)."""
+  from mjx_draco import robot  # pylint: disable=import-outside-toplevel  (MJX)
+
+  return robot.map_envs(lambda *x: jnp.stack(x, axis), *trees, keep=0)
 
 
 def member(tree, k: int, axis: int = 0):
@@ -57,7 +60,9 @@ def member(tree, k: int, axis: int = 0):
     if isinstance(x, jax.ShapeDtypeStruct):
       return jax.ShapeDtypeStruct(x.shape[:axis] + x.shape[axis + 1:], x.dtype)
     return x[(slice(None),) * axis + (k,)]
-  return jax.tree_util.tree_map(take, tree)
+  from mjx_draco import robot  # pylint: disable=import-outside-toplevel  (MJX)
+
+  return robot.map_envs(take, tree)
 
 
 class CheckpointError(Exception):

@@ -313,7 +313,9 @@ class PPOLearner:
     the policy axis (one key per policy; a key alone: one policy's trees without the axis, in and out)."""
     lone, ax = _lone(key), self.env_axis
     if lone:
-      ts, env_state = self._placed(jax.tree_util.tree_map(lambda x: jnp.expand_dims(x, ax), (ts, env_state)))
+      from mjx_draco import robot  # pylint: disable=import-outside-toplevel
+
+      ts, env_state = self._placed(robot.map_envs(lambda x: jnp.expand_dims(x, ax), (ts, env_state)))
       key = key[None]
     ts, env_state = _strip_weak_type((ts, env_state))  # one compile whatever the arrays' origin
     if self.axis is None:

@@ -19,7 +19,9 @@ trajectory from the same states:
                      trajectory (share of ticks and envs equal) and the deepest penetration [m], C's own beside it.
 Speed (`speed`): eval.bench's stages (eval.bench.stages.measure, median of --repeats calls of --ticks ticks at
 --envs) on each implementation: physics (the joint PD and mjx.step) and full (the controller, MPC + WBC, with
-mjx.step, stepping in place: what the RL env adds to the physics), ticks/s and RL steps/s (5 ticks a step).
+mjx.step, stepping in place: what the RL env adds to the physics), ticks/s and RL steps/s (5 ticks a step); with
+--stages also env_high (the RL env itself, mjx_draco.env with physics=IMPL, through brax's vmap and auto-reset
+wrappers) and ppo (one update of train.ppo's learner on that env).
 The JSON: meta (card, date, versions), per impl: check, speed, status ("ok", "unavailable: why", "error").
 """
 
@@ -45,7 +47,7 @@ from mjx_draco import robot
 IMPLS = ("jax", "warp")
 REPORT_TICKS = (10, 50, 100, 200, 400)
 PLAN_EVERY = 5  # control ticks per RL step (ControllerConfig.plan_every)
-SPEED_STAGES = ("physics", "full")
+SPEED_STAGES = ("physics", "full", "env_high", "ppo")
 
 
 def _err(msg):
@@ -56,11 +58,8 @@ def available(impl: str) -> str:
   """'' where the backend can run here, else why not (one line)."""
   if impl == "jax":
     return ""
-  try:
-    import warp  # noqa: F401  pylint: disable=import-outside-toplevel,unused-import
-  except ImportError as e:
-    return f"unavailable: warp-lang is not installed ({e})"
-  return ""
+  why = robot.warp_available()
+  return f"unavailable: {why}" if why else ""
 
 
 class Robot:
@@ -189,7 +188,12 @@ def compare(r: Robot, ref: np.ndarray, got: np.ndarray, ref_contacts=None) -> di
 
 def speed(su: Setup, stage: str, n: int, ticks: int, repeats: int) -> dict:
   """eval.bench's `stage` (physics: the joint PD and mjx.step; full: the controller, MPC + WBC, and mjx.step,
-  stepping in place) on the setup's implementation at n envs: its record (ticks/s, RL steps/s, standing, ...)."""
+  stepping in place; env_high: the RL env through brax's wrappers, zero residual; ppo: one PPO update of train.ppo's
+  learner) on the setup's implementation at n envs: its record (ticks/s, RL steps/s, standing, ...)."""
+  if stage == "env_high":
+    return stages.measure_env(su, stage, n, ticks, repeats, 1)
+  if stage == "ppo":
+    return stages.measure_ppo(su, n, repeats)
   return stages.measure(su, stage, n, ticks, repeats, 1, jax.default_backend() != "cpu")
 
 
@@ -202,7 +206,8 @@ def parse_args(argv=None):
   p.add_argument("--check-envs", type=int, default=8, help="perturbed initial states of the check (default 8)")
   p.add_argument("--check-ticks", type=int, default=400, help="ticks of the check (default 400: 0.7 s)")
   p.add_argument("--stages", default="physics,full",
-                 help="eval.bench stages to time on each implementation (physics, full; default both)")
+                 help="eval.bench stages to time on each implementation (physics, full, env_high, ppo; default "
+                      "physics,full)")
   p.add_argument("--no-speed", action="store_true", help="only the check against C MuJoCo")
   p.add_argument("--out", default=None, help="JSON file to write")
   args = p.parse_args(argv)
@@ -267,7 +272,8 @@ def main(argv=None) -> int:
       for stage in [] if args.no_speed else args.stage_list:
         print(f"  {impl}: {stage} at {n} envs ...", end="", flush=True)
         rec.setdefault("speed", {})[stage] = s = speed(su, stage, n, args.ticks, args.repeats)
-        print(f" {s['rl_steps_per_s'] / 1e3:.1f} k RL steps/s, standing {s['standing']}/{n}", flush=True)
+        alive = f"standing {s['standing']}/{n}" if "standing" in s else f"finite {s['finite']}/{n}"
+        print(f" {s['rl_steps_per_s'] / 1e3:.1f} k RL steps/s, {alive}", flush=True)
         write()
     except Exception as e:  # noqa: BLE001  (one backend failing must not lose the other's record)
       rec.update(status="error", message=str(e)[:500], traceback=traceback.format_exc()[-2000:])

@@ -176,7 +176,7 @@ def measure_env(su: Setup, stage: str, n: int, ticks: int, repeats: int, warmup:
   from brax.envs.wrappers import training as wrappers  # pylint: disable=import-outside-toplevel  (brax: env only)
 
   mode = "high" if stage == "env_high" else "low"
-  env = su.make_env(mode)
+  env = su.make_env(mode, worlds=n)
   wrapped = wrappers.wrap(env, episode_length=env.episode_length, action_repeat=1)  # vmap + auto-reset
   n_rl = max(1, ticks // su.plan_every) if mode == "high" else max(2, ticks // 160)
   act = jnp.zeros((n, env.action_size), jnp.float32)
@@ -224,7 +224,7 @@ def measure_ppo(su: Setup, n: int, repeats: int, devices: int = 1) -> dict:
   # brax's defaults (the learner's env is su's): no probe envs, envs in phase, a learned std from PPOConfig's 0.1
   run = run_config.RunConfig(timesteps=steps, out="/tmp/mjx_draco_bench_ppo", epoch_updates=1, ckpt_every=1,
                              ppo=ppo, devices=devices, probe_envs=0, stagger=False)
-  trainer = PPOLearner(run, env=su.make_env("high"))
+  trainer = PPOLearner(run, env=su.make_env("high", worlds=n))
   key = jax.random.PRNGKey(0)
   t = time_epochs(trainer, key, trainer.replicate(trainer.init_state(key)), trainer.reset_envs(key), repeats)
   rate = trainer.steps_per_update / t.median_s

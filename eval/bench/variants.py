@@ -76,10 +76,11 @@ class Setup:
     self.plan_every = self.ctrl.cfg.plan_every
     self.dt = float(self.m.opt.timestep)
 
-  def make_env(self, mode: str):
-    """The forward-task RL env with this setup's controller (WBC variant) and MJX solver (the JAX implementation:
-    the env builds its own model)."""
+  def make_env(self, mode: str, worlds: int = 0):
+    """The forward-task RL env with this setup's controller (WBC variant), MJX solver and implementation (the env
+    builds its own model; on MuJoCo Warp with the contact buffer of `worlds` envs stepped together)."""
     from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel  (brax: only the env stages)
 
     return env_mod.make("forward", mode=mode, ctrl_cfg=self.ctrl.cfg, solver_iterations=int(self.m.opt.iterations),
-                        solver_ls_iterations=int(self.m.opt.ls_iterations))
+                        solver_ls_iterations=int(self.m.opt.ls_iterations), physics=str(self.mx.impl.value),
+                        warp_worlds=int(worlds))
