@@ -211,8 +211,11 @@ def test_budget_continues_a_call_cut_short_on_the_same_card_only():
   meta = dict(prev["meta"], time_utc="later", args=dict(prev["meta"]["args"], steps=32e6, pops=[1, 5]))
   k = budget.kept(prev, meta)
   assert set(k["results"]) == {"physics", "env_high"} and set(k["ppo"]) == {"1"}
+  # a JSON written before --physics holds the JAX implementation's records: kept for jax, not for warp
+  assert budget.kept(prev, dict(meta, args=dict(meta["args"], physics="jax"))) == k
   for change in (dict(device_kind="NVIDIA H200"), dict(backend="cpu"), dict(args=dict(meta["args"], envs=2048)),
-                 dict(args=dict(meta["args"], ticks=10)), dict(args=dict(meta["args"], repeats=1))):
+                 dict(args=dict(meta["args"], ticks=10)), dict(args=dict(meta["args"], repeats=1)),
+                 dict(args=dict(meta["args"], physics="warp"))):
     assert budget.kept(prev, dict(meta, **change)) == dict(results={}, ppo={}), change
   failed = _budget_json(results=dict(physics=dict(status="error: OOM")))
   assert budget.kept(failed, meta)["results"] == {}

@@ -63,7 +63,8 @@ def test_resume_of_a_moved_folder_resolves_the_same_run_as_before(name, tmp_path
 @pytest.mark.parametrize("name", ["forward_hf", "forward_hf_tuned"])
 def test_shipped_run_records_load(name):
   """The shipped policies' config.json (a --seeds member, with population), both written before --lr-end (their
-  learning rate constant: lr_end 1), --policy-hidden / --value-hidden (64, 64 each) and --action-filter (1: none):
+  learning rate constant: lr_end 1), --policy-hidden / --value-hidden (64, 64 each), --action-filter (1: none) and
+  --physics (jax):
   forward_hf's round-trips key for key but for those; forward_hf_tuned's, written
   also before --no-ckpt-envs, the recipes, --snapshots and --select, gains exactly those keys with the values that
   code used."""
@@ -73,9 +74,10 @@ def test_shipped_run_records_load(name):
   assert "lr_end" not in d["ppo"] and run.ppo.lr_end == 1.0
   assert "policy_hidden" not in d["ppo"] and run.ppo.policy_hidden == run.ppo.value_hidden == (64, 64)
   assert "action_filter" not in d and run.action_filter == 1.0
+  assert "physics" not in d and run.physics == "jax"  # written before --physics: the JAX physics
   back = run.to_dict()
   back["ppo"] = {k: v for k, v in back["ppo"].items() if k not in ("lr_end", "policy_hidden", "value_hidden")}
-  del back["action_filter"]
+  del back["action_filter"], back["physics"]
   if name == "forward_hf":
     assert json.dumps(back, indent=1) == json.dumps(d, indent=1)
     assert run.recipe.name == "paper" and run.recipe == ppo.tconfig.PAPER

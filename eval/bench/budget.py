@@ -2,6 +2,7 @@
 
   python -m eval.bench.budget --out out/budget.json                    # GPU: 4096 envs, populations 1, 3, 5
   python -m eval.bench.budget --envs 8 --pops 1,2 --repeats 1 --ticks 10   # CPU: the same measurements, tiny
+  python -m eval.bench.budget --physics warp --out out/budget_warp.json   # the same on MuJoCo Warp (warp-lang)
 
 Measured, at --envs envs per policy:
   physics     MJX physics alone (eval.bench's physics stage: the denominator of every ratio);
@@ -53,6 +54,9 @@ def parse_args(argv=None):
   p.add_argument("--ticks", type=int, default=50, help="control ticks per physics/env call (multiple of 5)")
   p.add_argument("--steps", type=float, default=16e6, help="env steps per policy to project (default 16e6)")
   p.add_argument("--snapshots", type=int, default=12, help="checkpoints in the projected run (default 12)")
+  p.add_argument("--physics", default="jax", choices=("jax", "warp"),
+                 help="the physics of every measurement: MJX's JAX implementation (default) or MuJoCo Warp "
+                      "(train.ppo --physics)")
   p.add_argument("--out", default=None, help="JSON file to write")
   p.add_argument("--fresh", action="store_true",
                  help="measure everything again, even what an earlier call on this card left in --out")
@@ -70,6 +74,12 @@ def parse_args(argv=None):
     _err(f"--ticks must be a positive multiple of 5 (one RL step = 5 control ticks), got {args.ticks}")
   if not args.steps > 0:
     _err(f"--steps must be > 0, got {args.steps}")
+  if args.physics == "warp":
+    from mjx_draco import robot  # pylint: disable=import-outside-toplevel
+
+    why = robot.warp_available()
+    if why:
+      _err(f"--physics warp: {why}")
   if args.out:
     from eval import rollout  # pylint: disable=import-outside-toplevel
 
@@ -91,7 +101,8 @@ def projection(first_epoch_s: float, epoch_s: float, steps_per_epoch: int, steps
               env_steps_per_s=pop * epochs * steps_per_epoch / total)
 
 
-KEPT_ARGS = ("envs", "ticks", "repeats")  # what makes an earlier call's records comparable; steps, snapshots, pops: not
+KEPT_ARGS = ("envs", "ticks", "repeats", "physics")  # what makes earlier records comparable; steps, snapshots, pops: not
+ARG_DEFAULTS = dict(physics="jax")  # in the JSONs written before the argument existed
 
 
 def kept(previous: dict | None, meta: dict) -> dict:
@@ -102,7 +113,7 @@ def kept(previous: dict | None, meta: dict) -> dict:
     return empty
   pm = previous["meta"]
   same = (pm.get("device_kind"), pm.get("backend")) == (meta["device_kind"], meta["backend"]) and all(
-      pm.get("args", {}).get(k) == meta["args"][k] for k in KEPT_ARGS)
+      pm.get("args", {}).get(k, ARG_DEFAULTS.get(k)) == meta["args"].get(k, ARG_DEFAULTS.get(k)) for k in KEPT_ARGS)
   if not same:
     return empty
   return dict(results={k: v for k, v in previous.get("results", {}).items() if budget_report.ok(v)},
@@ -120,12 +131,14 @@ def _load(path) -> dict | None:
     return None
 
 
-def _ppo_run(envs: int, pop: int, out: pathlib.Path, probe: bool) -> dict:
-  """The run dict train.ppo resolves for the main command with `pop` seeds (one update per compiled epoch)."""
+def _ppo_run(envs: int, pop: int, out: pathlib.Path, probe: bool, physics: str = "jax") -> dict:
+  """The run dict train.ppo resolves for the main command with `pop` seeds (one update per compiled epoch) on
+  `physics`."""
   from train import ppo as tppo  # pylint: disable=import-outside-toplevel
 
   argv = ["--envs", str(envs), "--seeds", ",".join(str(k) for k in range(pop)), "--out", str(out),
-          "--epoch-updates", "1", "--no-progress", "--no-select"] + ([] if probe else ["--probe-envs", "0"])
+          "--epoch-updates", "1", "--no-progress", "--no-select", "--physics", physics] + (
+              [] if probe else ["--probe-envs", "0"])
   return tppo.resolve(tppo.parse_args(argv))
 
 
@@ -176,7 +189,7 @@ def main(argv=None):
                        jax_version=jax.__version__, date=time.strftime("%Y-%m-%d"),
                        time_utc=_utc(), loadavg_1min_start=timing.loadavg(),
                        args=dict(envs=args.envs, pops=args.pop_list, repeats=args.repeats, ticks=args.ticks,
-                                 steps=args.steps, snapshots=args.snapshots)),
+                                 steps=args.steps, snapshots=args.snapshots, physics=args.physics)),
              results={}, ppo={}, projection={})
   if args.out and not args.fresh:
     previous = _load(args.out)
@@ -199,8 +212,8 @@ def main(argv=None):
     return False
 
   print(f"budget: {res['meta']['device_kind']} ({res['meta']['backend']}), {args.envs} envs per policy, "
-        f"populations {args.pop_list}", flush=True)
-  su = Setup((0.0, 0.0, 0.0))
+        f"populations {args.pop_list}, physics {args.physics}", flush=True)
+  su = Setup((0.0, 0.0, 0.0), impl=args.physics)
   donate = jax.default_backend() != "cpu"
   n = args.envs
   if not have(res["results"].get("physics"), "physics"):
@@ -226,7 +239,7 @@ def main(argv=None):
         continue
       last = None  # the previous population's learner and state go before the next one is built
       print(f"  {name} ...", end="", flush=True)
-      rec, state = measure_update(_ppo_run(n, pop, tmp / f"pop{pop}", probe=True), args.repeats)
+      rec, state = measure_update(_ppo_run(n, pop, tmp / f"pop{pop}", True, args.physics), args.repeats)
       last = state if pop == big else None
       res["ppo"][str(pop)] = record(rec)
       print(f"; first epoch {rec['first_epoch_s']:.1f} s, median {rec['median_s']:.2f} s -> "
@@ -235,7 +248,7 @@ def main(argv=None):
     if not have(res["results"].get("checkpoint"), "checkpoint"):
       if last is None:  # its population was kept from an earlier call: built again (not timed) for its state
         print(f"  ({big} policies built again for the checkpoint)", end="", flush=True)
-        _, last = measure_update(_ppo_run(n, big, tmp / f"pop{big}b", probe=True), 1)
+        _, last = measure_update(_ppo_run(n, big, tmp / f"pop{big}b", True, args.physics), 1)
       print("  checkpoint ...", end="", flush=True)
       ck = measure_checkpoint(*last, tmp / "ckpt", args.repeats)  # the largest population, after its epochs
       ck["pop"] = big
@@ -245,7 +258,7 @@ def main(argv=None):
     del last
     if not have(res["results"].get("ppo_no_probes"), "ppo without probes"):
       print(f"  ppo without probes, {small} polic{'y' if small == 1 else 'ies'} ...", end="", flush=True)
-      nop, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", probe=False), args.repeats)
+      nop, _ = measure_update(_ppo_run(n, small, tmp / "noprobe", False, args.physics), args.repeats)
       nop["probe_share"] = 1.0 - nop["median_s"] / res["ppo"][str(small)]["median_s"]
       res["results"]["ppo_no_probes"] = record(nop)
       print(f"; median {nop['median_s']:.2f} s: the probes take {100 * nop['probe_share']:.1f} % of an update",

@@ -51,8 +51,9 @@ def markdown(data: dict) -> str:
   """The section's tables: the stages, PPO per population, checkpoints and probes, the projections."""
   meta, res, ppo, proj = data["meta"], data.get("results", {}), data.get("ppo", {}), data.get("projection", {})
   a = meta["args"]
-  lines = [f"{meta['device_kind']}, jax {meta['jax_version']}, {a['envs']} envs per policy, median of "
-           f"{a['repeats']} timed calls after the first (which compiles).", "",
+  physics = {"jax": "MJX's JAX implementation", "warp": "MuJoCo Warp"}[a.get("physics", "jax")]
+  lines = [f"{meta['device_kind']}, jax {meta['jax_version']}, {a['envs']} envs per policy, physics: {physics}, "
+           f"median of {a['repeats']} timed calls after the first (which compiles).", "",
            "| measured | RL steps/s | share of physics | compilation [s] |", "|---|---:|---:|---:|"]
   for key, label in (("physics", "MJX physics alone"), ("env_high", "the default RL env (high frequency)")):
     r = res.get(key)
