@@ -101,7 +101,7 @@ def projection(first_epoch_s: float, epoch_s: float, steps_per_epoch: int, steps
               env_steps_per_s=pop * epochs * steps_per_epoch / total)
 
 
-KEPT_ARGS = ("envs", "ticks", "repeats", "physics")  # what makes earlier records comparable (not steps, snapshots, pops)
+KEPT_ARGS = ("envs", "ticks", "repeats", "physics")  # what makes earlier records comparable (not steps, pops)
 ARG_DEFAULTS = dict(physics="jax")  # in the JSONs written before the argument existed
 
 
