@@ -53,3 +53,9 @@ def test_hlo_rejects_bad_arguments():
                     (["--pieces", ","], "--pieces: choose from")):
     with pytest.raises(SystemExit, match=msg):
       hlo.parse_args(argv)
+
+
+def test_hlo_physics_is_the_envs():
+  assert hlo.parse_args([]).physics == "jax" and hlo.parse_args(["--physics", "warp"]).physics == "warp"
+  with pytest.raises(SystemExit, match="flat floors only"):  # the env's own refusal, in one line
+    hlo.main(["--physics", "warp", "--task", "slope"])

@@ -2,6 +2,7 @@
 
   python -m eval.bench.hlo                                   # the default env (forward, high frequency)
   python -m eval.bench.hlo --pieces physics_step,tick --compile --out out/hlo.json
+  python -m eval.bench.hlo --physics warp --compile            # the env on MuJoCo Warp (warp-lang)
 
 Each piece is lowered (traced, not compiled) vmapped over --envs envs and its StableHLO operations are counted: a
 loop's body counts once however many times it runs, a Python loop once per iteration, so the count is the size of
@@ -12,7 +13,8 @@ Pieces (`--pieces`, default all):
   control_step  the controller's RL step: plan() when due, then plan_every x (tick, physics_step) in a scan;
   plan          the MPC footstep plan (ALIP MPC QP) and the swing replan;
   tick          FSM, swing trajectories and the WBC QP of one control tick;
-  physics_step  one MJX physics tick (robot.physics_step: acceleration stages, integration, position stages);
+  physics_step  one MJX physics tick (robot.physics_step: acceleration stages, integration, position stages; on
+                MuJoCo Warp, --physics warp, its step and forward, each one call into Warp);
   measure       the observation's and reward's measurements.
 --compile also compiles each piece on this machine and records the seconds (CPU figures say little of a GPU's,
 but the ratios between pieces carry over roughly). The JSON (--out): meta (device, versions, date) and per piece
@@ -79,6 +81,8 @@ def parse_args(argv=None):
   p.add_argument("--task", default="forward", help="the env's task (default forward)")
   p.add_argument("--mode", default="high", choices=("high", "low"), help="the env's mode (default high)")
   p.add_argument("--envs", type=int, default=2, help="envs each piece is vmapped over (default 2)")
+  p.add_argument("--physics", default="jax", choices=("jax", "warp"),
+                 help="the env's physics: MJX's JAX implementation (default) or MuJoCo Warp (needs warp-lang)")
   p.add_argument("--pieces", default=",".join(PIECES), help=f"comma-separated, of {', '.join(PIECES)}")
   p.add_argument("--compile", action="store_true", help="also compile each piece and record the seconds")
   p.add_argument("--out", default=None, help="JSON file to write")
@@ -97,12 +101,13 @@ def main(argv=None) -> int:
   from mjx_draco import env as env_mod  # pylint: disable=import-outside-toplevel
 
   try:
-    env = env_mod.make(args.task, mode=args.mode)
+    env = env_mod.make(args.task, mode=args.mode, physics=args.physics, warp_worlds=args.envs)
   except (ValueError, NotImplementedError) as e:
     _err(str(e))
   dev = jax.devices()[0]
   res = dict(meta=dict(device_kind=dev.device_kind, backend=jax.default_backend(), jax_version=jax.__version__,
-                       date=datetime.date.today().isoformat(), task=args.task, mode=args.mode, envs=args.envs),
+                       date=datetime.date.today().isoformat(), task=args.task, mode=args.mode, envs=args.envs,
+                       physics=args.physics),
              pieces={})
   table = pieces(env, args.envs)
   print(f"{'piece':>13} {'ops':>7} {'text kB':>8}" + (f" {'compile s':>9}" if args.compile else ""), flush=True)
