@@ -342,6 +342,8 @@ class PPO(runner.Algorithm):
       prior += f", commands tilted to the fast end (exp({run.cmd_tilt:g} |x|))"
     if run.action_filter != 1.0:
       prior += f", actions low-pass filtered (alpha {run.action_filter:g})"
+    if run.physics != "jax":
+      prior += f", physics MuJoCo Warp (contact buffer of {lrn.env.worlds} envs)"
     task = ",".join(run.tasks or (run.task,))
     return (f"task {task} mode {run.mode}{prior}: {seeds}{c.num_envs} envs{probes}{on_devices}, "
             f"{lrn.steps_per_update} samples/update (batch {c.batch_size} x {c.num_minibatches} minibatches x "
