@@ -21,6 +21,7 @@ MPC's own model step only (the robot's steps last longer than T_s, docs/CONTROLL
 Kinematics: `control_step` advances the physics with `robot.physics_step`, which leaves `d` with
 the position/velocity stages evaluated for its own qpos/qvel, so every tick's WBC sees one
 consistent state (with `mjx.step`, xpos/cdof/qM/qfrc_bias would lag qpos/qvel by one step).
+`delayed_sensing` (an ablation) lets ticks 2..plan_every read the consistent state of the tick before instead.
 """
 
 import dataclasses
@@ -46,6 +47,11 @@ class ControllerConfig:
   # step, so under vmap the MPC is evaluated on every tick. False: only at a control step's first tick
   # (double support lasts up to plan_every - 1 ticks longer), one MPC evaluation per control step.
   plan_midstep: bool = True
+  # An ablation of the sensing, for speed: True, ticks 2..plan_every of a control step read the state one tick old
+  # (consistent: the kinematics, inertia and bias mjx.step evaluates at the state it starts from, with that state's
+  # qpos/qvel), so those ticks cost one constraint solve instead of two on MuJoCo Warp; the first tick reads the
+  # fresh state and control_step still returns it. False (the default): every tick reads its own fresh state.
+  delayed_sensing: bool = False
   t_late: float = 0.05  # forced switch this long after T_s
   # The MPC's model of a step lasts T_s + t_extra (its remaining time is T_s + t_extra - t_step): the time from
   # the swing's planned landing to the real touchdown, and the double support, which the ALIP model's
@@ -311,23 +317,43 @@ class Controller:
     TickInfo of every tick stacked on a leading axis.
     """
 
-    midstep = self.cfg.plan_midstep
+    midstep, last = self.cfg.plan_midstep, self.cfg.plan_every - 1
 
     def plan_if(due, d, s):
       return jax.lax.cond(due, lambda s: self.plan(mx, d, s, cmd, residual, prior), lambda s: s, s)
 
-    def body(carry, k):
-      d, s = carry
+    def tick_and_act(k, d, view, s):
       if midstep:
         due = jnp.where(k == 0, self.should_plan(s, once_per_step), self.should_plan(s, step_start=False))
-        s = plan_if(due, d, s)
-      s, tau, info = self.tick(mx, d, s, cmd)
+        s = plan_if(due, view, s)
+      s, tau, info = self.tick(mx, view, s, cmd)
       d = d.replace(ctrl=tau) if xfrc_applied is None else d.replace(ctrl=tau, xfrc_applied=xfrc_applied)
+      return d, s, info
+
+    def body(carry, k):  # every tick reads its own fresh state (the default)
+      d, s = carry
+      d, s, info = tick_and_act(k, d, d, s)
       return (robot.physics_step(mx, d), s), info
+
+    def stale(d):  # mjx.step alone, and the state it started from with the kinematics it evaluated there
+      return robot.step_delayed(mx, d)
+
+    def fresh(d):  # the last tick: the new state's own kinematics, as the default returns it
+      nxt = robot.step_fresh(mx, d)
+      return nxt, nxt
+
+    def body_delayed(carry, k):  # delayed_sensing: (data, what the next tick reads, state)
+      d, view, s = carry
+      d, s, info = tick_and_act(k, d, view, s)
+      d, view = jax.lax.cond(k == last, fresh, stale, d)
+      return (d, view, s), info
 
     if not midstep:
       s = plan_if(self.should_plan(s, once_per_step), d, s)
-    (d, s), infos = jax.lax.scan(body, (d, s), jnp.arange(self.cfg.plan_every))
+    if self.cfg.delayed_sensing:
+      (d, _, s), infos = jax.lax.scan(body_delayed, (d, d, s), jnp.arange(self.cfg.plan_every))
+    else:
+      (d, s), infos = jax.lax.scan(body, (d, s), jnp.arange(self.cfg.plan_every))
     return d, s, infos
 
   # ------------------------------------------------------------------------- tick

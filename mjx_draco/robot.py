@@ -421,6 +421,27 @@ def physics_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return mjx_sensor.sensor_vel(m, d)
 
 
+def step_delayed(m: mjx.Model, d: mjx.Data) -> tuple:
+  """`mjx.step` alone (one constraint solve on MuJoCo Warp, where physics_step takes two): (the new data, whose
+  kinematics, inertia, bias and sensors are those of the state it started from, and that state as a controller
+  one tick late reads it: the same data with the starting qpos/qvel, consistent)."""
+  nxt = mjx.step(m, d)
+  return nxt, nxt.replace(qpos=d.qpos, qvel=d.qvel, act=d.act)
+
+
+def step_fresh(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+  """`mjx.step` of data whose kinematics may lag its qpos/qvel (mjx.step evaluates them again first), returned
+  with the position/velocity stages of its new state, as physics_step returns it (MuJoCo Warp: then mjx.forward)."""
+  if m.impl == mjx.Impl.WARP:
+    return mjx.forward(m, mjx.step(m, d))
+  d = mjx.step(m, d)
+  with jax.named_scope("physics"):
+    d = fwd.fwd_position(m, d)
+    d = mjx_sensor.sensor_pos(m, d)
+    d = fwd.fwd_velocity(m, d)
+    return mjx_sensor.sensor_vel(m, d)
+
+
 def make_data(m: mujoco.MjModel, mx: mjx.Model, qpos: np.ndarray) -> mjx.Data:
   """MJX data at `qpos` with zero velocity, forward-evaluated (in mx's implementation)."""
   dx = _make_data(m, mx, 1)

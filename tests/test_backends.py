@@ -160,9 +160,10 @@ def test_backends_rejects_bad_arguments():
   for argv, msg in ((["--impls", "jax,cuda"], r"--impls: unknown \['cuda'\]"), (["--ticks", "0"], "--ticks must be"),
                     (["--check-envs", "0"], "--check-envs must be"), (["--envs", "0"], "--envs must be >= 1"),
                     (["--stages", "physics,wbc"], "--stages: choose from physics, full"),
-                    (["--ticks", "12"], "multiple of 5")):
+                    (["--ticks", "12"], "multiple of 5"), (["--variant", "default+seg"], "unknown token 'seg'")):
     with pytest.raises(SystemExit, match=msg):
       backends.parse_args(argv)
+  assert backends.parse_args(["--variant", "default+delayed_sensing=true"]).variant == "default+delayed_sensing=true"
 
 
 @pytest.mark.slow

@@ -41,7 +41,7 @@ import numpy as np
 from mujoco import mjx
 
 from eval.bench import stages
-from eval.bench.variants import Setup
+from eval.bench.variants import Setup, parse_variant
 from mjx_draco import robot
 
 IMPLS = ("jax", "warp")
@@ -208,6 +208,9 @@ def parse_args(argv=None):
   p.add_argument("--stages", default="physics,full",
                  help="eval.bench stages to time on each implementation (physics, full, env_high, ppo; default "
                       "physics,full)")
+  p.add_argument("--variant", default="default",
+                 help="the controller of the full, env_high and ppo stages, in eval.bench's variant language (e.g. "
+                      "default+delayed_sensing=true; default: default)")
   p.add_argument("--no-speed", action="store_true", help="only the check against C MuJoCo")
   p.add_argument("--out", default=None, help="JSON file to write")
   args = p.parse_args(argv)
@@ -223,6 +226,7 @@ def parse_args(argv=None):
   for name in ("ticks", "repeats", "check_envs", "check_ticks"):
     if getattr(args, name) < 1:
       _err(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+  parse_variant(args.variant)  # a bad token: one line, before any work
   if args.envs is not None and args.envs < 1:
     _err(f"--envs must be >= 1, got {args.envs}")
   if args.out:
@@ -268,7 +272,7 @@ def main(argv=None) -> int:
             f"{c['equality']['max_rad']:.2e} (C {c['equality']['c_max_rad']:.2e}) rad, contacts agree "
             f"{c['contacts']['count_agree']:.2f}", flush=True)
       write()
-      su = None if args.no_speed else Setup((0.0, 0.0, 0.0), impl=impl)  # stepping in place, built once
+      su = None if args.no_speed else Setup((0.0, 0.0, 0.0), args.variant, impl=impl)  # stepping in place, built once
       for stage in [] if args.no_speed else args.stage_list:
         print(f"  {impl}: {stage} at {n} envs ...", end="", flush=True)
         rec.setdefault("speed", {})[stage] = s = speed(su, stage, n, args.ticks, args.repeats)
