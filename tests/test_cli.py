@@ -525,8 +525,7 @@ def test_physics_warp_is_checked_and_sized(tmp_path):
   over = envs.env_overrides(json.loads(json.dumps(run.to_dict())))
   assert (over["physics"], over["warp_worlds"]) == ("warp", 3 * (256 + 2 * 8))
   assert "physics" not in envs.env_overrides(rc.RunConfig(out="x"))  # the JAX physics: the env's default
-  info = dict(env_mod.make("forward").config_dict())
-  info["env"] = dict(info["env"], physics="warp", warp_worlds=1088)
+  info = dict(env=dict(task="forward", mode="high", physics="warp", warp_worlds=1088), ctrl={})  # a Warp policy's
   assert not {"physics", "warp_worlds"} & set(env_mod.dynamics_overrides(info))
   old = {k: v for k, v in run.to_dict().items() if k != "physics"}
   assert rc.RunConfig.from_dict(old).physics == "jax"

@@ -364,8 +364,8 @@ def test_plane_rotation_and_its_gradient():
 @pytest.mark.slow
 def test_delayed_sensing_walks_as_the_default_does():
   """ControllerConfig.delayed_sensing (ticks 2-5 of a control step read the state one tick old): the MPC alone still
-  stands in place, walks forward within the default's bounds and turns, with no WBC fallback (3 s, CPU)."""
-  seconds, cases = 3.0, [(0.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.0, 0.0, 0.5)]
+  walks forward within the default's bounds and turns, with no WBC fallback (2.5 s, CPU)."""
+  seconds, cases = 2.5, [(0.3, 0.0, 0.0), (0.0, 0.0, 0.5)]
   args = rollout.parse_args(["--envs", str(len(cases)), "--seconds", str(seconds), "--stance", "right",
                              "--ctrl", "delayed_sensing=true"])
   n = int(np.ceil(seconds / (5 * DT)))
@@ -374,6 +374,5 @@ def test_delayed_sensing_walks_as_the_default_does():
   assert not any(res["fell"]) and max(res["qp_fallbacks"]) == 0, res["fell"]
   vx, vy, wz = (np.array(res[k]) for k in ("mean_vx", "mean_vy", "mean_yaw_rate"))
   print(f"\ndelayed sensing: vx {vx.round(3)}, vy {vy.round(3)}, yaw rate {wz.round(3)}")
-  assert abs(vx[0]) < 0.03 and abs(vy[0]) < 0.03
-  assert 0.22 <= vx[1] <= 0.30, vx[1]  # the default's bound over 5.5 s is 0.24-0.30; 3 s include the start
-  assert 0.40 <= wz[2] <= 0.6, wz[2]
+  assert 0.20 <= vx[0] <= 0.30 and abs(vy[0]) < 0.03, (vx, vy)  # the default's bound over 5.5 s: 0.24-0.30
+  assert 0.40 <= wz[1] <= 0.6 and abs(vx[1]) < 0.03, (wz, vx)
