@@ -71,7 +71,7 @@ HIGH_OBS = ("sigma", "T_r", "x_c", "y_c", "z_c", "L_x", "L_y", "L_z", "torso_rol
             "gamma_des", "prev_u_x", "prev_u_y", "prev_yaw")
 LOW_OBS = tuple(n for n in HIGH_OBS if n not in ("T_r", "prev_u_x", "prev_u_y", "prev_yaw"))
 EPISODE_STEPS = {"high": 1120, "low": 35}
-_INITIAL_STATES = {}  # "table" -> (pitch grid, stacked initial mjx.Data), built once per process
+_INITIAL_STATES = {}  # "table" (or ("warp", worlds)) -> (pitch grid, stacked initial mjx.Data), once per process
 Z_MIN, Z_MAX = 0.45, 1.0  # m: an episode ends when the CoM height above the stance sole leaves [Z_MIN, Z_MAX]
 PHYSICS = ("jax", "warp")
 WARP_WORLDS = 8192  # EnvConfig.warp_worlds' default: the contact buffer of up to this many envs stepped together
@@ -161,7 +161,6 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     self.m = m
     self.idx = robot.make_index(m)
     self.mx = robot.put_model(m, cfg.physics)
-    self.warp = cfg.physics == "warp"
     self.worlds = cfg.warp_worlds or WARP_WORLDS
     self.ctrl = controller.Controller(m, self.idx, ctrl_cfg)
     self.ap = self.ctrl.ap
@@ -169,7 +168,7 @@ class DracoEnv(EpisodeDraws, brax_base.Env):
     self.floor_id = int(np.flatnonzero([m.geom(i).name == "floor" for i in range(m.ngeom)])[0])
     if abs(task.slope_deg) > SLOPE_TABLE_DEG:
       raise ValueError(f"slope_deg {task.slope_deg} is outside the initial-state table (+-{SLOPE_TABLE_DEG} deg)")
-    table = ("warp", self.worlds) if self.warp else "table"
+    table = ("warp", self.worlds) if cfg.physics == "warp" else "table"
     if table not in _INITIAL_STATES:  # once per process: 25-30 s to compile on a 2-core CPU, cheap once cached
       _INITIAL_STATES[table] = self._initial_states()
     self.pitch_grid, self.d0_table = _INITIAL_STATES[table]

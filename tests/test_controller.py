@@ -362,9 +362,24 @@ def test_plane_rotation_and_its_gradient():
 
 
 @pytest.mark.slow
-def test_delayed_sensing_walks_as_the_default_does():
+def test_delayed_sensing_walks_as_the_default_does(draco):
   """ControllerConfig.delayed_sensing (ticks 2-5 of a control step read the state one tick old): the MPC alone still
-  walks forward within the default's bounds and turns, with no WBC fallback (2.5 s, CPU)."""
+  walks forward within the default's bounds and turns, with no WBC fallback (2.5 s, CPU), and control_step still
+  returns data whose kinematics are their own state's (the last tick is made fresh), as the env's measurement
+  needs."""
+  m, idx, mx = draco
+  ctrl = controller.Controller(m, idx, controller.ControllerConfig(delayed_sensing=True))
+  d = robot.make_data(m, mx, robot.nominal_qpos(m))
+  s = ctrl.init(mx, d, 1.0)
+  cmd = controller.Command(jnp.float32(0.3), jnp.float32(0.0), jnp.float32(0.0))
+  step = jax.jit(lambda d, s: ctrl.control_step(mx, d, s, cmd)[:2])
+  for _ in range(20):  # past the 0.1 s balance: stepping
+    d, s = step(d, s)
+  fwd = jax.jit(mjx.forward)(mx, d)
+  for name in ("site_xpos", "subtree_com", "cdof"):
+    err = np.abs(np.asarray(getattr(d, name)) - np.asarray(getattr(fwd, name))).max()
+    assert err < 1e-5, (name, err)
+
   seconds, cases = 2.5, [(0.3, 0.0, 0.0), (0.0, 0.0, 0.5)]
   args = rollout.parse_args(["--envs", str(len(cases)), "--seconds", str(seconds), "--stance", "right",
                              "--ctrl", "delayed_sensing=true"])

@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from eval.bench import stages
+from eval.bench import backends_report, stages
 from eval.bench.variants import Setup, parse_variant
 from mjx_draco import robot
 
@@ -276,8 +276,7 @@ def main(argv=None) -> int:
       for stage in [] if args.no_speed else args.stage_list:
         print(f"  {impl}: {stage} at {n} envs ...", end="", flush=True)
         rec.setdefault("speed", {})[stage] = s = speed(su, stage, n, args.ticks, args.repeats)
-        alive = f"standing {s['standing']}/{n}" if "standing" in s else f"finite {s['finite']}/{n}"
-        print(f" {s['rl_steps_per_s'] / 1e3:.1f} k RL steps/s, {alive}", flush=True)
+        print(f" {s['rl_steps_per_s'] / 1e3:.1f} k RL steps/s, {backends_report.alive(s)} of {n}", flush=True)
         write()
     except Exception as e:  # noqa: BLE001  (one backend failing must not lose the other's record)
       rec.update(status="error", message=str(e)[:500], traceback=traceback.format_exc()[-2000:])

@@ -8,7 +8,7 @@ def _ok(rec) -> bool:
   return isinstance(rec, dict) and rec.get("status") == "ok"
 
 
-def _alive(s: dict) -> str:
+def alive(s: dict) -> str:
   """A stage's sanity count: envs standing (controller stages) or with a finite state (the RL env, PPO)."""
   return f"{s['standing']} standing" if "standing" in s else f"{s['finite']} finite"
 
@@ -70,7 +70,7 @@ def markdown(data: dict) -> str:
   for stage in dict.fromkeys(st for i in impls if _ok(data["impls"][i]) for st in data["impls"][i].get("speed", {})):
     recs = [(data["impls"][impl].get("speed") or {}).get(stage) if _ok(data["impls"][impl]) else None
             for impl in impls]
-    rates = [f"{fmt_rate(s['rl_steps_per_s'])} ({s['batch']} envs, {_alive(s)})" if s else "not measured" for s in recs]
+    rates = [f"{fmt_rate(s['rl_steps_per_s'])} ({s['batch']} envs, {alive(s)})" if s else "not measured" for s in recs]
     comp = [f"{s['compile_s']:.1f}" if s and s.get("compile_s") is not None else "not measured" for s in recs]
     lines.append(f"| `{stage}` stage, RL steps/s | " + " | ".join(rates) + " | |")
     lines.append(f"| `{stage}` stage, compilation [s] | " + " | ".join(comp) + " | |")
